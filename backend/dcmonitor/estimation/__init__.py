@@ -1,0 +1,1 @@
+"""Estimation: the EKF kernel, its settings and the per-drive estimator. Pure, no I/O."""

@@ -1,0 +1,439 @@
+"""The EKF kernel: Acarnley & Al-Tayie's filter in numba (model.md §4, §6, §9).
+
+State ``x = [ia, omega, theta]`` (A, rad/s, K above ambient), optionally
+``TL`` (N*m) as a random walk. Output ``y = ia``, so ``C = [1, 0, 0(, 0)]``.
+Each step ``k`` goes from ``t[k-1]`` to ``t[k]`` with ``h = t[k] - t[k-1]``::
+
+    u      = va[k-1]                  (ZOH, the paper's eqn. 5)
+           | (va[k-1] + va[k]) / 2    (trapezoid, default: model.md §9)
+    x-     = x + h f(x, u)            (forward Euler)
+    F      = I + h A(x)
+    P-     = F P F^T + Qc h           (Qc: continuous process-noise densities)
+    S      = P-[0,0] + Rc / h         (Rc: current-noise density, A^2*s)
+    K      = P-[:,0] / S
+    x      = x- + K (ia[k] - x-[0])
+    P      = (I - K C) P- (I - K C)^T + K (Rc/h) K^T     (Joseph form, then symmetrised)
+
+A step longer than ``gap_s`` is not integrated: the fast states are re-seeded
+from the new sample and the temperature is carried across the gap by the exact
+single-node thermal solution (see ``_bridge_gap``). A sample whose current is
+non-finite or at/above ``clip_a`` is not trusted: the filter predicts through
+it without a correction. If the state or covariance ever becomes non-finite
+the step is undone (last good state kept) and counted.
+
+Everything here takes float64 arrays and scalars only; validation lives in the
+public wrapper (:mod:`dcmonitor.estimation.estimator`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Layout of the parameter vector (see ``parameter_vector``).
+RA0, LA, KE, KT, ALPHA, K0, KTF, KIR, HTH, JM, BF = range(11)
+N_PARAMS = 11
+
+ZOH = 0
+TRAPEZOID = 1
+
+# Columns of the output matrix, one row per recorded sample.
+OUT_T = 0  # time of the recorded sample, s
+OUT_IA = 1  # ia_hat, A
+OUT_OMEGA = 2  # omega, rad/s
+OUT_THETA = 3  # theta, K above ambient
+OUT_TL = 4  # load torque, N*m (0 for 3 states)
+OUT_VAR = 5  # 5..8: variances of ia (A^2), omega, theta, TL
+OUT_INNOV = 9  # innovation of the recorded sample, A (NaN when it had no correction)
+OUT_INNOV_RMS = 10  # RMS innovation over the samples since the previous record, A
+OUT_IA_RMS = 11  # RMS of ia_hat over the interval, A (heating-equivalent current)
+OUT_OMEGA_MEAN = 12  # mean omega over the interval, rad/s
+OUT_OBSERVABLE = 13  # fraction of the interval's samples with |ia_hat| >= obs_a
+OUT_COUNT = 14  # samples in the interval
+OUT_UNTRUSTED = 15  # samples in the interval without a correction (clipped / non-finite)
+N_OUT = 16
+
+# Counters returned by the kernel.
+CNT_CLIPPED, CNT_NONFINITE, CNT_RESETS, CNT_GAPS = range(4)
+N_COUNTERS = 4
+
+# Carried between batches: last time (s), last va (V), initialised flag, and the
+# running sums of the interval statistics not yet written to a row.
+CARRY_T, CARRY_VA, CARRY_INIT = range(3)
+CARRY_SUM_I2, CARRY_SUM_W, CARRY_SUM_Y2, CARRY_N_Y, CARRY_N_OBS, CARRY_N, CARRY_N_UNTRUSTED = range(
+    3, 10
+)
+N_CARRY = 10
+
+
+@njit(cache=True)
+def _rhs_jac(x, u, p, n, f, a):  # type: ignore[no-untyped-def]
+    """f(x, u) into ``f`` and the Jacobian A(x) into ``a`` (model.md §4)."""
+    ia = x[0]
+    w = x[1]
+    th = x[2]
+    ra = p[RA0] * (1.0 + p[ALPHA] * th)
+    la = p[LA]
+    hh = p[HTH]
+    jm = p[JM]
+    f[0] = (u - ra * ia - p[KE] * w) / la
+    f[1] = (p[KT] * ia - p[BF] * w) / jm
+    f[2] = (ia * ia * ra + p[KIR] * w * w - p[K0] * (1.0 + p[KTF] * w) * th) / hh
+    for i in range(n):
+        for j in range(n):
+            a[i, j] = 0.0
+    a[0, 0] = -ra / la
+    a[0, 1] = -p[KE] / la
+    a[0, 2] = -p[RA0] * p[ALPHA] * ia / la
+    a[1, 0] = p[KT] / jm
+    a[1, 1] = -p[BF] / jm
+    a[2, 0] = 2.0 * ia * ra / hh
+    a[2, 1] = -(p[K0] * p[KTF] * th - 2.0 * p[KIR] * w) / hh
+    a[2, 2] = (-p[K0] * (1.0 + p[KTF] * w) + ia * ia * p[RA0] * p[ALPHA]) / hh
+    if n == 4:
+        f[1] -= x[3] / jm
+        f[3] = 0.0
+        a[1, 3] = -1.0 / jm
+
+
+@njit(cache=True)
+def _thermal_step(theta0, i2, w, p, h):  # type: ignore[no-untyped-def]
+    """Exact single-node rise after ``h`` s at mean square current ``i2`` and speed ``w``."""
+    aw = abs(w)
+    a = i2 * p[RA0] + p[KIR] * w * w
+    c = p[K0] * (1.0 + p[KTF] * aw) - i2 * p[RA0] * p[ALPHA]
+    z = c * h / p[HTH]
+    if abs(z) < 1e-12:
+        return theta0 + a * h / p[HTH]
+    # theta(h) = theta0 + (a/c - theta0) * (1 - exp(-z)), written with expm1.
+    return theta0 - (a / c - theta0) * math.expm1(-z)
+
+
+@njit(cache=True)
+def _bridge_gap(x, pm, n, p, p0, qc, h, va_k, ia_k):  # type: ignore[no-untyped-def]
+    """Carry the state across a gap of ``h`` s that is too long to integrate.
+
+    The temperature follows the exact single-node solution with the mean square
+    current and mean speed of the gap's two ends (the trapezoid idea, applied to
+    the losses); its variance grows by ``Qc h``. Current, speed (and load torque)
+    are re-seeded from the new sample: current = ia[k], speed from the EMF
+    ``(va - Ra ia)/ke``, TL = 0, with their initial covariances.
+    """
+    th = x[2]
+    ra = p[RA0] * (1.0 + p[ALPHA] * th)
+    w_new = (va_k - ra * ia_k) / p[KE]
+    i2 = 0.5 * (x[0] * x[0] + ia_k * ia_k)
+    w_mean = 0.5 * (x[1] + w_new)
+    x[2] = _thermal_step(th, i2, w_mean, p, h)
+    x[0] = ia_k
+    x[1] = w_new
+    if n == 4:
+        x[3] = 0.0
+    var_th = pm[2, 2] + qc[2] * h
+    for i in range(n):
+        for j in range(n):
+            pm[i, j] = 0.0
+        pm[i, i] = p0[i]
+    pm[2, 2] = var_th
+
+
+@njit(cache=True)
+def _coefficients(p):  # type: ignore[no-untyped-def]
+    """Loop-invariant coefficients of the 3-state step (divisions done once per batch)."""
+    c = np.empty(10)
+    c[0] = 1.0 / p[LA]
+    c[1] = p[KE] / p[LA]
+    c[2] = p[KT] / p[JM]
+    c[3] = p[BF] / p[JM]
+    c[4] = 1.0 / p[HTH]
+    c[5] = p[RA0]
+    c[6] = p[RA0] * p[ALPHA]
+    c[7] = p[K0]
+    c[8] = p[K0] * p[KTF]
+    c[9] = p[KIR]
+    return c
+
+
+@njit(cache=True)
+def _step3(x, pm, c, qc, u, h, rd, ik, trusted):  # type: ignore[no-untyped-def]
+    """Predict and correct one step of the 3-state filter, unrolled on scalars.
+
+    The same arithmetic as :func:`_step_n` (``F`` has ``F[1, 2] = 0``), on the
+    six distinct entries of the symmetric ``P``, with the coefficients of
+    :func:`_coefficients`. Writes ``x`` and ``pm`` only if the result is finite
+    with a positive diagonal; returns ``(innovation or NaN, ok)``.
+    """
+    ia = x[0]
+    w = x[1]
+    th = x[2]
+    inv_la = c[0]
+    inv_h = c[4]
+    ra = c[5] + c[6] * th
+    cool = c[7] + c[8] * w
+    # x- = x + h f(x, u)
+    x0 = ia + h * ((u - ra * ia) * inv_la - c[1] * w)
+    x1 = w + h * (c[2] * ia - c[3] * w)
+    x2 = th + h * (ia * ia * ra + c[9] * w * w - cool * th) * inv_h
+    # F = I + h A(x)
+    f00 = 1.0 - h * ra * inv_la
+    f01 = -h * c[1]
+    f02 = -h * c[6] * ia * inv_la
+    f10 = h * c[2]
+    f11 = 1.0 - h * c[3]
+    f20 = 2.0 * h * ia * ra * inv_h
+    f21 = -h * (c[8] * th - 2.0 * c[9] * w) * inv_h
+    f22 = 1.0 + h * (ia * ia * c[6] - cool) * inv_h
+    p00 = pm[0, 0]
+    p01 = pm[0, 1]
+    p02 = pm[0, 2]
+    p11 = pm[1, 1]
+    p12 = pm[1, 2]
+    p22 = pm[2, 2]
+    # M = F P
+    m00 = f00 * p00 + f01 * p01 + f02 * p02
+    m01 = f00 * p01 + f01 * p11 + f02 * p12
+    m02 = f00 * p02 + f01 * p12 + f02 * p22
+    m10 = f10 * p00 + f11 * p01
+    m11 = f10 * p01 + f11 * p11
+    m12 = f10 * p02 + f11 * p12
+    m20 = f20 * p00 + f21 * p01 + f22 * p02
+    m21 = f20 * p01 + f21 * p11 + f22 * p12
+    m22 = f20 * p02 + f21 * p12 + f22 * p22
+    # P- = M F^T + Qc h (upper triangle)
+    q00 = m00 * f00 + m01 * f01 + m02 * f02 + qc[0] * h
+    q01 = m00 * f10 + m01 * f11
+    q02 = m00 * f20 + m01 * f21 + m02 * f22
+    q11 = m10 * f10 + m11 * f11 + qc[1] * h
+    q12 = m10 * f20 + m11 * f21 + m12 * f22
+    q22 = m20 * f20 + m21 * f21 + m22 * f22 + qc[2] * h
+    innov = math.nan
+    if trusted:
+        s_inv = 1.0 / (q00 + rd)
+        k0 = q00 * s_inv
+        k1 = q01 * s_inv
+        k2 = q02 * s_inv
+        innov = ik - x0
+        x0 += k0 * innov
+        x1 += k1 * innov
+        x2 += k2 * innov
+        # Joseph form, P = (I - K C) P- (I - K C)^T + K rd K^T, written out:
+        # P_ij = q_ij - K_i q_0j - (q_i0 - K_i q_00) K_j + rd K_i K_j.
+        t0 = q00 - k0 * q00
+        t1 = q01 - k1 * q00
+        t2 = q02 - k2 * q00
+        n00 = q00 - k0 * q00 - t0 * k0 + rd * k0 * k0
+        n01 = q01 - k0 * q01 - t0 * k1 + rd * k0 * k1
+        n02 = q02 - k0 * q02 - t0 * k2 + rd * k0 * k2
+        n11 = q11 - k1 * q01 - t1 * k1 + rd * k1 * k1
+        n12 = q12 - k1 * q02 - t1 * k2 + rd * k1 * k2
+        n22 = q22 - k2 * q02 - t2 * k2 + rd * k2 * k2
+        q00, q01, q02, q11, q12, q22 = n00, n01, n02, n11, n12, n22
+    total = x0 + x1 + x2 + q00 + q01 + q02 + q11 + q12 + q22
+    if not (math.isfinite(total) and q00 > 0.0 and q11 > 0.0 and q22 > 0.0):
+        return math.nan, False
+    x[0] = x0
+    x[1] = x1
+    x[2] = x2
+    pm[0, 0] = q00
+    pm[0, 1] = q01
+    pm[1, 0] = q01
+    pm[0, 2] = q02
+    pm[2, 0] = q02
+    pm[1, 1] = q11
+    pm[1, 2] = q12
+    pm[2, 1] = q12
+    pm[2, 2] = q22
+    return innov, True
+
+
+@njit(cache=True)
+def _step_n(x, pm, p, qc, u, h, rd, ik, trusted, work):  # type: ignore[no-untyped-def]
+    """Predict and correct one step of the n-state filter with plain loops.
+
+    ``work`` is scratch of shape ``(4n + 3, n)``. Leaves ``x``, ``pm`` unchanged
+    unless the result is finite with a positive diagonal; returns
+    ``(innovation or NaN, ok)``.
+    """
+    n = x.shape[0]
+    a = work[0:n]
+    fm = work[n : 2 * n]
+    tmp = work[2 * n : 3 * n]
+    pn = work[3 * n : 4 * n]
+    f = work[4 * n]
+    kg = work[4 * n + 1]
+    xn = work[4 * n + 2]
+    _rhs_jac(x, u, p, n, f, a)
+    for i in range(n):
+        xn[i] = x[i] + h * f[i]
+        for j in range(n):
+            fm[i, j] = h * a[i, j]
+        fm[i, i] += 1.0
+    # P- = F P F^T + Qc h
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for m in range(n):
+                acc += fm[i, m] * pm[m, j]
+            tmp[i, j] = acc
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for m in range(n):
+                acc += tmp[i, m] * fm[j, m]
+            pn[i, j] = acc
+        pn[i, i] += qc[i] * h
+    innov = math.nan
+    if trusted:
+        s = pn[0, 0] + rd
+        innov = ik - xn[0]
+        for i in range(n):
+            kg[i] = pn[i, 0] / s
+            xn[i] += kg[i] * innov
+        # Joseph form keeps P positive semi-definite whatever rounding does to K:
+        # M = (I - K C) P-,  P = M (I - K C)^T + K rd K^T.
+        for i in range(n):
+            for j in range(n):
+                tmp[i, j] = pn[i, j] - kg[i] * pn[0, j]
+        for i in range(n):
+            for j in range(n):
+                pn[i, j] = tmp[i, j] - tmp[i, 0] * kg[j] + rd * kg[i] * kg[j]
+    # Symmetrise against rounding drift; commit only a finite, positive result.
+    for i in range(n):
+        if not (math.isfinite(xn[i]) and math.isfinite(pn[i, i]) and pn[i, i] > 0.0):
+            return math.nan, False
+        for j in range(i + 1, n):
+            sym = 0.5 * (pn[i, j] + pn[j, i])
+            if not math.isfinite(sym):
+                return math.nan, False
+            pn[i, j] = sym
+            pn[j, i] = sym
+    for i in range(n):
+        x[i] = xn[i]
+        for j in range(n):
+            pm[i, j] = pn[i, j]
+    return innov, True
+
+
+@njit(cache=True)
+def ekf_run(  # type: ignore[no-untyped-def]
+    t, va, ia, x, pm, carry, p, qc, rc, p0, mode, gap_s, clip_a, obs_a, rec_idx, out
+):
+    """Run the EKF over one batch, in place on ``x``, ``pm`` and ``carry``.
+
+    Parameters
+    ----------
+    t, va, ia : (N,) float64, time (s, strictly increasing), voltage (V), current (A).
+    x : (n,) float64 state, updated in place. pm : (n, n) covariance, in place.
+    carry : (N_CARRY,) float64 ``[t_last (s), va_last (V), initialised (0/1), sums...]``.
+    p : (11,) float64 parameter vector. qc : (n,) process-noise densities
+        (A^2/s, (rad/s)^2/s, K^2/s, (N*m)^2/s). rc : current-noise density, A^2*s.
+    p0 : (n,) initial variances used when a state is (re)seeded.
+    mode : ZOH or TRAPEZOID. gap_s : longest step integrated, s.
+    clip_a : currents with ``|ia| >= clip_a`` are not trusted, A (inf: off).
+    obs_a : ``|ia_hat|`` from which the state counts as observable, A.
+    rec_idx : (M,) int64, sorted sample indices at which a row of ``out`` is written.
+    out : (M, N_OUT) float64, written in place.
+
+    Returns
+    -------
+    (N_COUNTERS,) int64 counters: clipped, non-finite, numeric resets, gaps.
+    """
+    n = x.shape[0]
+    counters = np.zeros(N_COUNTERS, dtype=np.int64)
+    cf = _coefficients(p)
+    work = np.zeros((4 * n + 3, n))
+    h_last = math.nan
+    rd = math.nan
+    r = 0
+    n_rec = rec_idx.shape[0]
+    s_i2 = carry[CARRY_SUM_I2]
+    s_w = carry[CARRY_SUM_W]
+    s_y2 = carry[CARRY_SUM_Y2]
+    n_y = int(carry[CARRY_N_Y])
+    n_obs = int(carry[CARRY_N_OBS])
+    n_cnt = int(carry[CARRY_N])
+    n_untrusted = int(carry[CARRY_N_UNTRUSTED])
+    t_last = carry[CARRY_T]
+    va_last = carry[CARRY_VA]
+    initialised = carry[CARRY_INIT] != 0.0
+    for k in range(t.shape[0]):
+        tk = t[k]
+        vk = va[k]
+        ik = ia[k]
+        if not math.isfinite(vk):
+            counters[CNT_NONFINITE] += 1
+            vk = va_last
+        trusted = math.isfinite(ik) and abs(ik) < clip_a
+        if not math.isfinite(ik):
+            counters[CNT_NONFINITE] += 1
+        elif not trusted:
+            counters[CNT_CLIPPED] += 1
+        innov = math.nan
+        if not initialised:
+            # First sample ever: the current is measured, so take it as the state.
+            if trusted:
+                x[0] = ik
+            initialised = True
+        else:
+            h = tk - t_last
+            if h != h_last:
+                rd = rc / h
+                h_last = h
+            if h > gap_s:
+                counters[CNT_GAPS] += 1
+                _bridge_gap(x, pm, n, p, p0, qc, h, vk, ik if trusted else x[0])
+            else:
+                u = va_last if mode == ZOH else 0.5 * (va_last + vk)
+                if n == 3:
+                    innov, ok = _step3(x, pm, cf, qc, u, h, rd, ik, trusted)
+                else:
+                    innov, ok = _step_n(x, pm, p, qc, u, h, rd, ik, trusted, work)
+                if not ok:
+                    counters[CNT_RESETS] += 1
+        t_last = tk
+        va_last = vk
+        # Interval statistics for the next recorded row.
+        n_cnt += 1
+        s_i2 += x[0] * x[0]
+        s_w += x[1]
+        if abs(x[0]) >= obs_a:
+            n_obs += 1
+        if math.isnan(innov):
+            n_untrusted += 1
+        else:
+            s_y2 += innov * innov
+            n_y += 1
+        if r < n_rec and rec_idx[r] == k:
+            row = out[r]
+            row[OUT_T] = tk
+            for i in range(4):
+                row[OUT_IA + i] = x[i] if i < n else 0.0
+                row[OUT_VAR + i] = pm[i, i] if i < n else 0.0
+            row[OUT_INNOV] = innov
+            row[OUT_INNOV_RMS] = math.sqrt(s_y2 / n_y) if n_y > 0 else math.nan
+            row[OUT_IA_RMS] = math.sqrt(s_i2 / n_cnt)
+            row[OUT_OMEGA_MEAN] = s_w / n_cnt
+            row[OUT_OBSERVABLE] = n_obs / n_cnt
+            row[OUT_COUNT] = n_cnt
+            row[OUT_UNTRUSTED] = n_untrusted
+            r += 1
+            s_i2 = 0.0
+            s_w = 0.0
+            s_y2 = 0.0
+            n_y = 0
+            n_obs = 0
+            n_cnt = 0
+            n_untrusted = 0
+    carry[CARRY_T] = t_last
+    carry[CARRY_VA] = va_last
+    carry[CARRY_INIT] = 1.0 if initialised else 0.0
+    carry[CARRY_SUM_I2] = s_i2
+    carry[CARRY_SUM_W] = s_w
+    carry[CARRY_SUM_Y2] = s_y2
+    carry[CARRY_N_Y] = n_y
+    carry[CARRY_N_OBS] = n_obs
+    carry[CARRY_N] = n_cnt
+    carry[CARRY_N_UNTRUSTED] = n_untrusted
+    return counters

@@ -1,0 +1,115 @@
+"""Slow, obviously right references for the EKF kernel (used by tests and benchmarks).
+
+- :func:`run_reference`: the algorithm of :mod:`dcmonitor.estimation.kernel`
+  written with numpy matrices and :mod:`dcmonitor.physics.model`, one step at a
+  time, for both discretisations (no gap or clipping handling: the caller keeps
+  steps short and samples trusted).
+- :func:`run_filterpy`: filterpy's ``ExtendedKalmanFilter`` driven the same way
+  with the paper's forward-Euler ZOH prediction (eqn. 5).
+
+Both return the state after every sample, ``(N, n)``, in the kernel's units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from numpy.typing import NDArray
+
+from dcmonitor.estimation.settings import EstimatorSettings
+from dcmonitor.physics.model import jacobian, model_rhs
+from dcmonitor.physics.parameters import MotorParameters
+
+FloatArray = NDArray[np.float64]
+
+
+def _initial(settings: EstimatorSettings, x0: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+    n = settings.states
+    x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=np.float64).copy()
+    return x, np.diag(np.array(settings.initial_variances(), dtype=np.float64))
+
+
+def run_reference(
+    t: FloatArray,
+    va: FloatArray,
+    ia: FloatArray,
+    motor: MotorParameters,
+    settings: EstimatorSettings,
+    x0: FloatArray | None = None,
+) -> FloatArray:
+    """Textbook EKF, one numpy step per sample; returns the state after each sample."""
+    x, p = _initial(settings, x0)
+    n = x.shape[0]
+    qc = np.diag(np.array(settings.process_noise(), dtype=np.float64))
+    c = np.zeros((1, n))
+    c[0, 0] = 1.0
+    eye = np.eye(n)
+    states = np.empty((t.size, n))
+    x[0] = ia[0]  # the first sample initialises the measured state
+    states[0] = x
+    for k in range(1, t.size):
+        h = t[k] - t[k - 1]
+        u = va[k - 1] if settings.discretisation == "zoh" else 0.5 * (va[k - 1] + va[k])
+        f = eye + h * jacobian(x, motor)
+        x = x + h * model_rhs(x, u, motor)
+        p = f @ p @ f.T + qc * h
+        r = settings.r_current_a2_s / h
+        s = (c @ p @ c.T)[0, 0] + r
+        gain = (p @ c.T)[:, 0] / s
+        x = x + gain * (ia[k] - x[0])
+        i_kc = eye - np.outer(gain, c[0])
+        p = i_kc @ p @ i_kc.T + r * np.outer(gain, gain)  # Joseph form
+        p = 0.5 * (p + p.T)
+        states[k] = x
+    return states
+
+
+class _EulerEKF(ExtendedKalmanFilter):  # type: ignore[misc]
+    """filterpy EKF whose prediction is the model's forward-Euler step with ZOH input."""
+
+    def __init__(self, motor: MotorParameters, n: int) -> None:
+        super().__init__(dim_x=n, dim_z=1)
+        self.motor = motor
+        self.h = 0.0
+
+    def predict_x(self, u: float = 0.0) -> None:
+        x = self.x[:, 0]
+        self.x = (x + self.h * model_rhs(x, u, self.motor)).reshape(-1, 1)
+
+
+def run_filterpy(
+    t: FloatArray,
+    va: FloatArray,
+    ia: FloatArray,
+    motor: MotorParameters,
+    settings: EstimatorSettings,
+    x0: FloatArray | None = None,
+) -> FloatArray:
+    """filterpy's ``ExtendedKalmanFilter`` with ZOH input; the state after each sample."""
+    x, p = _initial(settings, x0)
+    n = x.shape[0]
+    qc = np.diag(np.array(settings.process_noise(), dtype=np.float64))
+    ekf = _EulerEKF(motor, n)
+    x[0] = ia[0]
+    ekf.x = x.reshape(-1, 1)
+    ekf.P = p
+    states = np.empty((t.size, n))
+    states[0] = x
+
+    def h_jacobian(_x: FloatArray) -> FloatArray:
+        hj = np.zeros((1, n))
+        hj[0, 0] = 1.0
+        return hj
+
+    def h_x(state: FloatArray) -> FloatArray:
+        return state[:1]
+
+    for k in range(1, t.size):
+        h = t[k] - t[k - 1]
+        ekf.h = h
+        ekf.F = np.eye(n) + h * jacobian(ekf.x[:, 0], motor)
+        ekf.Q = qc * h
+        ekf.predict(u=va[k - 1])
+        ekf.update(np.array([[ia[k]]]), h_jacobian, h_x, R=settings.r_current_a2_s / h)
+        states[k] = ekf.x[:, 0]
+    return states

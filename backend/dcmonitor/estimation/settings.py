@@ -1,0 +1,94 @@
+"""Estimator settings: model order, discretisation, noise densities, safeguards.
+
+Noise is stated as continuous-time spectral densities so that the filter's
+behaviour does not depend on the sample rate; the kernel converts them with
+each step's actual interval ``h``: ``Q_d = Qc * h`` and ``R_d = Rc / h``.
+
+The defaults restate the paper's per-sample tuning (R = 0.65, Q11 = 1e-3,
+Q22 = 1e-6, Q00 = 0.2, P(0) = diag(1, 10, 4)) at a reference sample
+interval of 1 ms.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+PAPER_SAMPLE_INTERVAL_S = 1e-3
+
+Discretisation = Literal["trapezoid", "zoh"]
+SampleSemantics = Literal["interval_mean", "instantaneous"]
+
+#: Instantaneous samples of a thyristor waveform alias the firing edges below this rate.
+INSTANTANEOUS_MIN_RATE_HZ = 20_000.0
+
+
+class EstimatorSettings(BaseModel):
+    """How one drive's EKF runs.
+
+    Examples
+    --------
+    >>> EstimatorSettings().states
+    3
+    >>> EstimatorSettings(states=4).q_load_torque_nm2_per_s
+    1.0
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    states: Literal[3, 4] = Field(
+        3, description="3: the paper's [ia, omega, theta]; 4: adds load torque TL as a random walk"
+    )
+    discretisation: Discretisation = Field(
+        "trapezoid",
+        description="input over a step: trapezoid of the two bounding samples (model.md §9) "
+        "or zero-order hold of the earlier one (the paper's eqn. 5)",
+    )
+    sample_semantics: SampleSemantics = Field(
+        "interval_mean",
+        description="interval_mean: each sample is the mean over the interval ending at its "
+        "time stamp (integrating ADC); instantaneous: a point sample (aliases below 20 kHz)",
+    )
+    q_current_a2_per_s: float = Field(0.2 / PAPER_SAMPLE_INTERVAL_S, gt=0, description="A^2/s")
+    q_speed_rad2_per_s3: float = Field(
+        1e-3 / PAPER_SAMPLE_INTERVAL_S, gt=0, description="(rad/s)^2/s"
+    )
+    q_temperature_k2_per_s: float = Field(1e-6 / PAPER_SAMPLE_INTERVAL_S, gt=0, description="K^2/s")
+    q_load_torque_nm2_per_s: float = Field(1.0, gt=0, description="(N*m)^2/s, 4-state model only")
+    r_current_a2_s: float = Field(
+        0.65 * PAPER_SAMPLE_INTERVAL_S, gt=0, description="current measurement noise, A^2*s"
+    )
+    p0_current_a2: float = Field(1.0, gt=0, description="initial variance of ia, A^2")
+    p0_speed_rad2_per_s2: float = Field(10.0, gt=0, description="initial variance of omega")
+    p0_temperature_k2: float = Field(4.0, gt=0, description="initial variance of theta, K^2")
+    p0_load_torque_nm2: float = Field(1.0, gt=0, description="initial variance of TL, (N*m)^2")
+    max_step_s: float = Field(
+        0.05,
+        gt=0,
+        le=3600,
+        description="longest interval integrated as one step, s; a longer gap re-seeds the "
+        "fast states and carries the temperature across by the thermal model",
+    )
+    current_clip_a: float | None = Field(
+        None,
+        gt=0,
+        description="current at or above which a sample is taken as clipped and not used for "
+        "correction, A (None: the front end never clips)",
+    )
+    observable_current_a: float = Field(
+        0.1,
+        ge=0,
+        description="|ia| from which speed and temperature count as observed, A; below it the "
+        "filter runs open loop on its model (model.md §5)",
+    )
+
+    def process_noise(self) -> tuple[float, ...]:
+        """Process-noise densities per state, in the state order."""
+        q = (self.q_current_a2_per_s, self.q_speed_rad2_per_s3, self.q_temperature_k2_per_s)
+        return q + ((self.q_load_torque_nm2_per_s,) if self.states == 4 else ())
+
+    def initial_variances(self) -> tuple[float, ...]:
+        """Initial variances per state, in the state order."""
+        p0 = (self.p0_current_a2, self.p0_speed_rad2_per_s2, self.p0_temperature_k2)
+        return p0 + ((self.p0_load_torque_nm2,) if self.states == 4 else ())
