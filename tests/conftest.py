@@ -1,96 +1,12 @@
-"""Shared test fixtures: a small synthetic plant producing gateway-style samples.
-
-The plant integrates the paper's continuous model (model.md §2) with RK4 on a
-fine substep and a smooth 100 Hz ripple voltage (continuous conduction), and
-returns interval means of va and ia stamped at each interval's end, the
-contract of model.md §9. It exercises the estimator, not the converter: the
-thyristor simulator of issue 3 is the independent plant.
-"""
+"""Shared fixtures (the plant itself lives in ``synthetic.py``)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import numpy as np
 import pytest
-from numba import njit
-from numpy.typing import NDArray
 
-from dcmonitor.estimation.estimator import parameter_vector
 from dcmonitor.physics.parameters import MotorParameters
 
-
-@njit(cache=True)
-def _f(x, u, p):  # type: ignore[no-untyped-def]
-    ra = p[0] * (1.0 + p[4] * x[2])
-    return np.array(
-        [
-            (u - ra * x[0] - p[2] * x[1]) / p[1],
-            (p[3] * x[0] - p[10] * x[1]) / p[9],
-            (x[0] * x[0] * ra + p[7] * x[1] * x[1] - p[5] * (1.0 + p[6] * x[1]) * x[2]) / p[8],
-        ]
-    )
-
-
-@njit(cache=True)
-def _simulate(p, n_samples, fs, sub, vdc, vr, x0):  # type: ignore[no-untyped-def]
-    h = 1.0 / (fs * sub)
-    x = x0.copy()
-    va_mean = np.empty(n_samples)
-    ia_mean = np.empty(n_samples)
-    truth = np.empty((n_samples, 3))
-    tt = 0.0
-    w = 2.0 * np.pi * 100.0
-    for k in range(n_samples):
-        sv = 0.0
-        si = 0.0
-        for _ in range(sub):
-            u0 = vdc + vr * np.sin(w * tt)
-            um = vdc + vr * np.sin(w * (tt + 0.5 * h))
-            u1 = vdc + vr * np.sin(w * (tt + h))
-            k1 = _f(x, u0, p)
-            k2 = _f(x + 0.5 * h * k1, um, p)
-            k3 = _f(x + 0.5 * h * k2, um, p)
-            k4 = _f(x + h * k3, u1, p)
-            i0 = x[0]
-            x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            sv += (u0 + 4.0 * um + u1) / 6.0  # Simpson: exact mean of the sine over a substep
-            si += 0.5 * (i0 + x[0])
-            tt += h
-        va_mean[k] = sv / sub
-        ia_mean[k] = si / sub
-        truth[k] = x
-    return va_mean, ia_mean, truth
-
-
-@dataclass(frozen=True)
-class SyntheticRun:
-    t: NDArray[np.float64]
-    va: NDArray[np.float64]
-    ia: NDArray[np.float64]
-    truth: NDArray[np.float64]  # (N, 3) true [ia, omega, theta] at each stamp
-
-
-def synthetic_run(
-    motor: MotorParameters,
-    duration_s: float,
-    fs_hz: float = 1000.0,
-    vdc_v: float = 100.0,
-    ripple_v: float = 60.0,
-    x0: tuple[float, float, float] = (0.0, 0.0, 0.0),
-    noise_seed: int | None = None,
-    substeps: int = 10,
-) -> SyntheticRun:
-    n = int(round(duration_s * fs_hz))
-    va, ia, truth = _simulate(
-        parameter_vector(motor), n, fs_hz, substeps, vdc_v, ripple_v, np.array(x0, dtype=float)
-    )
-    if noise_seed is not None:
-        rng = np.random.default_rng(noise_seed)
-        va = va + rng.normal(0.0, 0.5, n)
-        ia = ia + rng.normal(0.0, 0.05, n)
-    t = np.arange(1, n + 1) / fs_hz
-    return SyntheticRun(t, va, ia, truth)
+from synthetic import SyntheticRun, synthetic_run
 
 
 @pytest.fixture(scope="session")

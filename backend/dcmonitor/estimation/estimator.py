@@ -112,7 +112,7 @@ def _as_samples(name: str, values: ArrayLike) -> FloatArray:
         raise InvalidSamplesError(f"{name}: expected a 1-D sequence, got shape {arr.shape}")
     bad = np.flatnonzero(~np.isfinite(arr))
     if bad.size:
-        raise InvalidSamplesError(f"{name}[{bad[0]}]: not a finite number ({arr[bad[0]]})")
+        raise InvalidSamplesError(f"{name}[{bad[0]}]: not a finite number ({float(arr[bad[0]])})")
     return np.ascontiguousarray(arr)
 
 
@@ -212,13 +212,14 @@ class DriveEstimator:
         bad = np.flatnonzero(steps <= 0.0)
         if bad.size:
             k = int(bad[0]) + 1
+            now, before = float(ts[k]), float(ts[k - 1])
             raise InvalidSamplesError(
-                f"t[{k}]: time stamps must increase ({ts[k]!r} s after {ts[k - 1]!r} s)"
+                f"t[{k}]: time stamps must increase ({now!r} s after {before!r} s)"
             )
         last = self.last_time_s
         if ts.size and last is not None and ts[0] <= last:
             raise InvalidSamplesError(
-                f"t[0]: {ts[0]!r} s is not after the last sample processed ({last!r} s)"
+                f"t[0]: {float(ts[0])!r} s is not after the last sample processed ({last!r} s)"
             )
         return ts, vs, cs
 

@@ -73,7 +73,7 @@ class _EulerEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         self.h = 0.0
 
     def predict_x(self, u: float = 0.0) -> None:
-        x = self.x[:, 0]
+        x: FloatArray = self.x[:, 0]  # type: ignore[has-type]
         self.x = (x + self.h * model_rhs(x, u, self.motor)).reshape(-1, 1)
 
 

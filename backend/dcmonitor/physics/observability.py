@@ -47,7 +47,7 @@ class Observability:
 
     @property
     def full_rank(self) -> bool:
-        return self.rank == self.matrix.shape[0]
+        return self.rank == int(self.matrix.shape[0])
 
 
 DEFAULT_STATE_SCALE = np.array([1.0, 100.0, 100.0, 10.0])

@@ -1,0 +1,65 @@
+"""The numba kernel against the slow references, on 10^4 noisy interval-mean samples."""
+
+import numpy as np
+import pytest
+
+from dcmonitor.estimation.estimator import DriveEstimator, Estimates
+from dcmonitor.estimation.reference import run_filterpy, run_reference
+from dcmonitor.estimation.settings import EstimatorSettings
+from dcmonitor.physics.parameters import MotorParameters
+
+from synthetic import SyntheticRun
+
+
+def _states(out: Estimates, n: int) -> np.ndarray:
+    cols = [out.ia_hat_a, out.omega_rad_s, out.theta_k, out.load_torque_nm]
+    return np.column_stack(cols[:n])
+
+
+def _max_relative_error(a: np.ndarray, b: np.ndarray) -> float:
+    # Relative to each state's scale over the run, so near-zero crossings do not divide by ~0.
+    scale = np.max(np.abs(b), axis=0)
+    return float(np.max(np.abs(a - b) / scale))
+
+
+def test_zoh_kernel_agrees_with_filterpy(
+    paper_motor: MotorParameters, short_run: SyntheticRun
+) -> None:
+    settings = EstimatorSettings(discretisation="zoh")
+    out = DriveEstimator(paper_motor, settings).process(short_run.t, short_run.va, short_run.ia)
+    expected = run_filterpy(short_run.t, short_run.va, short_run.ia, paper_motor, settings)
+    assert len(out) == 10_000
+    assert _max_relative_error(_states(out, 3), expected) < 1e-9
+
+
+@pytest.mark.parametrize("states", [3, 4])
+@pytest.mark.parametrize("discretisation", ["trapezoid", "zoh"])
+def test_kernel_agrees_with_reference(
+    paper_motor: MotorParameters, short_run: SyntheticRun, states: int, discretisation: str
+) -> None:
+    settings = EstimatorSettings(states=states, discretisation=discretisation)  # type: ignore[arg-type]
+    out = DriveEstimator(paper_motor, settings).process(short_run.t, short_run.va, short_run.ia)
+    expected = run_reference(short_run.t, short_run.va, short_run.ia, paper_motor, settings)
+    assert _max_relative_error(_states(out, states), expected) < 1e-9
+
+
+def test_covariance_stays_symmetric_positive_definite(
+    paper_motor: MotorParameters, short_run: SyntheticRun
+) -> None:
+    est = DriveEstimator(paper_motor, EstimatorSettings(states=4))
+    est.process(short_run.t, short_run.va, short_run.ia)
+    p = est.covariance
+    np.testing.assert_array_equal(p, p.T)
+    assert np.all(np.linalg.eigvalsh(p) > 0.0)
+
+
+def test_nonuniform_intervals_agree_with_reference(paper_motor: MotorParameters) -> None:
+    from synthetic import synthetic_run
+
+    run = synthetic_run(paper_motor, 4.0, fs_hz=2000.0, noise_seed=3)
+    keep = np.sort(np.random.default_rng(5).choice(run.t.size, size=5000, replace=False))
+    t, va, ia = run.t[keep], run.va[keep], run.ia[keep]
+    settings = EstimatorSettings()
+    out = DriveEstimator(paper_motor, settings).process(t, va, ia)
+    expected = run_reference(t, va, ia, paper_motor, settings)
+    assert _max_relative_error(_states(out, 3), expected) < 1e-9
