@@ -5,8 +5,7 @@ from __future__ import annotations
 import pytest
 
 from dcmonitor.physics.parameters import MotorParameters
-
-from synthetic import SyntheticRun, synthetic_run
+from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
 
 
 @pytest.fixture(scope="session")

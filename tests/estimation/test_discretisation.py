@@ -5,8 +5,7 @@ import numpy as np
 from dcmonitor.estimation.estimator import DriveEstimator
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
-
-from synthetic import SyntheticRun
+from dcmonitor.simulation.ripple_plant import SyntheticRun
 
 
 def _final_errors(

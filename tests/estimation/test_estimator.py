@@ -9,8 +9,7 @@ import pytest
 from dcmonitor.estimation.estimator import DriveEstimator, Estimates, InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
-
-from synthetic import SyntheticRun
+from dcmonitor.simulation.ripple_plant import SyntheticRun
 
 
 def _columns(e: Estimates) -> np.ndarray:

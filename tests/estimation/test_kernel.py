@@ -7,8 +7,7 @@ from dcmonitor.estimation.estimator import DriveEstimator, Estimates
 from dcmonitor.estimation.reference import run_filterpy, run_reference
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
-
-from synthetic import SyntheticRun
+from dcmonitor.simulation.ripple_plant import SyntheticRun
 
 
 def _states(out: Estimates, n: int) -> np.ndarray:
@@ -54,7 +53,7 @@ def test_covariance_stays_symmetric_positive_definite(
 
 
 def test_nonuniform_intervals_agree_with_reference(paper_motor: MotorParameters) -> None:
-    from synthetic import synthetic_run
+    from dcmonitor.simulation.ripple_plant import synthetic_run
 
     run = synthetic_run(paper_motor, 4.0, fs_hz=2000.0, noise_seed=3)
     keep = np.sort(np.random.default_rng(5).choice(run.t.size, size=5000, replace=False))

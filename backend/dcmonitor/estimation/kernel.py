@@ -249,21 +249,14 @@ def _step3(x, pm, c, qc, u, h, rd, ik, trusted):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _step_n(x, pm, p, qc, u, h, rd, ik, trusted, work):  # type: ignore[no-untyped-def]
+def _step_n(x, pm, p, qc, u, h, rd, ik, trusted, a, fm, tmp, pn, f, kg, xn):  # type: ignore[no-untyped-def]
     """Predict and correct one step of the n-state filter with plain loops.
 
-    ``work`` is scratch of shape ``(4n + 3, n)``. Leaves ``x``, ``pm`` unchanged
-    unless the result is finite with a positive diagonal; returns
-    ``(innovation or NaN, ok)``.
+    ``a, fm, tmp, pn`` (n, n) and ``f, kg, xn`` (n,) are scratch. Leaves ``x``,
+    ``pm`` unchanged unless the result is finite with a positive diagonal;
+    returns ``(innovation or NaN, ok)``.
     """
     n = x.shape[0]
-    a = work[0:n]
-    fm = work[n : 2 * n]
-    tmp = work[2 * n : 3 * n]
-    pn = work[3 * n : 4 * n]
-    f = work[4 * n]
-    kg = work[4 * n + 1]
-    xn = work[4 * n + 2]
     _rhs_jac(x, u, p, n, f, a)
     for i in range(n):
         xn[i] = x[i] + h * f[i]
@@ -343,7 +336,13 @@ def ekf_run(  # type: ignore[no-untyped-def]
     n = x.shape[0]
     counters = np.zeros(N_COUNTERS, dtype=np.int64)
     cf = _coefficients(p)
-    work = np.zeros((4 * n + 3, n))
+    a = np.zeros((n, n))
+    fm = np.zeros((n, n))
+    tmp = np.zeros((n, n))
+    pn = np.zeros((n, n))
+    f = np.zeros(n)
+    kg = np.zeros(n)
+    xn = np.zeros(n)
     h_last = math.nan
     rd = math.nan
     r = 0
@@ -389,7 +388,9 @@ def ekf_run(  # type: ignore[no-untyped-def]
                 if n == 3:
                     innov, ok = _step3(x, pm, cf, qc, u, h, rd, ik, trusted)
                 else:
-                    innov, ok = _step_n(x, pm, p, qc, u, h, rd, ik, trusted, work)
+                    innov, ok = _step_n(
+                        x, pm, p, qc, u, h, rd, ik, trusted, a, fm, tmp, pn, f, kg, xn
+                    )
                 if not ok:
                     counters[CNT_RESETS] += 1
         t_last = tk

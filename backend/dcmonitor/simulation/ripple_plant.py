@@ -1,10 +1,13 @@
-"""A small synthetic plant producing gateway-style samples for the estimator tests.
+"""A smooth-ripple plant: gateway-style samples from the paper's model, no converter.
 
-The plant integrates the paper's continuous model (model.md §2) with RK4 on a
-fine substep and a smooth 100 Hz ripple voltage (continuous conduction), and
-returns interval means of va and ia stamped at each interval's end, the
-contract of model.md §9. It exercises the estimator, not the converter: the
-thyristor simulator of issue 3 is the independent plant.
+Integrates the continuous model of model.md §2 with RK4 on a fine substep,
+fed by ``va = Vdc + Vr sin(2 pi 100 t)`` (continuous conduction, the paper's
+100 Hz ripple without firing edges), and returns interval means of ``va`` and
+``ia`` stamped at each interval's end (the sample contract of model.md §9).
+It has its own right-hand side (it shares parameters with the estimator, not
+functions), and is the quick reference plant of the estimator's tests and
+benchmarks; the thyristor drive simulator is the independent plant for
+accuracy studies.
 """
 
 from __future__ import annotations
@@ -15,7 +18,6 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from dcmonitor.estimation.estimator import parameter_vector
 from dcmonitor.physics.parameters import MotorParameters
 
 
@@ -64,10 +66,12 @@ def _simulate(p, n_samples, fs, sub, vdc, vr, x0):  # type: ignore[no-untyped-de
 
 @dataclass(frozen=True)
 class SyntheticRun:
+    """Samples (t s, va V, ia A) and the true state at each stamp."""
+
     t: NDArray[np.float64]
     va: NDArray[np.float64]
     ia: NDArray[np.float64]
-    truth: NDArray[np.float64]  # (N, 3) true [ia, omega, theta] at each stamp
+    truth: NDArray[np.float64]  # (N, 3) true [ia (A), omega (rad/s), theta (K)]
 
 
 def synthetic_run(
@@ -80,10 +84,14 @@ def synthetic_run(
     noise_seed: int | None = None,
     substeps: int = 10,
 ) -> SyntheticRun:
+    """Simulate ``duration_s`` at ``fs_hz`` from ``x0 = (ia A, omega rad/s, theta K)``.
+
+    ``noise_seed`` adds the front end's noise (0.5 V, 0.05 A standard deviation).
+    """
     n = int(round(duration_s * fs_hz))
-    va, ia, truth = _simulate(
-        parameter_vector(motor), n, fs_hz, substeps, vdc_v, ripple_v, np.array(x0, dtype=float)
-    )
+    m = motor
+    p = np.array([m.Ra0, m.La, m.ke, m.kt, m.alpha, m.k0, m.kT, m.k_ir, m.H, m.J, m.b])
+    va, ia, truth = _simulate(p, n, fs_hz, substeps, vdc_v, ripple_v, np.array(x0, dtype=float))
     if noise_seed is not None:
         rng = np.random.default_rng(noise_seed)
         va = va + rng.normal(0.0, 0.5, n)

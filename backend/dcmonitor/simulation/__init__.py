@@ -1,0 +1,1 @@
+"""Plants that produce gateway-style samples for tests, benchmarks and demos."""
