@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dcmonitor.estimation.estimator import DriveEstimator, Estimates
-from dcmonitor.estimation.reference import run_filterpy, run_reference
+from dcmonitor.estimation.reference import discrete_step, run_filterpy, run_reference
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import SyntheticRun
@@ -32,7 +32,7 @@ def test_zoh_kernel_agrees_with_filterpy(
 
 
 @pytest.mark.parametrize("states", [3, 4])
-@pytest.mark.parametrize("discretisation", ["trapezoid", "zoh"])
+@pytest.mark.parametrize("discretisation", ["crank_nicolson", "trapezoid", "zoh"])
 def test_kernel_agrees_with_reference(
     paper_motor: MotorParameters, short_run: SyntheticRun, states: int, discretisation: str
 ) -> None:
@@ -62,3 +62,22 @@ def test_nonuniform_intervals_agree_with_reference(paper_motor: MotorParameters)
     out = DriveEstimator(paper_motor, settings).process(t, va, ia)
     expected = run_reference(t, va, ia, paper_motor, settings)
     assert _max_relative_error(_states(out, 3), expected) < 1e-9
+
+
+@pytest.mark.parametrize("discretisation", ["crank_nicolson", "trapezoid"])
+@pytest.mark.parametrize("x", [[7.75, 86.0, 51.96], [-2.0, 30.0, 5.0], [3.0, 50.0, 20.0, 1.5]])
+def test_transition_jacobian_matches_central_differences(
+    paper_motor: MotorParameters, discretisation: str, x: list[float]
+) -> None:
+    xa = np.array(x)
+    _, f = discrete_step(xa, 120.0, 1e-3, paper_motor, discretisation)
+    numeric = np.empty_like(f)
+    for j in range(xa.size):
+        d = 1e-3 * max(1.0, abs(xa[j]))  # the map is near-polynomial: truncation is tiny
+        e = np.zeros_like(xa)
+        e[j] = d
+        plus, _ = discrete_step(xa + e, 120.0, 1e-3, paper_motor, discretisation)
+        minus, _ = discrete_step(xa - e, 120.0, 1e-3, paper_motor, discretisation)
+        # Differences of the increments x- - x: the states themselves would cancel digits.
+        numeric[:, j] = ((plus - (xa + e)) - (minus - (xa - e))) / (2 * d)
+    np.testing.assert_allclose(f - np.eye(xa.size), numeric, rtol=1e-6, atol=1e-12)

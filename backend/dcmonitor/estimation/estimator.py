@@ -23,6 +23,7 @@ from dcmonitor.physics.parameters import MotorParameters
 
 FloatArray = NDArray[np.float64]
 SNAPSHOT_VERSION = 1
+_MODES = {"zoh": kn.ZOH, "trapezoid": kn.TRAPEZOID, "crank_nicolson": kn.CRANK_NICOLSON}
 
 
 class InvalidSamplesError(ValueError):
@@ -260,7 +261,7 @@ class DriveEstimator:
         rec = self._record_indices(ts, every_s) if ts.size else np.zeros(0, np.int64)
         out = np.empty((rec.size, kn.N_OUT))
         s = self.settings
-        mode = kn.ZOH if s.discretisation == "zoh" else kn.TRAPEZOID
+        mode = _MODES[s.discretisation]
         clip = math.inf if s.current_clip_a is None else s.current_clip_a
         counts = kn.ekf_run(
             ts, vs, cs, self._x, self._P, self._carry, self._params, self._qc,

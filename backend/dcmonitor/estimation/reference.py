@@ -2,8 +2,9 @@
 
 - :func:`run_reference`: the algorithm of :mod:`dcmonitor.estimation.kernel`
   written with numpy matrices and :mod:`dcmonitor.physics.model`, one step at a
-  time, for both discretisations (no gap or clipping handling: the caller keeps
+  time, for every discretisation (no gap or clipping handling: the caller keeps
   steps short and samples trusted).
+- :func:`discrete_step`: the reference's state transition and its Jacobian ``F``.
 - :func:`run_filterpy`: filterpy's ``ExtendedKalmanFilter`` driven the same way
   with the paper's forward-Euler ZOH prediction (eqn. 5).
 
@@ -29,6 +30,31 @@ def _initial(settings: EstimatorSettings, x0: FloatArray | None) -> tuple[FloatA
     return x, np.diag(np.array(settings.initial_variances(), dtype=np.float64))
 
 
+def discrete_step(
+    x: FloatArray, u: float, h: float, motor: MotorParameters, discretisation: str
+) -> tuple[FloatArray, FloatArray]:
+    """One prediction step: ``(x-, F)`` with ``F = d x- / d x``.
+
+    Forward Euler, ``x- = x + h f(x, u)``, ``F = I + h A``; for
+    ``crank_nicolson`` the current row solves the implicit trapezoidal rule
+    ``ia- = ia + (h/2) (g(ia) + g(ia-))`` with ``g(i) = (u - Ra(theta) i - ke omega)/La``.
+    """
+    n = x.shape[0]
+    xn = x + h * model_rhs(x, u, motor)
+    f = np.eye(n) + h * jacobian(x, motor)
+    if discretisation == "crank_nicolson":
+        a = motor.resistance_ohm(float(x[2])) / motor.La
+        b = (u - motor.ke * x[1]) / motor.La
+        xn[0] = (x[0] + 0.5 * h * (-a * x[0] + 2.0 * b)) / (1.0 + 0.5 * h * a)
+        da_dtheta = motor.Ra0 * motor.alpha / motor.La
+        f[0, :] = 0.0
+        f[0, 0] = (1.0 - 0.5 * h * a) / (1.0 + 0.5 * h * a)
+        f[0, 1] = -h * motor.ke / motor.La / (1.0 + 0.5 * h * a)
+        # d/dtheta of N/D with N = ia (1 - a h/2) + h b and D = 1 + a h/2
+        f[0, 2] = -0.5 * h * da_dtheta * (x[0] + xn[0]) / (1.0 + 0.5 * h * a)
+    return xn, f
+
+
 def run_reference(
     t: FloatArray,
     va: FloatArray,
@@ -50,8 +76,7 @@ def run_reference(
     for k in range(1, t.size):
         h = t[k] - t[k - 1]
         u = va[k - 1] if settings.discretisation == "zoh" else 0.5 * (va[k - 1] + va[k])
-        f = eye + h * jacobian(x, motor)
-        x = x + h * model_rhs(x, u, motor)
+        x, f = discrete_step(x, u, h, motor, settings.discretisation)
         p = f @ p @ f.T + qc * h
         r = settings.r_current_a2_s / h
         s = (c @ p @ c.T)[0, 0] + r

@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 PAPER_SAMPLE_INTERVAL_S = 1e-3
 
-Discretisation = Literal["trapezoid", "zoh"]
+Discretisation = Literal["crank_nicolson", "trapezoid", "zoh"]
 SampleSemantics = Literal["interval_mean", "instantaneous"]
 
 #: Instantaneous samples of a thyristor waveform alias the firing edges below this rate.
@@ -41,9 +41,11 @@ class EstimatorSettings(BaseModel):
         3, description="3: the paper's [ia, omega, theta]; 4: adds load torque TL as a random walk"
     )
     discretisation: Discretisation = Field(
-        "trapezoid",
-        description="input over a step: trapezoid of the two bounding samples (model.md §9) "
-        "or zero-order hold of the earlier one (the paper's eqn. 5)",
+        "crank_nicolson",
+        description="crank_nicolson: input as the trapezoid of the two samples bounding each "
+        "step (model.md §9) and the electrical equation by the implicit trapezoidal rule; "
+        "trapezoid: the same input, every state by forward Euler; zoh: the paper's eqn. 5, "
+        "forward Euler holding the earlier sample",
     )
     sample_semantics: SampleSemantics = Field(
         "interval_mean",

@@ -1,0 +1,179 @@
+"""The ``dcmonitor`` command: ``dcmonitor replay SAMPLES.csv [...]``.
+
+Exit codes: 0 done, 2 bad input (file, parameters or rows; the message names
+the problem on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TextIO, TypeVar
+
+import numpy as np
+from pydantic import BaseModel, ValidationError
+from tqdm import tqdm
+
+from dcmonitor.estimation.settings import EstimatorSettings
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.replay import COLUMNS, ReplayResult, replay
+from dcmonitor.samples_csv import Samples, SamplesCsvError, read_samples_csv
+
+EXIT_BAD_INPUT = 2
+
+
+class CliError(Exception):
+    """A user error: printed as one message, exit code 2."""
+
+
+Model = TypeVar("Model", bound=BaseModel)
+
+
+def _load_model(kind: type[Model], path: str | None, what: str) -> Model:
+    """Validate a JSON file into ``kind``; any problem becomes one CliError naming the field."""
+    if path is None:
+        return kind()
+    try:
+        return kind.model_validate_json(Path(path).read_bytes())
+    except OSError as e:
+        raise CliError(f"{what} {path}: {e.strerror}") from e
+    except ValidationError as e:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in err['loc']) or '(file)'}: {err['msg']}"
+            for err in e.errors()
+        )
+        raise CliError(f"{what} {path}: {problems}") from e
+
+
+def _read(path: str, show_progress: bool) -> Samples:
+    bar = tqdm(
+        desc="parse", unit="B", unit_scale=True, file=sys.stderr, disable=not show_progress or None
+    )
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        return read_samples_csv(path, progress=progress)
+    except SamplesCsvError as e:
+        raise CliError(f"{path}: {e}") from e
+    finally:
+        bar.close()
+
+
+def _report_bad_rows(path: str, samples: Samples, skip: bool, err: TextIO) -> None:
+    if samples.n_bad == 0:
+        return
+    for row in samples.bad_rows:
+        where = f"{path}:{row.line}"
+        col = f" {row.column}:" if row.column else ""
+        print(f"{where}:{col} {row.reason}: {row.text}", file=err)
+    if samples.n_bad > len(samples.bad_rows):
+        print(f"... and {samples.n_bad - len(samples.bad_rows)} more bad rows", file=err)
+    if not skip:
+        raise CliError(
+            f"{path}: {samples.n_bad} bad rows; fix them or pass --skip-bad-rows to replay "
+            "the others"
+        )
+    print(f"{path}: skipped {samples.n_bad} bad rows listed above", file=err)
+
+
+def _write(result: ReplayResult, out: TextIO) -> None:
+    out.write(",".join(name for name, _ in COLUMNS) + "\n")
+    np.savetxt(out, result.matrix(), delimiter=",", fmt="%.10g")
+
+
+def cmd_replay(args: argparse.Namespace) -> None:
+    motor = _load_model(MotorParameters, args.motor, "--motor")
+    settings = _load_model(EstimatorSettings, args.settings, "--settings")
+    if not args.every > 0:
+        raise CliError(f"--every: must be > 0 s (got {args.every})")
+    show = not args.no_progress
+    samples = _read(args.samples, show)
+    _report_bad_rows(args.samples, samples, args.skip_bad_rows, sys.stderr)
+    ambient = samples.ambient_c if samples.ambient_c is not None else args.ambient_c
+    with tqdm(
+        total=samples.t.size, desc="filter", unit="row", unit_scale=True, file=sys.stderr,
+        disable=not show or None,
+    ) as bar:  # fmt: skip
+        result = replay(
+            samples.t, samples.va, samples.ia, motor=motor, settings=settings, ambient_c=ambient,
+            every_s=args.every, theta_max_k=args.theta_max_k,
+            progress=lambda done: bar.update(done - bar.n),
+        )  # fmt: skip
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if result.clipped or result.gaps or result.numeric_resets:
+        print(
+            f"note: {result.clipped} clipped samples not trusted, {result.gaps} gaps bridged, "
+            f"{result.numeric_resets} numeric resets",
+            file=sys.stderr,
+        )
+    if args.out is None:
+        _write(result, sys.stdout)
+    else:
+        with open(args.out, "w", encoding="utf-8", newline="") as f:
+            _write(result, f)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dcmonitor", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    columns = "\n".join(f"  {name}: {unit}" for name, unit in COLUMNS)
+    rp = sub.add_parser(
+        "replay",
+        help="estimate speed and temperature from a recorded t,va,ia CSV",
+        description="Replay a CSV with header t,va,ia (s, V, A; interval means stamped at each "
+        "interval's end; optional ambient_c column, degC) through the estimator.",
+        epilog=f"output columns:\n{columns}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    rp.add_argument("samples", metavar="SAMPLES.csv")
+    rp.add_argument(
+        "--motor", metavar="MOTOR.json", help="motor parameters (default: the paper's 3 kW motor)"
+    )
+    rp.add_argument(
+        "--settings", metavar="SETTINGS.json", help="estimator settings (default: the product's)"
+    )
+    rp.add_argument(
+        "--every", type=float, default=1.0, metavar="SECONDS", help="output interval, s (default 1)"
+    )
+    rp.add_argument("--out", metavar="OUT.csv", help="output file (default: stdout)")
+    rp.add_argument(
+        "--ambient-c",
+        type=float,
+        default=20.0,
+        help="ambient, degC, if the file has no ambient_c column (default 20)",
+    )
+    rp.add_argument(
+        "--theta-max-k",
+        type=float,
+        default=105.0,
+        help="permitted temperature rise for the limits, K (default 105, class F)",
+    )
+    rp.add_argument(
+        "--skip-bad-rows",
+        action="store_true",
+        help="replay the good rows when some are bad (they are still listed)",
+    )
+    rp.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    rp.set_defaults(func=cmd_replay)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except CliError as e:
+        print(f"dcmonitor {args.command}: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

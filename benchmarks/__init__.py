@@ -1,0 +1,1 @@
+"""Benchmarks: `make bench` (speed). Not part of `make test`."""
