@@ -1,4 +1,4 @@
-"""The ``dcmonitor`` command: ``dcmonitor replay SAMPLES.csv [...]``.
+"""The ``dcmonitor`` command: ``replay`` recorded samples, ``simulate`` a drive.
 
 Exit codes: 0 done, 2 bad input (file, parameters or rows; the message names
 the problem on stderr).
@@ -20,6 +20,8 @@ from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.replay import COLUMNS, ReplayResult, replay
 from dcmonitor.samples_csv import Samples, SamplesCsvError, read_samples_csv
+from dcmonitor.simulation.ripple_plant import synthetic_run
+from dcmonitor.simulation.scenarios import SCENARIOS
 
 EXIT_BAD_INPUT = 2
 
@@ -120,6 +122,31 @@ def cmd_replay(args: argparse.Namespace) -> None:
             _write(result, f)
 
 
+def cmd_simulate(args: argparse.Namespace) -> None:
+    scenario = SCENARIOS[args.scenario]
+    if not args.fs > 0:
+        raise CliError(f"--fs: must be > 0 Hz (got {args.fs})")
+    if not args.duration > 0:
+        raise CliError(f"--duration: must be > 0 min (got {args.duration})")
+    motor = _load_model(MotorParameters, args.motor, "--motor")
+    run = synthetic_run(
+        motor, args.duration * 60.0, fs_hz=args.fs, noise_seed=args.seed, **scenario.plant
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "samples.csv", "w", encoding="utf-8", newline="") as f:
+        f.write("t,va,ia\n")
+        np.savetxt(f, np.column_stack([run.t, run.va, run.ia]), fmt="%.6f,%.4f,%.5f")
+    # Truth once per second: the sample at the end of each second.
+    per_s = np.flatnonzero(np.diff(np.floor(run.t + 1e-9), prepend=0.0) > 0)
+    with open(out / "truth.csv", "w", encoding="utf-8", newline="") as f:
+        f.write("t,omega,theta_w,ia\n")
+        truth = run.truth[per_s]
+        np.savetxt(f, np.column_stack([run.t[per_s], truth[:, 1], truth[:, 2], truth[:, 0]]),
+                   fmt="%.3f,%.6f,%.6f,%.6f")  # fmt: skip
+    print(f"wrote {run.t.size} samples to {out / 'samples.csv'} and truth to {out / 'truth.csv'}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dcmonitor", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -162,6 +189,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     rp.set_defaults(func=cmd_replay)
+
+    sp = sub.add_parser(
+        "simulate",
+        help="write gateway-style samples and the true state of a simulated drive",
+        description="Simulate a drive and write DIR/samples.csv (t,va,ia: interval means, the "
+        "format replay reads) and DIR/truth.csv (per second: t s, omega rad/s, theta_w K, ia A).",
+        epilog="scenarios:\n"
+        + "\n".join(f"  {name}: {sc.description}" for name, sc in SCENARIOS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sp.add_argument("scenario", choices=sorted(SCENARIOS))
+    sp.add_argument("--fs", type=float, default=1000.0, metavar="HZ", help="sample rate, Hz")
+    sp.add_argument("--duration", type=float, default=10.0, metavar="MIN", help="minutes")
+    sp.add_argument("--seed", type=int, default=1, help="seed of the measurement noise")
+    sp.add_argument("--motor", metavar="MOTOR.json", help="plant parameters (default: paper's)")
+    sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sp.set_defaults(func=cmd_simulate)
     return parser
 
 

@@ -1,0 +1,137 @@
+"""`dcmonitor simulate` and `dcmonitor replay`, end to end through files."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dcmonitor.cli import main
+from dcmonitor.replay import COLUMNS
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sim")
+    assert main(["simulate", "ripple-heating", "--duration", "0.5", "--out", str(out)]) == 0
+    return out
+
+
+def _read(path: Path) -> tuple[list[str], np.ndarray]:
+    with open(path) as f:
+        header = f.readline().strip().split(",")
+    return header, np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+
+
+def test_simulate_writes_samples_and_truth(simulated: Path) -> None:
+    header, samples = _read(simulated / "samples.csv")
+    assert header == ["t", "va", "ia"]
+    assert samples.shape == (30_000, 3)
+    np.testing.assert_allclose(samples[:3, 0], [0.001, 0.002, 0.003])
+    header, truth = _read(simulated / "truth.csv")
+    assert header == ["t", "omega", "theta_w", "ia"]
+    np.testing.assert_allclose(truth[:, 0], np.arange(1.0, 31.0))
+
+
+def test_replay_estimates_speed_every_second(simulated: Path, tmp_path: Path) -> None:
+    out = tmp_path / "est.csv"
+    assert main(["replay", str(simulated / "samples.csv"), "--out", str(out), "--no-progress"]) == 0
+    header, rows = _read(out)
+    assert header[:3] == ["t", "omega", "theta"]
+    assert header == [name for name, _ in COLUMNS]
+    for required in ("ia_hat", "temperature_c", "i_continuous_a", "observable"):
+        assert required in header
+    np.testing.assert_allclose(rows[:, 0], np.arange(1.0, 31.0))
+    _, truth = _read(simulated / "truth.csv")
+    speed_error = rows[10:, 1] / truth[10:, 1] - 1.0
+    assert np.max(np.abs(speed_error)) < 0.005
+    col = header.index("temperature_c")
+    np.testing.assert_allclose(rows[:, col], 20.0 + rows[:, 2])
+    assert np.all(rows[:, header.index("observable")] == 1.0)
+
+
+def test_replay_every_and_ambient_column(simulated: Path, tmp_path: Path) -> None:
+    src = tmp_path / "with_ambient.csv"
+    data = np.loadtxt(simulated / "samples.csv", delimiter=",", skiprows=1)[:10_000]
+    ambient = np.where(data[:, 0] <= 5.0, 20.0, 30.0)
+    with open(src, "w") as f:
+        f.write("t,va,ia,ambient_c\n")
+        np.savetxt(f, np.column_stack([data, ambient]), fmt="%.6f,%.4f,%.5f,%.1f")
+    out = tmp_path / "est.csv"
+    assert main(["replay", str(src), "--every", "2.5", "--out", str(out), "--no-progress"]) == 0
+    header, rows = _read(out)
+    np.testing.assert_allclose(rows[:, 0], [2.5, 5.0, 7.5, 10.0])
+    np.testing.assert_array_equal(rows[:, header.index("ambient_c")], [20.0, 20.0, 30.0, 30.0])
+
+
+def test_replay_refuses_bad_rows_naming_their_lines(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = tmp_path / "bad.csv"
+    src.write_text("t,va,ia\n0.001,10,1\n0.002,x,1\n0.003,10,1\n0.004,10,nan\n")
+    out = tmp_path / "est.csv"
+    assert main(["replay", str(src), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"{src}:3: va: not a number: 0.002,x,1" in err
+    assert f"{src}:5: ia: not finite: 0.004,10,nan" in err
+    assert f"dcmonitor replay: {src}: 2 bad rows; fix them or pass --skip-bad-rows" in err
+    assert not out.exists()
+
+
+def test_replay_can_skip_bad_rows_but_still_lists_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = tmp_path / "bad.csv"
+    rows = "".join(f"{k / 1000:.3f},10,1\n" for k in range(1, 2001))
+    src.write_text("t,va,ia\n" + rows + "2.001,10,\n")
+    out = tmp_path / "est.csv"
+    assert main(["replay", str(src), "--skip-bad-rows", "--out", str(out), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert f"{src}:2002: ia: not a number: 2.001,10," in err
+    assert f"{src}: skipped 1 bad rows listed above" in err
+    _, est = _read(out)
+    np.testing.assert_allclose(est[:, 0], [1.0, 2.0])
+
+
+def test_replay_refuses_invalid_motor_naming_the_field(
+    simulated: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    motor = tmp_path / "motor.json"
+    motor.write_text('{"Ra0": -3.43, "H": 18000}')
+    args = ["replay", str(simulated / "samples.csv"), "--motor", str(motor), "--no-progress"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"dcmonitor replay: --motor {motor}: Ra0: Input should be greater than 0" in err
+
+
+def test_replay_with_motor_file(simulated: Path, tmp_path: Path) -> None:
+    motor = tmp_path / "motor.json"
+    motor.write_text('{"Ra0": 3.43}')
+    out = tmp_path / "est.csv"
+    args = ["replay", str(simulated / "samples.csv"), "--motor", str(motor), "--out", str(out)]
+    assert main([*args, "--no-progress"]) == 0
+    assert _read(out)[1].shape == (30, len(COLUMNS))
+
+
+def test_replay_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["replay", str(tmp_path / "nope.csv"), "--no-progress"]) == 2
+    assert "No such file or directory" in capsys.readouterr().err
+
+
+def test_console_script_is_installed_in_the_venv(simulated: Path, tmp_path: Path) -> None:
+    exe = Path(sys.executable).parent / "dcmonitor"
+    assert exe.exists(), "pip install -e . puts `dcmonitor` next to the interpreter"
+    out = tmp_path / "est.csv"
+    proc = subprocess.run(
+        [str(exe), "replay", str(simulated / "samples.csv"), "--out", str(out), "--every", "10"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    with open(out) as f:
+        rows = list(csv.reader(f))
+    assert rows[0][:3] == ["t", "omega", "theta"]
+    assert [float(r[0]) for r in rows[1:]] == [10.0, 20.0, 30.0]
