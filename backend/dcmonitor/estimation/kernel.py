@@ -81,7 +81,7 @@ CARRY_SUM_I2, CARRY_SUM_W, CARRY_SUM_Y2, CARRY_N_Y, CARRY_N_OBS, CARRY_N, CARRY_
 N_CARRY = 10
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rhs_jac(x, u, p, n, f, a):  # type: ignore[no-untyped-def]
     """f(x, u) into ``f`` and the Jacobian A(x) into ``a`` (model.md §4)."""
     ia = x[0]
@@ -111,7 +111,7 @@ def _rhs_jac(x, u, p, n, f, a):  # type: ignore[no-untyped-def]
         a[1, 3] = -1.0 / jm
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _thermal_step(theta0, i2, w, p, h):  # type: ignore[no-untyped-def]
     """Exact single-node rise after ``h`` s at mean square current ``i2`` and speed ``w``."""
     aw = abs(w)
@@ -124,7 +124,7 @@ def _thermal_step(theta0, i2, w, p, h):  # type: ignore[no-untyped-def]
     return theta0 - (a / c - theta0) * math.expm1(-z)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _bridge_gap(x, pm, n, p, p0, qc, h, va_k, ia_k):  # type: ignore[no-untyped-def]
     """Carry the state across a gap of ``h`` s that is too long to integrate.
 
@@ -152,7 +152,7 @@ def _bridge_gap(x, pm, n, p, p0, qc, h, va_k, ia_k):  # type: ignore[no-untyped-
     pm[2, 2] = var_th
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _coefficients(p):  # type: ignore[no-untyped-def]
     """Loop-invariant coefficients of the 3-state step (divisions done once per batch)."""
     c = np.empty(10)
@@ -169,11 +169,11 @@ def _coefficients(p):  # type: ignore[no-untyped-def]
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _step3(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-untyped-def]
     """Predict and correct one step of the 3-state filter, unrolled on scalars.
 
-    The same arithmetic as :func:`_step_n` (``F`` has ``F[1, 2] = 0``), on the
+    The same arithmetic as :func:`_step4` (``F`` has ``F[1, 2] = 0``), on the
     six distinct entries of the symmetric ``P``, with the coefficients of
     :func:`_coefficients`. ``implicit`` is 1.0 for Crank-Nicolson on the
     current and 0.0 for forward Euler: one branch-free formula covers both
@@ -266,15 +266,15 @@ def _step3(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     return innov, True
 
 
-@njit(cache=True)
-def _step_n(x, pm, p, qc, u, h, rd, ik, trusted, cn, a, fm, tmp, pn, f, kg, xn):  # type: ignore[no-untyped-def]
-    """Predict and correct one step of the n-state filter with plain loops.
+@njit(cache=True, error_model="numpy")
+def _step4(x, pm, p, qc, u, h, rd, ik, trusted, cn, a, fm, tmp, pn, f, kg, xn):  # type: ignore[no-untyped-def]
+    """Predict and correct one step of the 4-state filter with plain loops.
 
     ``a, fm, tmp, pn`` (n, n) and ``f, kg, xn`` (n,) are scratch. Leaves ``x``,
     ``pm`` unchanged unless the result is finite with a positive diagonal;
     returns ``(innovation or NaN, ok)``.
     """
-    n = x.shape[0]
+    n = 4  # a literal bound lets the compiler unroll every loop
     _rhs_jac(x, u, p, n, f, a)
     for i in range(n):
         xn[i] = x[i] + h * f[i]
@@ -334,7 +334,7 @@ def _step_n(x, pm, p, qc, u, h, rd, ik, trusted, cn, a, fm, tmp, pn, f, kg, xn):
     return innov, True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ekf_run(  # type: ignore[no-untyped-def]
     t, va, ia, x, pm, carry, p, qc, rc, p0, mode, gap_s, clip_a, obs_a, rec_idx, out
 ):
@@ -415,7 +415,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
                 if n == 3:
                     innov, ok = _step3(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
                 else:
-                    innov, ok = _step_n(
+                    innov, ok = _step4(
                         x, pm, p, qc, u, h, rd, ik, trusted, cn, a, fm, tmp, pn, f, kg, xn
                     )
                 if not ok:

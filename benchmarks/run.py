@@ -1,0 +1,21 @@
+"""`make bench`: kernel throughput vs filterpy, then replay end to end, in one run."""
+
+from __future__ import annotations
+
+import os
+import platform
+
+from benchmarks import kernel, replay
+
+
+def main() -> None:
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}")  # fmt: skip
+    print("\n== EKF throughput, one core, 3 M samples (best of 3) ==")
+    kernel.main()
+    print("\n== replay ==")
+    replay.main()
+
+
+if __name__ == "__main__":
+    main()
