@@ -169,3 +169,12 @@ def test_instantaneous_sampling_at_1khz_warns() -> None:
         "use interval means or sample at >= 20000 Hz"
     ]
     assert DriveEstimator().warnings(1e-3) == []
+
+
+def test_reverse_rotation_mirrors_speed_and_keeps_temperature(
+    paper_motor: MotorParameters, short_run: SyntheticRun
+) -> None:
+    ahead = DriveEstimator(paper_motor).process(short_run.t, short_run.va, short_run.ia)
+    astern = DriveEstimator(paper_motor).process(short_run.t, -short_run.va, -short_run.ia)
+    np.testing.assert_allclose(astern.omega_rad_s, -ahead.omega_rad_s, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(astern.theta_k, ahead.theta_k, rtol=1e-12, atol=1e-12)

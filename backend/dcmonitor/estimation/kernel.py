@@ -93,7 +93,7 @@ def _rhs_jac(x, u, p, n, f, a):  # type: ignore[no-untyped-def]
     jm = p[JM]
     f[0] = (u - ra * ia - p[KE] * w) / la
     f[1] = (p[KT] * ia - p[BF] * w) / jm
-    f[2] = (ia * ia * ra + p[KIR] * w * w - p[K0] * (1.0 + p[KTF] * w) * th) / hh
+    f[2] = (ia * ia * ra + p[KIR] * w * w - p[K0] * (1.0 + p[KTF] * abs(w)) * th) / hh
     for i in range(n):
         for j in range(n):
             a[i, j] = 0.0
@@ -103,8 +103,8 @@ def _rhs_jac(x, u, p, n, f, a):  # type: ignore[no-untyped-def]
     a[1, 0] = p[KT] / jm
     a[1, 1] = -p[BF] / jm
     a[2, 0] = 2.0 * ia * ra / hh
-    a[2, 1] = -(p[K0] * p[KTF] * th - 2.0 * p[KIR] * w) / hh
-    a[2, 2] = (-p[K0] * (1.0 + p[KTF] * w) + ia * ia * p[RA0] * p[ALPHA]) / hh
+    a[2, 1] = -(p[K0] * p[KTF] * th * np.sign(w) - 2.0 * p[KIR] * w) / hh
+    a[2, 2] = (-p[K0] * (1.0 + p[KTF] * abs(w)) + ia * ia * p[RA0] * p[ALPHA]) / hh
     if n == 4:
         f[1] -= x[3] / jm
         f[3] = 0.0
@@ -187,7 +187,7 @@ def _step3(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     inv_la = c[0]
     inv_h = c[4]
     ra = c[5] + c[6] * th
-    cool = c[7] + c[8] * w
+    cool = c[7] + c[8] * abs(w)  # the fan cools in either direction
     # Current: ia- = d (ia (1 - (2 - implicit) a h/2) + h (u - ke w)/La), d = 1/(1 + implicit a h/2)
     half = 0.5 * h * ra * inv_la
     d = 1.0 / (1.0 + implicit * half)
@@ -201,7 +201,7 @@ def _step3(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     f10 = h * c[2]
     f11 = 1.0 - h * c[3]
     f20 = 2.0 * h * ia * ra * inv_h
-    f21 = -h * (c[8] * th - 2.0 * c[9] * w) * inv_h
+    f21 = -h * (c[8] * th * np.sign(w) - 2.0 * c[9] * w) * inv_h
     f22 = 1.0 + h * (ia * ia * c[6] - cool) * inv_h
     p00 = pm[0, 0]
     p01 = pm[0, 1]

@@ -7,8 +7,11 @@ random-walk state. Input ``u = va`` (V); output ``y = ia`` (A)::
     Ra(theta)      = Ra0 * (1 + alpha*theta)
     La  dia/dt     = va - Ra(theta)*ia - ke*omega
     J   domega/dt  = kt*ia - b*omega - TL
-    H   dtheta/dt  = ia^2*Ra(theta) + k_ir*omega^2 - k0*(1 + kT*omega)*theta
+    H   dtheta/dt  = ia^2*Ra(theta) + k_ir*omega^2 - k0*(1 + kT*|omega|)*theta
         dTL/dt     = 0
+
+The shaft fan cools in either direction of rotation, hence ``|omega|`` (the
+paper's drive runs one way only, where this is its equation).
 
 In the 3-state model TL is an external input (0 by default: the paper folds
 its speed-proportional load into ``b``).
@@ -51,7 +54,8 @@ def model_rhs(
     dx = np.zeros(x.shape[0])
     dx[0] = (va - ra * ia - p.ke * omega) / p.La
     dx[1] = (p.kt * ia - p.b * omega - tl) / p.J
-    dx[2] = (ia * ia * ra + p.k_ir * omega * omega - p.k0 * (1.0 + p.kT * omega) * theta) / p.H
+    cool = p.k0 * (1.0 + p.kT * abs(omega))
+    dx[2] = (ia * ia * ra + p.k_ir * omega * omega - cool * theta) / p.H
     return dx
 
 
@@ -77,8 +81,8 @@ def jacobian(x: FloatArray, p: MotorParameters) -> FloatArray:
     a[1, 0] = p.kt / p.J
     a[1, 1] = -p.b / p.J
     a[2, 0] = 2.0 * ia * ra / p.H
-    a[2, 1] = -(p.k0 * p.kT * theta - 2.0 * p.k_ir * omega) / p.H
-    a[2, 2] = (-p.k0 * (1.0 + p.kT * omega) + ia * ia * p.Ra0 * p.alpha) / p.H
+    a[2, 1] = -(p.k0 * p.kT * theta * np.sign(omega) - 2.0 * p.k_ir * omega) / p.H
+    a[2, 2] = (-p.k0 * (1.0 + p.kT * abs(omega)) + ia * ia * p.Ra0 * p.alpha) / p.H
     if n == 4:
         a[1, 3] = -1.0 / p.J
     return a
@@ -113,7 +117,7 @@ def steady_state(p: MotorParameters, current_a: float, load_torque_nm: float = 0
         raise ValueError("b: a steady speed needs viscous friction b > 0")
     omega = (p.kt * current_a - load_torque_nm) / p.b
     a = current_a**2 * p.Ra0 + p.k_ir * omega**2
-    c = p.k0 * (1.0 + p.kT * omega) - current_a**2 * p.Ra0 * p.alpha
+    c = p.k0 * (1.0 + p.kT * abs(omega)) - current_a**2 * p.Ra0 * p.alpha
     if c <= 0.0:
         raise ValueError(f"current_a: {current_a} A gives thermal runaway (no steady state)")
     theta = a / c
