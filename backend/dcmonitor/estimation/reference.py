@@ -24,10 +24,15 @@ from dcmonitor.physics.parameters import MotorParameters
 FloatArray = NDArray[np.float64]
 
 
-def _initial(settings: EstimatorSettings, x0: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+def _initial(
+    settings: EstimatorSettings, x0: FloatArray | None, ia0: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Initial state (the first sample's current taken as measured), P(0) and Qc."""
     n = settings.states
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=np.float64).copy()
-    return x, np.diag(np.array(settings.initial_variances(), dtype=np.float64))
+    x[0] = ia0
+    p0 = np.diag(np.array(settings.initial_variances(), dtype=np.float64))
+    return x, p0, np.diag(np.array(settings.process_noise(), dtype=np.float64))
 
 
 def discrete_step(
@@ -64,14 +69,12 @@ def run_reference(
     x0: FloatArray | None = None,
 ) -> FloatArray:
     """Textbook EKF, one numpy step per sample; returns the state after each sample."""
-    x, p = _initial(settings, x0)
+    x, p, qc = _initial(settings, x0, ia[0])
     n = x.shape[0]
-    qc = np.diag(np.array(settings.process_noise(), dtype=np.float64))
     c = np.zeros((1, n))
     c[0, 0] = 1.0
     eye = np.eye(n)
     states = np.empty((t.size, n))
-    x[0] = ia[0]  # the first sample initialises the measured state
     states[0] = x
     for k in range(1, t.size):
         h = t[k] - t[k - 1]
@@ -111,11 +114,9 @@ def run_filterpy(
     x0: FloatArray | None = None,
 ) -> FloatArray:
     """filterpy's ``ExtendedKalmanFilter`` with ZOH input; the state after each sample."""
-    x, p = _initial(settings, x0)
+    x, p, qc = _initial(settings, x0, ia[0])
     n = x.shape[0]
-    qc = np.diag(np.array(settings.process_noise(), dtype=np.float64))
     ekf = _EulerEKF(motor, n)
-    x[0] = ia[0]
     ekf.x = x.reshape(-1, 1)
     ekf.P = p
     states = np.empty((t.size, n))

@@ -15,31 +15,20 @@ The heating curve of the full-load test gives the time constant ``tau``
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from dcmonitor.physics.checks import finite as _finite
+from dcmonitor.physics.checks import positive as _positive
 from dcmonitor.physics.parameters import MotorParameters
 
 _MIN_TESTS = 3
 _MIN_CURVE_POINTS = 3
 _RANK_RTOL = 1e-10
 _MISSING_TESTS = "need a locked-rotor test and two tests at different speeds"
-
-
-def _finite(name: str, value: float) -> float:
-    if not math.isfinite(value):
-        raise ValueError(f"{name}: must be finite")
-    return float(value)
-
-
-def _positive(name: str, value: float) -> float:
-    if _finite(name, value) <= 0.0:
-        raise ValueError(f"{name}: must be > 0")
-    return float(value)
 
 
 @dataclass(frozen=True)

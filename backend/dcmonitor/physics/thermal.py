@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from dcmonitor.physics.checks import finite as _finite
+from dcmonitor.physics.checks import positive as _positive
 from dcmonitor.physics.parameters import MotorParameters
 
 _SHORT_HORIZONS_S = (60.0, 600.0)
@@ -42,18 +44,6 @@ class ThermalLimits:
     short_time_current_600s_a: float
     time_to_limit_s: float
     steady_state_rise_k: float
-
-
-def _finite(name: str, value: float) -> float:
-    if not math.isfinite(value):
-        raise ValueError(f"{name}: must be finite")
-    return float(value)
-
-
-def _positive(name: str, value: float) -> float:
-    if _finite(name, value) <= 0.0:
-        raise ValueError(f"{name}: must be > 0")
-    return float(value)
 
 
 def _coefficients(p: MotorParameters, current_a: float, speed_rad_s: float) -> tuple[float, float]:
