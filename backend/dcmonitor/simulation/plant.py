@@ -1,0 +1,114 @@
+"""Parameters of the simulated drive: motor, thermal truth, converter, controller, gateway.
+
+The simulator shares *parameters* with the estimator (``MotorParameters``),
+never its functions: the plant has its own equations, its own thermal
+network (a two-node winding/core model by default, which is not the
+estimator's single node) and a thyristor converter the estimator knows
+nothing about.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from dcmonitor.physics.parameters import MotorParameters
+
+
+class ThermalNetwork(BaseModel):
+    """Thermal truth of the armature.
+
+    ``two_node``: winding (capacity ``winding_share * H``) heated by the copper
+    loss, coupled by ``winding_to_core_w_per_k`` to the core (the rest of
+    ``H``), which takes the iron loss and is cooled to ambient by
+    ``k0_core * (1 + kT * |omega|)``. ``k0_core`` defaults so that the
+    winding's steady rise at the paper's full load equals the single-node
+    model's. ``single_node``: the estimator's own model (motor's k0, kT, H).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Literal["two_node", "single_node"] = "two_node"
+    winding_share: float = Field(0.35, gt=0, lt=1, description="winding part of H, 1")
+    winding_to_core_w_per_k: float = Field(60.0, gt=0, description="winding-core conductance, W/K")
+    k0_core_w_per_k: float | None = Field(
+        None, gt=0, description="core-ambient conductance at rest, W/K (None: matched)"
+    )
+
+
+class Converter(BaseModel):
+    """Single-phase fully-controlled thyristor bridge on the mains (model.md §9)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    mains_v_rms: float = Field(280.0, gt=0, description="mains voltage, V rms")
+    mains_hz: float = Field(50.0, gt=0, description="mains frequency, Hz")
+    choke_h: float = Field(0.0, ge=0, description="series smoothing choke outside the motor, H")
+    alpha_min_deg: float = Field(5.0, ge=0, lt=90, description="earliest firing angle, deg")
+    alpha_max_deg: float = Field(165.0, gt=90, lt=180, description="latest firing angle, deg")
+
+    @property
+    def peak_v(self) -> float:
+        return math.sqrt(2.0) * self.mains_v_rms
+
+
+class Controller(BaseModel):
+    """Cascaded speed and current PI acting on the true speed and mean current.
+
+    Executed once per mains half-cycle (at each firing decision); cosine
+    firing control: ``cos(alpha) = v_ref / (2 Vm / pi)``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    speed_kp_a_per_rad_s: float = Field(2.0, ge=0)
+    speed_ki_a_per_rad: float = Field(4.0, ge=0)
+    current_limit_a: float = Field(15.0, gt=0, description="current reference limit, A")
+    current_kp_v_per_a: float = Field(8.0, ge=0)
+    current_ki_v_per_a_s: float = Field(400.0, ge=0)
+    speed_ramp_rad_s2: float = Field(20.0, gt=0, description="speed reference ramp, rad/s^2")
+
+
+class Gateway(BaseModel):
+    """The measurement chain: what a gateway's ADC delivers (model.md §9)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sample_semantics: Literal["interval_mean", "instantaneous"] = "interval_mean"
+    voltage_noise_v: float = Field(0.5, ge=0, description="noise standard deviation, V")
+    current_noise_a: float = Field(0.05, ge=0, description="noise standard deviation, A")
+    adc_bits: int = Field(12, ge=4, le=32, description="ADC resolution over the ranges, bits")
+    voltage_range_v: float = Field(400.0, gt=0, description="full scale +-, V (clips)")
+    current_range_a: float = Field(25.0, gt=0, description="full scale +-, A (clips)")
+
+
+class PlantParameters(BaseModel):
+    """Everything the simulator needs besides the scenario's schedule."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    motor: MotorParameters = Field(default_factory=MotorParameters)
+    motor_friction_nm_s: float = Field(
+        0.005, ge=0, description="the motor's own viscous friction, N*m*s/rad (load is separate)"
+    )
+    thermal: ThermalNetwork = Field(default_factory=ThermalNetwork)
+    converter: Converter = Field(default_factory=Converter)
+    controller: Controller = Field(default_factory=Controller)
+    gateway: Gateway = Field(default_factory=Gateway)
+    ambient_c: float = Field(20.0, description="ambient temperature, degC")
+
+    def core_conductance_w_per_k(self) -> float:
+        """``k0_core`` of the two-node network, W/K (see :class:`ThermalNetwork`)."""
+        th, m = self.thermal, self.motor
+        if th.k0_core_w_per_k is not None:
+            return th.k0_core_w_per_k
+        # Match the winding's steady rise to the single node at 7.75 A, 86 rad/s.
+        i, w = 7.75, 86.0
+        fan = 1.0 + m.kT * w
+        theta = (i * i * m.Ra0 + m.k_ir * w * w) / (m.k0 * fan - i * i * m.Ra0 * m.alpha)
+        p_cu = i * i * m.Ra0 * (1.0 + m.alpha * theta)
+        p_total = p_cu + m.k_ir * w * w
+        theta_core = theta - p_cu / th.winding_to_core_w_per_k
+        return p_total / (theta_core * fan)

@@ -1,0 +1,136 @@
+"""Run the drive plant and the gateway: samples a gateway sends, and the truth.
+
+``simulate(plant, segments, duration_s, fs_hz, seed)`` returns the gateway's
+samples (``t`` s, ``va`` V, ``ia`` A: interval means stamped at each
+interval's end, or instantaneous, with noise, quantisation and clipping) and
+one truth row per second.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dcmonitor.simulation import drive as dk
+from dcmonitor.simulation.plant import Gateway, PlantParameters
+from dcmonitor.simulation.schedule import Segment, schedule_array
+
+FloatArray = NDArray[np.float64]
+
+TRUTH_COLUMNS = ("t", "omega", "theta_w", "theta_c", "ia_mean", "ia_rms", "load_torque",
+                 "va_mean", "alpha_deg", "conducting")  # fmt: skip
+TRUTH_UNITS = ("s", "rad/s", "K", "K", "A", "A", "N*m", "V", "deg", "fraction of time")
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """Gateway samples and the plant's truth (columns of :data:`TRUTH_COLUMNS`)."""
+
+    t: FloatArray
+    va: FloatArray
+    ia: FloatArray
+    truth: FloatArray  # (seconds, N_TRUTH)
+    va_exact: FloatArray  # before the measurement chain
+    ia_exact: FloatArray
+    energy_j: FloatArray  # (N_ENERGY,), see drive.E_*
+    final_state: FloatArray  # [ia A, omega rad/s, theta_w K, theta_c K]
+
+    def truth_column(self, name: str) -> FloatArray:
+        return self.truth[:, TRUTH_COLUMNS.index(name)]
+
+
+def plant_vector(plant: PlantParameters) -> FloatArray:
+    m = plant.motor.at_ambient(plant.ambient_c)
+    cv, ct, th = plant.converter, plant.controller, plant.thermal
+    pv = np.zeros(dk.N_PLANT)
+    pv[dk.RA0], pv[dk.LA], pv[dk.KE], pv[dk.KT], pv[dk.ALPHA] = m.Ra0, m.La, m.ke, m.kt, m.alpha
+    pv[dk.JM], pv[dk.BM], pv[dk.LCH] = m.J, plant.motor_friction_nm_s, cv.choke_h
+    pv[dk.VM], pv[dk.WM] = cv.peak_v, 2.0 * np.pi * cv.mains_hz
+    pv[dk.AMIN], pv[dk.AMAX] = np.radians(cv.alpha_min_deg), np.radians(cv.alpha_max_deg)
+    pv[dk.KPW], pv[dk.KIW], pv[dk.ILIM] = (
+        ct.speed_kp_a_per_rad_s,
+        ct.speed_ki_a_per_rad,
+        ct.current_limit_a,
+    )
+    pv[dk.KPI], pv[dk.KII], pv[dk.RAMP] = (
+        ct.current_kp_v_per_a,
+        ct.current_ki_v_per_a_s,
+        ct.speed_ramp_rad_s2,
+    )
+    pv[dk.KTF], pv[dk.KIR] = m.kT, m.k_ir
+    if th.kind == "single_node":
+        pv[dk.HW], pv[dk.HC], pv[dk.K0C], pv[dk.SINGLE] = m.H, m.H, m.k0, 1.0
+        pv[dk.GWC] = 1.0
+    else:
+        pv[dk.HW] = th.winding_share * m.H
+        pv[dk.HC] = (1.0 - th.winding_share) * m.H
+        pv[dk.GWC] = th.winding_to_core_w_per_k
+        pv[dk.K0C] = plant.core_conductance_w_per_k()
+    return pv
+
+
+def measure(
+    exact: FloatArray, noise_sd: float, full_scale: float, bits: int, rng: np.random.Generator
+) -> FloatArray:
+    """The ADC: add noise, quantise to ``bits`` over +-full_scale, clip at the rails."""
+    step = 2.0 * full_scale / 2.0**bits
+    noisy = exact + rng.normal(0.0, noise_sd, exact.size) if noise_sd > 0 else exact.copy()
+    return np.clip(np.round(noisy / step) * step, -full_scale, full_scale - step)
+
+
+def simulate(
+    plant: PlantParameters,
+    segments: list[Segment],
+    duration_s: float,
+    fs_hz: float = 1000.0,
+    seed: int = 1,
+    *,
+    substeps: int = 20,
+    initial_rise_k: float = 0.0,
+    initial_speed_rad_s: float = 0.0,
+    chunk_s: float = 600.0,
+    progress: Callable[[float], None] | None = None,
+) -> Simulation:
+    """Simulate ``duration_s`` of the drive sampled at ``fs_hz`` (an integer number per second).
+
+    Deterministic for a given seed: the seed drives the measurement noise only.
+    """
+    per_s = int(round(fs_hz))
+    if per_s <= 0 or abs(per_s - fs_hz) > 1e-9:
+        raise ValueError(f"fs_hz: must be a whole number of samples per second ({fs_hz})")
+    n = int(round(duration_s * per_s))
+    if n <= 0:
+        raise ValueError(f"duration_s: must be > 0 ({duration_s})")
+    pv = plant_vector(plant)
+    sched = schedule_array(segments)
+    carry = np.zeros(dk.N_CARRY)
+    carry[dk.C_W] = initial_speed_rad_s
+    carry[dk.C_WREF] = initial_speed_rad_s
+    carry[dk.C_THW] = initial_rise_k
+    carry[dk.C_THC] = initial_rise_k
+    carry[dk.C_HC_IDX] = -1.0
+    carry[dk.C_TFIRE] = np.inf
+    va = np.empty(n)
+    ia = np.empty(n)
+    va_i = np.empty(n)
+    ia_i = np.empty(n)
+    truth = np.zeros((n // per_s, dk.N_TRUTH))
+    energy = np.zeros(dk.N_ENERGY)
+    chunk = max(1, int(chunk_s)) * per_s  # whole seconds, so truth rows never straddle
+    for lo in range(0, n, chunk):
+        hi = min(n, lo + chunk)
+        dk.simulate_kernel(pv, sched, lo, hi, float(per_s), substeps, carry, per_s,
+                           va, ia, va_i, ia_i, truth, energy)  # fmt: skip
+        if progress is not None:
+            progress(hi / per_s)
+    gw: Gateway = plant.gateway
+    rng = np.random.default_rng(seed)
+    src_v, src_i = (va, ia) if gw.sample_semantics == "interval_mean" else (va_i, ia_i)
+    va_meas = measure(src_v, gw.voltage_noise_v, gw.voltage_range_v, gw.adc_bits, rng)
+    ia_meas = measure(src_i, gw.current_noise_a, gw.current_range_a, gw.adc_bits, rng)
+    t = np.arange(1, n + 1) / per_s
+    final = np.array([carry[dk.C_I], carry[dk.C_W], carry[dk.C_THW], carry[dk.C_THC]])
+    return Simulation(t, va_meas, ia_meas, truth, src_v, src_i, energy, final)
