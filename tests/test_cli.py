@@ -90,7 +90,7 @@ def test_replay_can_skip_bad_rows_but_still_lists_them(
     assert main(["replay", str(src), "--skip-bad-rows", "--out", str(out), "--no-progress"]) == 0
     err = capsys.readouterr().err
     assert f"{src}:2002: ia: not a number: 2.001,10," in err
-    assert f"{src}: skipped 1 bad rows listed above" in err
+    assert f"{src}: skipped 1 bad rows (listed above)" in err
     _, est = _read(out)
     np.testing.assert_allclose(est[:, 0], [1.0, 2.0])
 
@@ -107,12 +107,48 @@ def test_replay_refuses_invalid_motor_naming_the_field(
 
 
 def test_replay_with_motor_file(simulated: Path, tmp_path: Path) -> None:
+    # A motor configured with a 5 % lower cold resistance reads the winding hotter (~12 K
+    # once converged; the default temperature noise converges over minutes).
     motor = tmp_path / "motor.json"
-    motor.write_text('{"Ra0": 3.43}')
+    motor.write_text('{"Ra0": 3.2585}')
+    out, ref = tmp_path / "est.csv", tmp_path / "ref.csv"
+    src = str(simulated / "samples.csv")
+    assert main(["replay", src, "--motor", str(motor), "--out", str(out), "--no-progress"]) == 0
+    assert main(["replay", src, "--out", str(ref), "--no-progress"]) == 0
+    header, rows = _read(out)
+    _, base = _read(ref)
+    assert rows.shape == (30, len(COLUMNS))
+    theta = header.index("theta")
+    diff = rows[:, theta] - base[:, theta]
+    assert diff[-1] > 2.0
+    assert np.all(np.diff(diff[5:]) > 0.0)
+
+
+def test_replay_keeps_epoch_time_stamps(tmp_path: Path) -> None:
+    src = tmp_path / "epoch.csv"
+    t0 = 1_700_000_000.0
+    rows = "".join(f"{t0 + k / 1000:.3f},10,1\n" for k in range(1, 2001))
+    src.write_text("t,va,ia\n" + rows)
     out = tmp_path / "est.csv"
-    args = ["replay", str(simulated / "samples.csv"), "--motor", str(motor), "--out", str(out)]
-    assert main([*args, "--no-progress"]) == 0
-    assert _read(out)[1].shape == (30, len(COLUMNS))
+    assert main(["replay", str(src), "--every", "0.25", "--out", str(out), "--no-progress"]) == 0
+    with open(out) as f:
+        stamps = [line.split(",")[0] for line in f.readlines()[1:3]]
+    assert stamps == ["1700000000.250000", "1700000000.500000"]
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--theta-max-k", "0"], "--theta-max-k: must be a finite rise > 0 K (got 0.0)"),
+        (["--every", "inf"], "--every: must be a finite number of seconds > 0 (got inf)"),
+        (["--ambient-c", "nan"], "ambient_c: nan degC is outside -60..100 degC"),
+    ],
+)
+def test_replay_refuses_bad_arguments(
+    simulated: Path, capsys: pytest.CaptureFixture[str], extra: list[str], message: str
+) -> None:
+    assert main(["replay", str(simulated / "samples.csv"), *extra, "--no-progress"]) == 2
+    assert message in capsys.readouterr().err
 
 
 def test_replay_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -139,17 +139,140 @@ def test_repeated_t_is_a_bad_row(tmp_path: Path) -> None:
 
 
 def test_decreasing_t_is_a_bad_row(tmp_path: Path) -> None:
-    s = read(tmp_path, "t,va,ia\n2,2,3\n1,4,5\n3,6,7\n")
+    # 1 is not after the row before the last good one (1), so it is a step back, not an outlier.
+    s = read(tmp_path, "t,va,ia\n1,2,3\n2,2,3\n1,4,5\n3,6,7\n")
     assert s.bad_rows == [
-        BadRow(line=3, column="t", text="1,4,5", reason="t not greater than previous t (2.0 s)")
+        BadRow(line=4, column="t", text="1,4,5", reason="t not greater than previous t (2.0 s)")
     ]
-    assert s.t.tolist() == [2.0, 3.0]
+    assert s.t.tolist() == [1.0, 2.0, 3.0]
 
 
 def test_t_order_is_checked_against_the_previous_good_row(tmp_path: Path) -> None:
     s = read(tmp_path, "t,va,ia\n1,2,3\n5,nan,3\n3,4,5\n")
     assert s.t.tolist() == [1.0, 3.0]
     assert [b.line for b in s.bad_rows] == [3]
+
+
+def t_rows(ts: list[float]) -> str:
+    """A t,va,ia file with these t values; va is the row's line number, ia is 1."""
+    return "t,va,ia\n" + "".join(f"{t!r},{line},1\n" for line, t in enumerate(ts, start=2))
+
+
+def out_of_order(line: int, t: float) -> BadRow:
+    return BadRow(line, "t", f"{t!r},{line},1", f"t out of order with its neighbours ({t!r} s)")
+
+
+def test_single_forward_outlier_is_the_only_bad_row(tmp_path: Path) -> None:
+    ts = [k / 1000 for k in range(1, 201)]
+    ts[100] = 1000.0  # line 102; lines 103, 104, ... are in order with line 101
+    s = read(tmp_path, t_rows(ts))
+    assert s.bad_rows == [out_of_order(102, 1000.0)]
+    assert s.n_bad == 1
+    assert s.t.tolist() == ts[:100] + ts[101:]
+    assert s.va.tolist() == [line for line in range(2, 202) if line != 102]
+
+
+def test_first_row_forward_outlier_is_retracted(tmp_path: Path) -> None:
+    # No row before it: a first row larger than the second is taken as the outlier.
+    s = read(tmp_path, t_rows([1000.0, 0.001, 0.002, 0.003]))
+    assert s.bad_rows == [out_of_order(2, 1000.0)]
+    assert s.t.tolist() == [0.001, 0.002, 0.003]
+
+
+def test_first_row_equal_to_the_second_is_kept(tmp_path: Path) -> None:
+    s = read(tmp_path, t_rows([5.0, 5.0, 6.0]))
+    assert s.bad_rows == [
+        BadRow(3, "t", "5.0,3,1", "t not greater than previous t (5.0 s)"),
+    ]
+    assert s.t.tolist() == [5.0, 6.0]
+
+
+def test_repeated_t_after_a_good_row_is_not_an_outlier(tmp_path: Path) -> None:
+    # t_prev < t == t_last: a repeated stamp, the later row is bad as before.
+    s = read(tmp_path, t_rows([1.0, 2.0, 2.0, 3.0]))
+    assert s.bad_rows == [BadRow(4, "t", "2.0,4,1", "t not greater than previous t (2.0 s)")]
+    assert s.t.tolist() == [1.0, 2.0, 3.0]
+
+
+def test_two_decreasing_forward_outliers_are_both_retracted(tmp_path: Path) -> None:
+    s = read(tmp_path, t_rows([0.1, 0.2, 1000.0, 999.0, 0.3, 0.4]))
+    assert s.bad_rows == [out_of_order(4, 1000.0), out_of_order(5, 999.0)]
+    assert s.t.tolist() == [0.1, 0.2, 0.3, 0.4]
+
+
+def test_two_increasing_forward_outliers_are_not_recognised(tmp_path: Path) -> None:
+    # Documented limit: only the last accepted row can be retracted, so after 1000 and 1001
+    # both stay and every later row is a step back (as before the retraction rule).
+    s = read(tmp_path, t_rows([0.1, 0.2, 1000.0, 1001.0, 0.3, 0.4]))
+    assert s.bad_rows == [
+        BadRow(6, "t", "0.3,6,1", "t not greater than previous t (1001.0 s)"),
+        BadRow(7, "t", "0.4,7,1", "t not greater than previous t (1001.0 s)"),
+    ]
+    assert s.t.tolist() == [0.1, 0.2, 1000.0, 1001.0]
+
+
+def test_genuine_step_back_is_still_reported_as_before(tmp_path: Path) -> None:
+    ts = [0.100, 0.101, 0.102, 0.050, 0.103, 0.104]  # 0.050 is before 0.101 too
+    s = read(tmp_path, t_rows(ts))
+    assert s.bad_rows == [
+        BadRow(5, "t", "0.05,5,1", "t not greater than previous t (0.102 s)"),
+    ]
+    assert s.t.tolist() == [0.100, 0.101, 0.102, 0.103, 0.104]
+
+
+def test_step_back_reason_keeps_the_t_of_a_row_retracted_later(tmp_path: Path) -> None:
+    # Line 4 is a step back from 2.0; line 5 then retracts the 2.0 row (1 < 1.8 < 2).
+    s = read(tmp_path, t_rows([1.0, 2.0, 0.5, 1.8, 3.0]))
+    assert s.bad_rows == [
+        out_of_order(3, 2.0),
+        BadRow(4, "t", "0.5,4,1", "t not greater than previous t (2.0 s)"),
+    ]
+    assert s.t.tolist() == [1.0, 1.8, 3.0]
+
+
+def test_retracted_row_is_sorted_before_later_bad_rows(tmp_path: Path) -> None:
+    text = "t,va,ia\n0.1,1,1\n0.2,1,1\n1000,1,1\n0.25,x,1\n0.26,1\n0.05,1,1\n0.3,1,1\n"
+    s = read(tmp_path, text)
+    assert [(b.line, b.reason) for b in s.bad_rows] == [
+        (4, "t out of order with its neighbours (1000.0 s)"),
+        (5, "not a number"),
+        (6, "expected 3 fields, got 2"),
+        (7, "t not greater than previous t (1000.0 s)"),
+    ]
+    assert s.n_bad == 4
+    assert s.t.tolist() == [0.1, 0.2, 0.3]
+
+
+@pytest.mark.parametrize("max_reported", [0, 1, 2, 3])
+def test_retracted_row_counts_among_the_first_reported(tmp_path: Path, max_reported: int) -> None:
+    text = "t,va,ia\n0.1,1,1\n0.2,1,1\n1000,1,1\n0.25,x,1\n0.26,1\n0.3,1,1\n0.4,y,1\n"
+    s = read(tmp_path, text, max_reported=max_reported)
+    assert [b.line for b in s.bad_rows] == [4, 5, 6, 8][:max_reported]
+    assert s.n_bad == 4
+
+
+def test_retraction_across_chunk_boundaries(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ts = [k / 1000 for k in range(1, 61)]
+    ts[0] = 5.0  # first-row outlier
+    ts[20] = 1000.0  # single outlier
+    ts[40], ts[41] = 900.0, 800.0  # decreasing pair
+    ts[50] = 0.001  # a step back
+    # A bad row (line 23) between the outlier (line 22) and the row that retracts it (line 24).
+    text = t_rows(ts).replace("\n0.022,", "\n0.022,x,1\n0.022,")
+    whole = read(tmp_path, text, max_reported=1000)
+    assert [b.line for b in whole.bad_rows] == [2, 22, 23, 43, 44, 53]
+    out, back = "t out of order with its neighbours", "t not greater than previous t"
+    reasons = [b.reason.split(" (")[0] for b in whole.bad_rows]
+    assert reasons == [out, out, "not a number", out, out, back]
+    assert whole.t.size == 61 - 6
+    for chunk in (1, 5, 17, 64):
+        monkeypatch.setattr(samples_csv, "CHUNK_BYTES", chunk)
+        chunked = read(tmp_path, text, max_reported=1000)
+        assert rows(chunked) == rows(whole)
+        assert chunked.bad_rows == whole.bad_rows
+        assert chunked.n_bad == whole.n_bad == 6
 
 
 def test_bad_row_text_is_truncated_to_80_characters(tmp_path: Path) -> None:

@@ -7,6 +7,7 @@ the problem on stderr).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -81,19 +82,30 @@ def _report_bad_rows(path: str, samples: Samples, skip: bool, err: TextIO) -> No
             f"{path}: {samples.n_bad} bad rows; fix them or pass --skip-bad-rows to replay "
             "the others"
         )
-    print(f"{path}: skipped {samples.n_bad} bad rows listed above", file=err)
+    listed = (
+        "listed above"
+        if samples.n_bad == len(samples.bad_rows)
+        else (f"the first {len(samples.bad_rows)} listed above")
+    )
+    print(f"{path}: skipped {samples.n_bad} bad rows ({listed})", file=err)
+
+
+# Time keeps microseconds whatever its size (epoch stamps); the rest 10 significant digits.
+_FORMATS = ["%.6f" if name == "t" else "%.10g" for name, _ in COLUMNS]
 
 
 def _write(result: ReplayResult, out: TextIO) -> None:
     out.write(",".join(name for name, _ in COLUMNS) + "\n")
-    np.savetxt(out, result.matrix(), delimiter=",", fmt="%.10g")
+    np.savetxt(out, result.matrix(), delimiter=",", fmt=_FORMATS)
 
 
 def cmd_replay(args: argparse.Namespace) -> None:
     motor = _load_model(MotorParameters, args.motor, "--motor")
     settings = _load_model(EstimatorSettings, args.settings, "--settings")
-    if not args.every > 0:
-        raise CliError(f"--every: must be > 0 s (got {args.every})")
+    if not (args.every > 0 and math.isfinite(args.every)):
+        raise CliError(f"--every: must be a finite number of seconds > 0 (got {args.every})")
+    if not (args.theta_max_k > 0 and math.isfinite(args.theta_max_k)):
+        raise CliError(f"--theta-max-k: must be a finite rise > 0 K (got {args.theta_max_k})")
     show = not args.no_progress
     samples = _read(args.samples, show)
     _report_bad_rows(args.samples, samples, args.skip_bad_rows, sys.stderr)
@@ -102,11 +114,14 @@ def cmd_replay(args: argparse.Namespace) -> None:
         total=samples.t.size, desc="filter", unit="row", unit_scale=True, file=sys.stderr,
         disable=not show or None,
     ) as bar:  # fmt: skip
-        result = replay(
-            samples.t, samples.va, samples.ia, motor=motor, settings=settings, ambient_c=ambient,
-            every_s=args.every, theta_max_k=args.theta_max_k,
-            progress=lambda done: bar.update(done - bar.n),
-        )  # fmt: skip
+        try:
+            result = replay(
+                samples.t, samples.va, samples.ia, motor=motor, settings=settings,
+                ambient_c=ambient, every_s=args.every, theta_max_k=args.theta_max_k,
+                progress=lambda done: bar.update(done - bar.n),
+            )  # fmt: skip
+        except ValueError as e:  # e.g. an ambient_c outside the copper model
+            raise CliError(f"{args.samples}: {e}") from e
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     if result.clipped or result.gaps or result.numeric_resets:

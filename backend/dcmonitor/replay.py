@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from dcmonitor.estimation.estimator import DriveEstimator, Estimates
+from dcmonitor.estimation.estimator import DriveEstimator
+from dcmonitor.estimation.results import Estimates
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics import thermal
 from dcmonitor.physics.parameters import MotorParameters

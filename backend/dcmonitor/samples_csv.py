@@ -8,11 +8,25 @@ a missing final newline and blank lines are accepted.
 
 A row is bad when a field is not a number, when it has the wrong number of
 fields, when a value is not finite (``nan``, ``inf``, overflow), or when its
-``t`` is not strictly greater than the previous good row's. Bad rows are left
-out of the arrays but always counted (``Samples.n_bad``) and the first
-``max_reported`` are described (``Samples.bad_rows``); the caller decides
-whether to refuse the file. A bad header or an unreadable file raises
-:class:`SamplesCsvError`.
+``t`` is out of order. Bad rows are left out of the arrays but always counted
+(``Samples.n_bad``) and the first ``max_reported`` in file order are described
+(``Samples.bad_rows``, sorted by line); the caller decides whether to refuse
+the file. A bad header or an unreadable file raises :class:`SamplesCsvError`.
+
+Time order is checked against the last two accepted rows, ``t_last`` and the
+one before it, ``t_prev`` (``-inf`` while only one row is accepted). A row
+with ``t > t_last`` is accepted. A row with ``t_prev < t < t_last`` shows that
+the last accepted row was a forward outlier (one corrupted stamp such as
+``0.100, 0.101, 1000.0, 0.103``): that row is retracted from the arrays and
+reported as ``t out of order with its neighbours (its t s)``, and the new row
+is accepted. Because ``t_prev`` is ``-inf`` for the first accepted row, a first
+row larger than the second is retracted the same way. Any other row
+(``t <= t_prev``: a genuine step back; or ``t == t_last``: a repeated stamp) is
+bad with ``t not greater than previous t (t_last s)``, as before. Each
+retraction removes one row, so a descending run of stamps is retracted row by
+row, but two *increasing* consecutive outliers (``1000.0, 1001.0, 0.103``)
+are not recognised: the rows after them are all out of order, as they were
+before this rule.
 
 Numbers are parsed in numba (``_parse_rows``): up to 19 significant digits go
 into an int64 mantissa ``m`` with a decimal exponent ``e``. When
@@ -44,7 +58,7 @@ COLUMNS = ("t", "va", "ia", "ambient_c")  # row index in the kernel's output
 REQUIRED = ("t", "va", "ia")
 
 # Bad-row codes written by the kernel.
-OK, NOT_A_NUMBER, NOT_FINITE, FIELD_COUNT, T_ORDER = range(5)
+OK, NOT_A_NUMBER, NOT_FINITE, FIELD_COUNT, T_ORDER, T_RETRACTED = range(6)
 
 _NL, _CR, _SP, _TAB, _COMMA, _DOT, _PLUS, _MINUS = 10, 13, 32, 9, 44, 46, 43, 45
 _MANT_LIMIT = 922337203685477580  # (2**63 - 1) // 10: one more digit still fits in int64
@@ -188,18 +202,42 @@ def _parse_field(buf, i, n):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _parse_rows(buf, pos, stop, field_cols, t_field, out, state, bad):  # type: ignore[no-untyped-def]
+def _record_bad(bad, bad_t, n_bad, line, field, code, start, end, n_got, t, late):  # type: ignore[no-untyped-def]
+    """Describe bad row number ``n_bad`` (0-based) in ``bad`` / ``bad_t`` if it is among the first.
+
+    Rows found in file order (``late`` False) are only kept while there is
+    room. A retracted row is found after later rows, so when ``bad`` is full
+    it replaces the described row with the largest line if that line is
+    larger: ``bad`` always holds the bad rows with the smallest lines.
+    """
+    k = n_bad
+    if n_bad >= bad.shape[0]:
+        if not late or bad.shape[0] == 0:
+            return
+        k = np.argmax(bad[:, 0])
+        if bad[k, 0] < line:
+            return
+    bad[k] = (line, field, code, start, end, n_got)
+    bad_t[k] = t
+
+
+@njit(cache=True)
+def _parse_rows(buf, pos, stop, field_cols, t_field, out, state, bad, bad_t):  # type: ignore[no-untyped-def]
     """Parse every line that starts in ``buf[pos:stop]``; return the index after the last one.
 
     ``field_cols[k]`` is the output row of field ``k``; good rows go to
-    ``out[:, n_good]``. ``state = [line, n_good, n_bad]`` carries across calls;
-    the first ``bad.shape[0]`` bad rows are described in ``bad``, one row each:
-    line, field (-1: wrong count), code, start and end offset, fields, good rows before.
+    ``out[:, n_good]``. ``state = [line, n_good, n_bad, last_line, last_start,
+    last_end]`` carries across calls (the last three locate the last accepted
+    row, which a later row may retract). Bad rows are described in ``bad``
+    (line, field (-1: wrong count), code, start and end offset, fields) and
+    ``bad_t`` (the t the reason quotes), see :func:`_record_bad`.
     """
     n = buf.size
     n_fields = field_cols.size
     line, n_good, n_bad = state[0], state[1], state[2]
-    t_prev = out[0, n_good - 1] if n_good > 0 else -math.inf
+    last_line, last_start, last_end = state[3], state[4], state[5]
+    t_last = out[0, n_good - 1] if n_good > 0 else -math.inf
+    t_prev = out[0, n_good - 2] if n_good > 1 else -math.inf
     row = np.empty(out.shape[0])
     while pos < stop:
         line += 1
@@ -232,18 +270,26 @@ def _parse_rows(buf, pos, stop, field_cols, t_field, out, state, bad):  # type: 
             err_field = -1
         elif err_field >= 0:
             code = err_code
-        elif row[0] <= t_prev:
-            code = T_ORDER
-            err_field = t_field
+        elif row[0] <= t_last:
+            if t_prev < row[0] < t_last:  # the last accepted row is the outlier: retract it
+                n_good -= 1
+                args = (last_line, t_field, T_RETRACTED, last_start, last_end, n_fields)
+                _record_bad(bad, bad_t, n_bad, *args, t_last, True)
+                n_bad += 1
+                t_last = t_prev  # the row is accepted below, leaving t_prev unchanged
+            else:
+                code = T_ORDER
+                err_field = t_field
         if code == OK:
             out[:, n_good] = row
             n_good += 1
-            t_prev = row[0]
+            t_prev, t_last = t_last, row[0]
+            last_line, last_start, last_end = line, start, i
             continue
-        if n_bad < bad.shape[0]:
-            bad[n_bad] = (line, err_field, code, start, i, field, n_good)
+        _record_bad(bad, bad_t, n_bad, line, err_field, code, start, i, field, t_last, False)
         n_bad += 1
     state[0], state[1], state[2] = line, n_good, n_bad
+    state[3], state[4], state[5] = last_line, last_start, last_end
     return min(pos, n)
 
 
@@ -280,8 +326,8 @@ def _parse_header(raw: bytes) -> list[str]:
     return names
 
 
-def _bad_row(buf: NDArray[np.uint8], names: list[str], info: list[int], t: FloatArray) -> BadRow:
-    line, field, code, start, end, n_got, n_good = info
+def _bad_row(buf: NDArray[np.uint8], names: list[str], info: list[int], t: float) -> BadRow:
+    line, field, code, start, end, n_got = info
     text = bytes(buf[start:end]).decode("utf-8", errors="replace").rstrip("\r")
     if code == FIELD_COUNT:
         reason = f"expected {len(names)} fields, got {n_got}"
@@ -289,8 +335,10 @@ def _bad_row(buf: NDArray[np.uint8], names: list[str], info: list[int], t: Float
         reason = "not a number"
     elif code == NOT_FINITE:
         reason = "not finite"
+    elif code == T_ORDER:
+        reason = f"t not greater than previous t ({t!r} s)"
     else:
-        reason = f"t not greater than previous t ({float(t[n_good - 1])!r} s)"
+        reason = f"t out of order with its neighbours ({t!r} s)"
     return BadRow(line, names[field] if field >= 0 else "", text[:TEXT_CHARS], reason)
 
 
@@ -325,9 +373,12 @@ def read_samples_csv(
 
     Examples
     --------
-    >>> samples = read_samples_csv("run.csv")  # doctest: +SKIP
-    >>> samples.n_bad, samples.t.size  # doctest: +SKIP
-    (0, 10800000)
+    >>> import pathlib, tempfile
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "run.csv"
+    >>> _ = path.write_text("t,va,ia\\n0.001,100.0,7.5\\n0.002,x,7.6\\n0.003,101.0,7.4\\n")
+    >>> samples = read_samples_csv(path)
+    >>> samples.t.size, samples.n_bad, samples.bad_rows[0].line, samples.bad_rows[0].reason
+    (2, 1, 3, 'not a number')
     """
     if max_reported < 0:
         raise ValueError("max_reported: must be >= 0")
@@ -345,18 +396,27 @@ def read_samples_csv(
     data_start = min(header_end + 1, size)
     # Every row ends with a newline except perhaps the last: an upper bound.
     out = np.empty((4 if has_ambient else 3, n_newlines + 1))
-    state = np.array([1, 0, 0], dtype=np.int64)  # [line, n_good, n_bad]; line 1 is the header
-    bad = np.zeros((min(max_reported, n_newlines + 1), 7), dtype=np.int64)
+    # [line, n_good, n_bad, last accepted row's line, start, end]; line 1 is the header
+    state = np.array([1, 0, 0, 0, 0, 0], dtype=np.int64)
+    n_slots = min(max_reported, n_newlines + 1)
+    bad = np.zeros((n_slots, 6), dtype=np.int64)
+    bad_t = np.zeros(n_slots)
+    t_field = names.index("t")
     pos = data_start
     while True:
         stop = min(pos + CHUNK_BYTES, size)
-        pos = int(_parse_rows(buf, pos, stop, field_cols, names.index("t"), out, state, bad))
+        pos = int(_parse_rows(buf, pos, stop, field_cols, t_field, out, state, bad, bad_t))
         if progress is not None:
             progress(pos, size)
         if pos >= size:
             break
     n_good, n_bad = int(state[1]), int(state[2])
-    rows = [_bad_row(buf, names, info, out[0]) for info in bad[:n_bad].tolist()]
+    # Retracted rows are found after later bad rows: put the described ones in file order.
+    order = np.argsort(bad[:n_bad, 0], kind="stable")
+    rows = [
+        _bad_row(buf, names, info, t)
+        for info, t in zip(bad[order].tolist(), bad_t[order].tolist(), strict=True)
+    ]
     return Samples(
         t=out[0, :n_good],
         va=out[1, :n_good],

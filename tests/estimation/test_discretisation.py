@@ -49,6 +49,13 @@ def test_crank_nicolson_tracks_heating(
 ) -> None:
     theta_rms, speed_rms = _errors(paper_motor, heating_run, "crank_nicolson", after_s=600.0)
     euler_rms, _ = _errors(paper_motor, heating_run, "trapezoid", after_s=600.0)
-    assert theta_rms < 1.5  # K
-    assert speed_rms < 0.002
-    assert theta_rms < euler_rms / 3.0
+    assert theta_rms < 1.0  # K (0.7-0.8 measured)
+    assert speed_rms < 0.0012  # (0.08-0.09 % measured)
+    assert theta_rms < euler_rms / 4.0
+
+
+def test_crank_nicolson_is_second_order(paper_motor: MotorParameters) -> None:
+    run = synthetic_run(paper_motor, 1200.0, fs_hz=2000.0, noise_seed=7)
+    theta_rms, speed_rms = _errors(paper_motor, run, "crank_nicolson", after_s=600.0)
+    assert theta_rms < 0.3  # K (0.15-0.2 measured): a quarter of the 1 kHz error
+    assert speed_rms < 0.0004

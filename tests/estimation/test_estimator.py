@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from dcmonitor.estimation.estimator import DriveEstimator, Estimates, InvalidSamplesError
+from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
+from dcmonitor.estimation.results import Estimates
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import SyntheticRun
@@ -178,3 +179,145 @@ def test_reverse_rotation_mirrors_speed_and_keeps_temperature(
     astern = DriveEstimator(paper_motor).process(short_run.t, -short_run.va, -short_run.ia)
     np.testing.assert_allclose(astern.omega_rad_s, -ahead.omega_rad_s, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(astern.theta_k, ahead.theta_k, rtol=1e-12, atol=1e-12)
+
+
+def _running(short_run: SyntheticRun, n: int = 10_000) -> DriveEstimator:
+    est = DriveEstimator()
+    est.process(short_run.t[:n], short_run.va[:n], short_run.ia[:n], every_s=1.0)
+    return est
+
+
+@pytest.mark.parametrize("gap_s", [0.06, 600.0, 86_400.0, 1e7])
+def test_gap_at_a_runaway_current_stays_finite(gap_s: float) -> None:
+    est = DriveEstimator()
+    est.process([0.001, 0.002], [110.0, 110.0], [30.0, 30.0])  # far above any safe current
+    out = est.process([0.002 + gap_s], [110.0], [30.0])
+    assert est.counters.gaps == 1
+    assert est.counters.numeric_resets == 0
+    assert np.all(np.isfinite(est.state)) and np.all(np.isfinite(est.covariance))
+    assert 0.0 <= out.theta_k[0] < 1000.0
+    est.thermal_limits(105.0)  # defined, no exception
+
+
+def test_short_gap_keeps_the_speed(short_run: SyntheticRun) -> None:
+    est = _running(short_run, 9_000)
+    before = est.state[1]
+    # 60 ms of samples lost, then the stream goes on.
+    out = est.process(short_run.t[9_060:], short_run.va[9_060:], short_run.ia[9_060:])
+    assert est.counters.gaps == 1
+    assert out.omega_rad_s[0] == pytest.approx(before, abs=1e-9)
+    assert abs(out.omega_rad_s[-1] / short_run.truth[-1, 1] - 1.0) < 0.005
+
+
+def test_long_gap_widens_speed_and_temperature_uncertainty(short_run: SyntheticRun) -> None:
+    est = _running(short_run)
+    var_before = est.covariance
+    est.process([short_run.t[-1] + 3600.0], [100.0], [5.0])
+    var_after = est.covariance
+    assert var_after[1, 1] > 1000.0 * var_before[1, 1]  # it may have stopped meanwhile
+    assert var_after[2, 2] > var_before[2, 2]
+
+
+def test_thermal_limits_do_not_depend_on_recording(short_run: SyntheticRun) -> None:
+    per_sample = DriveEstimator()
+    per_sample.process(short_run.t, short_run.va, short_run.ia)
+    decimated = _running(short_run)
+    a = per_sample.thermal_limits(105.0)
+    b = decimated.thermal_limits(105.0)
+    assert a == b
+    current, speed = decimated.operating_point
+    measured_rms = np.sqrt(np.mean(short_run.ia[-1000:] ** 2))
+    assert current == pytest.approx(measured_rms, rel=0.02)  # over ~1 s, not one sample
+    assert speed == pytest.approx(short_run.truth[-1, 1], rel=0.01)
+
+
+def test_thermal_limits_survive_restore(short_run: SyntheticRun) -> None:
+    est = _running(short_run)
+    resumed = DriveEstimator()
+    resumed.restore(json.loads(json.dumps(est.snapshot())))
+    assert resumed.thermal_limits(105.0) == est.thermal_limits(105.0)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("P", [[1.0, 2.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "P: not symmetric"),
+        ("P", [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "P: not positive definite"),
+        ("parameters", "0123456789abcdef", "parameters: snapshot was taken with other"),
+        ("ambient_c", float("nan"), "ambient_c: nan degC is outside -60..100 degC"),
+        ("bucket", "x", "snapshot: malformed"),
+    ],
+)
+def test_restore_refuses_bad_snapshots_and_changes_nothing(
+    short_run: SyntheticRun, field: str, value: object, message: str
+) -> None:
+    est = _running(short_run)
+    snap = est.snapshot()
+    snap[field] = value
+    target = DriveEstimator()
+    before = target.snapshot()
+    with pytest.raises(ValueError, match="^" + message.replace("(", r"\(").replace(")", r"\)")):
+        target.restore(snap)
+    assert target.snapshot() == before
+
+
+def test_restore_refuses_nonfinite_carry(short_run: SyntheticRun) -> None:
+    snap = _running(short_run).snapshot()
+    snap["carry"][0] = float("nan")
+    with pytest.raises(ValueError, match="^x, P, carry: snapshot holds non-finite values$"):
+        DriveEstimator().restore(snap)
+
+
+def test_restore_across_a_reconfiguration_when_asked(short_run: SyntheticRun) -> None:
+    snap = _running(short_run).snapshot()
+    other = DriveEstimator(MotorParameters(H=20_000.0))
+    with pytest.raises(ValueError, match="^parameters:"):
+        other.restore(snap)
+    other.restore(snap, other_parameters=True)
+    assert other.state[2] == snap["x"][2]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"ambient_c": float("nan")}, "ambient_c: nan degC is outside -60..100 degC"),
+        ({"ambient_c": 150.0}, "ambient_c: 150.0 degC is outside -60..100 degC"),
+        ({"initial_rise_k": float("inf")}, "initial_rise_k: not a finite number (inf)"),
+        ({"initial_speed_rad_s": float("nan")}, "initial_speed_rad_s: not a finite number (nan)"),
+    ],
+)
+def test_invalid_initial_values_are_refused(kwargs: dict[str, float], message: str) -> None:
+    with pytest.raises(InvalidSamplesError) as err:
+        DriveEstimator(**kwargs)  # type: ignore[arg-type]
+    assert str(err.value) == message
+
+
+def test_settings_refuse_infinite_noise() -> None:
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError) as err:
+        EstimatorSettings.model_validate_json('{"q_current_a2_per_s": "Infinity"}')
+    assert err.value.errors()[0]["loc"] == ("q_current_a2_per_s",)
+
+
+def test_all_clipped_is_not_observable(short_run: SyntheticRun) -> None:
+    est = DriveEstimator(settings=EstimatorSettings(current_clip_a=0.5))
+    out = est.process(short_run.t, short_run.va, short_run.ia, every_s=1.0)
+    assert not np.any(out.observable[2:])
+
+
+def test_changing_every_s_emits_no_spurious_row(short_run: SyntheticRun) -> None:
+    est = DriveEstimator()
+    est.process(short_run.t[:2500], short_run.va[:2500], short_run.ia[:2500], every_s=1.0)
+    out = est.process(
+        short_run.t[2500:4000], short_run.va[2500:4000], short_run.ia[2500:4000], every_s=0.25
+    )
+    np.testing.assert_allclose(out.t_s, [2.75, 3.0, 3.25, 3.5, 3.75, 4.0])
+
+
+def test_samples_slower_than_max_step_are_flagged(short_run: SyntheticRun) -> None:
+    est = DriveEstimator()
+    est.process(short_run.t[::100], short_run.va[::100], short_run.ia[::100])
+    assert est.sampling_warnings == [
+        "samples every 0.1 s exceed max_step_s = 0.05 s: every step is bridged as a gap"
+    ]

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from dcmonitor.estimation.estimator import DriveEstimator, Estimates
+from dcmonitor.estimation.estimator import DriveEstimator
 from dcmonitor.estimation.reference import discrete_step, run_filterpy, run_reference
+from dcmonitor.estimation.results import Estimates
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import SyntheticRun

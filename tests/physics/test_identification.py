@@ -13,7 +13,7 @@ from dcmonitor.physics.identification import (
     identify_heat_transfer,
     identify_thermal_parameters,
     rise_from_resistance_k,
-    thermal_capacity,
+    thermal_capacity_j_per_k,
 )
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.physics.thermal import rise_after_k, steady_state_rise_k, thermal_time_constant_s
@@ -151,14 +151,14 @@ def test_time_constant_fit_rejects_too_few_usable_points() -> None:
 
 
 def test_thermal_capacity_paper_formula() -> None:
-    assert thermal_capacity(3360.0, 4.33, 0.0028, -86.0) == pytest.approx(
+    assert thermal_capacity_j_per_k(3360.0, 4.33, 0.0028, -86.0) == pytest.approx(
         3360.0 * 4.33 * (1.0 + 0.0028 * 86.0), rel=1e-15
     )
 
 
 def test_thermal_capacity_with_heating_current() -> None:
     tau = thermal_time_constant_s(TRUE, 7.75, 86.0)
-    h = thermal_capacity(
+    h = thermal_capacity_j_per_k(
         tau, TRUE.k0, TRUE.kT, 86.0, current_a=7.75, Ra0=TRUE.Ra0, alpha=TRUE.alpha
     )
     assert h == pytest.approx(TRUE.H, rel=1e-12)

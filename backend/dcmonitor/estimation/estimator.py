@@ -9,14 +9,15 @@ filter: a bad batch raises :class:`InvalidSamplesError` and changes nothing.
 
 from __future__ import annotations
 
+import hashlib
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dcmonitor.estimation import kernel as kn
+from dcmonitor.estimation.results import Counters, Estimates
 from dcmonitor.estimation.settings import INSTANTANEOUS_MIN_RATE_HZ, EstimatorSettings
 from dcmonitor.physics import thermal
 from dcmonitor.physics.parameters import MotorParameters
@@ -35,78 +36,6 @@ def parameter_vector(p: MotorParameters) -> FloatArray:
     return np.array([p.Ra0, p.La, p.ke, p.kt, p.alpha, p.k0, p.kT, p.k_ir, p.H, p.J, p.b])
 
 
-@dataclass(frozen=True)
-class Estimates:
-    """Estimates at the recorded samples, as columns (all arrays of one length)."""
-
-    t_s: FloatArray
-    ia_hat_a: FloatArray
-    omega_rad_s: FloatArray
-    theta_k: FloatArray
-    load_torque_nm: FloatArray
-    var_ia_a2: FloatArray
-    var_omega_rad2_s2: FloatArray
-    var_theta_k2: FloatArray
-    innovation_a: FloatArray
-    innovation_rms_a: FloatArray
-    ia_rms_a: FloatArray
-    omega_mean_rad_s: FloatArray
-    observable_fraction: FloatArray
-    n_samples: NDArray[np.int64]
-    n_untrusted: NDArray[np.int64]
-    ambient_c: float
-
-    @classmethod
-    def from_kernel(cls, out: FloatArray, ambient_c: float) -> Estimates:
-        return cls(
-            t_s=out[:, kn.OUT_T].copy(),
-            ia_hat_a=out[:, kn.OUT_IA].copy(),
-            omega_rad_s=out[:, kn.OUT_OMEGA].copy(),
-            theta_k=out[:, kn.OUT_THETA].copy(),
-            load_torque_nm=out[:, kn.OUT_TL].copy(),
-            var_ia_a2=out[:, kn.OUT_VAR].copy(),
-            var_omega_rad2_s2=out[:, kn.OUT_VAR + 1].copy(),
-            var_theta_k2=out[:, kn.OUT_VAR + 2].copy(),
-            innovation_a=out[:, kn.OUT_INNOV].copy(),
-            innovation_rms_a=out[:, kn.OUT_INNOV_RMS].copy(),
-            ia_rms_a=out[:, kn.OUT_IA_RMS].copy(),
-            omega_mean_rad_s=out[:, kn.OUT_OMEGA_MEAN].copy(),
-            observable_fraction=out[:, kn.OUT_OBSERVABLE].copy(),
-            n_samples=out[:, kn.OUT_COUNT].astype(np.int64),
-            n_untrusted=out[:, kn.OUT_UNTRUSTED].astype(np.int64),
-            ambient_c=ambient_c,
-        )
-
-    def __len__(self) -> int:
-        return int(self.t_s.shape[0])
-
-    @property
-    def temperature_c(self) -> FloatArray:
-        """Absolute armature temperature, degC."""
-        return self.ambient_c + self.theta_k
-
-    @property
-    def observable(self) -> NDArray[np.bool_]:
-        """True where most samples of the interval had current (state observed, not predicted)."""
-        return self.observable_fraction >= 0.5
-
-
-@dataclass
-class Counters:
-    """Samples the estimator did not use as given, since it was created."""
-
-    clipped: int = 0
-    non_finite: int = 0
-    numeric_resets: int = 0
-    gaps: int = 0
-
-    def add(self, c: NDArray[np.int64]) -> None:
-        self.clipped += int(c[kn.CNT_CLIPPED])
-        self.non_finite += int(c[kn.CNT_NONFINITE])
-        self.numeric_resets += int(c[kn.CNT_RESETS])
-        self.gaps += int(c[kn.CNT_GAPS])
-
-
 def _as_samples(name: str, values: ArrayLike) -> FloatArray:
     arr = np.asarray(values, dtype=np.float64)
     if arr.ndim != 1:
@@ -117,7 +46,6 @@ def _as_samples(name: str, values: ArrayLike) -> FloatArray:
     return np.ascontiguousarray(arr)
 
 
-@dataclass
 class DriveEstimator:
     """The EKF of one drive, with its state carried between batches.
 
@@ -129,6 +57,11 @@ class DriveEstimator:
     initial_rise_k : armature temperature rise at start, K (0: at ambient).
     initial_speed_rad_s : speed at start, rad/s (0: at rest).
 
+    Raises
+    ------
+    InvalidSamplesError
+        If an initial value is not finite or the ambient is outside -60..100 degC.
+
     Examples
     --------
     >>> est = DriveEstimator(MotorParameters())
@@ -137,27 +70,51 @@ class DriveEstimator:
     2
     """
 
-    motor: MotorParameters = field(default_factory=MotorParameters)
-    settings: EstimatorSettings = field(default_factory=EstimatorSettings)
-    ambient_c: float = 20.0
-    initial_rise_k: float = 0.0
-    initial_speed_rad_s: float = 0.0
-    counters: Counters = field(default_factory=Counters, init=False)
-
-    def __post_init__(self) -> None:
-        n = self.settings.states
-        self._params = parameter_vector(self.motor.at_ambient(self.ambient_c))
-        self._qc = np.array(self.settings.process_noise(), dtype=np.float64)
-        self._p0 = np.array(self.settings.initial_variances(), dtype=np.float64)
+    def __init__(
+        self,
+        motor: MotorParameters | None = None,
+        settings: EstimatorSettings | None = None,
+        ambient_c: float = 20.0,
+        initial_rise_k: float = 0.0,
+        initial_speed_rad_s: float = 0.0,
+    ) -> None:
+        self._motor = motor or MotorParameters()
+        self._settings = settings or EstimatorSettings()
+        _check_ambient(ambient_c)
+        for name, value in (("initial_rise_k", initial_rise_k),
+                            ("initial_speed_rad_s", initial_speed_rad_s)):  # fmt: skip
+            if not math.isfinite(value):
+                raise InvalidSamplesError(f"{name}: not a finite number ({value})")
+        self._ambient_c = float(ambient_c)
+        self._params = parameter_vector(self._motor.at_ambient(ambient_c))
+        n = self._settings.states
+        self._qc = np.array(self._settings.process_noise(), dtype=np.float64)
+        self._p0 = np.array(self._settings.initial_variances(), dtype=np.float64)
         self._x = np.zeros(n)
-        self._x[1] = self.initial_speed_rad_s
-        self._x[2] = self.initial_rise_k
+        self._x[1] = initial_speed_rad_s
+        self._x[2] = initial_rise_k
         self._P = np.diag(self._p0)
         self._carry = np.zeros(kn.N_CARRY)
-        self._bucket = -math.inf  # index of the last `every_s` boundary passed
-        self._last: Estimates | None = None
+        self._carry[kn.CARRY_W_AVG] = initial_speed_rad_s
+        self._every: float | None = None  # the every_s the bucket index refers to
+        self._bucket = -math.inf  # index of the last every_s boundary passed
+        self._interval_s = math.nan  # median sample interval of the last batch, s
+        self.counters = Counters()
 
-    # -- state -----------------------------------------------------------------
+    # -- configuration and state ---------------------------------------------------
+    @property
+    def motor(self) -> MotorParameters:
+        return self._motor
+
+    @property
+    def settings(self) -> EstimatorSettings:
+        return self._settings
+
+    @property
+    def ambient_c(self) -> float:
+        """Ambient temperature, degC (change it with :meth:`set_ambient`)."""
+        return self._ambient_c
+
     @property
     def state(self) -> FloatArray:
         """Present state ``[ia (A), omega (rad/s), theta (K)(, TL (N*m))]`` (a copy)."""
@@ -165,7 +122,7 @@ class DriveEstimator:
 
     @property
     def covariance(self) -> FloatArray:
-        """Present error covariance (a copy)."""
+        """Present error covariance, in the units of ``state`` squared (a copy)."""
         return self._P.copy()
 
     @property
@@ -174,27 +131,38 @@ class DriveEstimator:
         return float(self._carry[kn.CARRY_T]) if self._carry[kn.CARRY_INIT] else None
 
     @property
-    def last_estimates(self) -> Estimates | None:
-        """The rows returned by the last call of :meth:`process` that returned any."""
-        return self._last
+    def operating_point(self) -> tuple[float, float]:
+        """Heating-equivalent current (A, RMS) and mean speed (rad/s) over the last ~1 s."""
+        if not self._carry[kn.CARRY_INIT]:
+            return abs(float(self._x[0])), float(self._x[1])
+        return math.sqrt(max(self._carry[kn.CARRY_I2_AVG], 0.0)), float(self._carry[kn.CARRY_W_AVG])
 
     def set_ambient(self, ambient_c: float) -> None:
         """Change the ambient, degC, keeping the absolute winding temperature continuous."""
-        if not math.isfinite(ambient_c):
-            raise InvalidSamplesError("ambient_c: not a finite number")
-        params = parameter_vector(self.motor.at_ambient(ambient_c))
-        self._x[2] -= ambient_c - self.ambient_c
+        _check_ambient(ambient_c)
+        params = parameter_vector(self._motor.at_ambient(ambient_c))
+        self._x[2] -= ambient_c - self._ambient_c
         self._params = params
-        self.ambient_c = ambient_c
+        self._ambient_c = float(ambient_c)
+
+    @property
+    def sampling_warnings(self) -> list[str]:
+        """Problems with how this drive is sampled, judged from the last batch."""
+        return self.warnings(self._interval_s) if math.isfinite(self._interval_s) else []
 
     def warnings(self, sample_interval_s: float) -> list[str]:
-        """Human-readable warnings about this drive's sampling."""
+        """Human-readable warnings for samples every ``sample_interval_s`` s."""
         out = []
         rate = 1.0 / sample_interval_s
-        if self.settings.sample_semantics == "instantaneous" and rate < INSTANTANEOUS_MIN_RATE_HZ:
+        if self._settings.sample_semantics == "instantaneous" and rate < INSTANTANEOUS_MIN_RATE_HZ:
             out.append(
                 f"instantaneous samples at {rate:.0f} Hz alias the converter's firing edges; "
                 f"use interval means or sample at >= {INSTANTANEOUS_MIN_RATE_HZ:.0f} Hz"
+            )
+        if sample_interval_s > self._settings.max_step_s:
+            out.append(
+                f"samples every {sample_interval_s:g} s exceed max_step_s = "
+                f"{self._settings.max_step_s:g} s: every step is bridged as a gap"
             )
         return out
 
@@ -229,6 +197,11 @@ class DriveEstimator:
             return np.arange(t.size, dtype=np.int64)
         if not (every_s > 0.0 and math.isfinite(every_s)):
             raise InvalidSamplesError(f"every_s: must be a positive number of seconds ({every_s})")
+        if every_s != self._every:
+            # A new interval length: continue from the boundary the last sample passed.
+            last = self.last_time_s
+            self._bucket = -math.inf if last is None else math.floor(last / every_s + 1e-9)
+            self._every = every_s
         # A row at the first sample at or after each multiple of every_s; the
         # tolerance keeps stamps like 0.001*1000 on their boundary.
         bucket = np.floor(t / every_s + 1e-9)
@@ -260,65 +233,104 @@ class DriveEstimator:
         ts, vs, cs = self._validate(t, va, ia)
         rec = self._record_indices(ts, every_s) if ts.size else np.zeros(0, np.int64)
         out = np.empty((rec.size, kn.N_OUT))
-        s = self.settings
-        mode = _MODES[s.discretisation]
+        s = self._settings
         clip = math.inf if s.current_clip_a is None else s.current_clip_a
-        counts = kn.ekf_run(
-            ts, vs, cs, self._x, self._P, self._carry, self._params, self._qc,
-            s.r_current_a2_s, self._p0, mode, s.max_step_s, clip, s.observable_current_a,
-            rec, out,
-        )  # fmt: skip
+        # Overflow inside the kernel is caught and undone there; with NUMBA_DISABLE_JIT
+        # numpy would also warn about it.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            counts = kn.ekf_run(
+                ts, vs, cs, self._x, self._P, self._carry, self._params, self._qc,
+                s.r_current_a2_s, self._p0, _MODES[s.discretisation], s.max_step_s, clip,
+                s.observable_current_a, rec, out,
+            )  # fmt: skip
         self.counters.add(counts)
+        if ts.size > 1:
+            self._interval_s = float(np.median(np.diff(ts)))
         if ts.size and every_s is not None:
             self._bucket = float(np.floor(ts[-1] / every_s + 1e-9))
-        result = Estimates.from_kernel(out, self.ambient_c)
-        if len(result):
-            self._last = result
-        return result
+        return Estimates.from_kernel(out, self._ambient_c)
 
     # -- thermal limits ----------------------------------------------------------
     def thermal_limits(self, theta_max_k: float) -> thermal.ThermalLimits:
         """Thermal current limits from the present estimate (model.md §7).
 
-        Uses the RMS estimated current and the mean speed of the last recorded
-        interval (the heating-equivalent operating point), and the present rise.
+        Uses the heating-equivalent operating point of the last ~1 s
+        (:attr:`operating_point`) and the present temperature rise.
         """
-        last = self._last
-        current = float(last.ia_rms_a[-1]) if last is not None else abs(float(self._x[0]))
-        speed = float(last.omega_mean_rad_s[-1]) if last is not None else float(self._x[1])
-        motor = self.motor.at_ambient(self.ambient_c)
+        current, speed = self.operating_point
+        motor = self._motor.at_ambient(self._ambient_c)
         return thermal.thermal_limits(motor, current, speed, float(self._x[2]), theta_max_k)
 
     # -- persistence ---------------------------------------------------------------
+    def fingerprint(self) -> str:
+        """Hash of the motor parameters and settings a snapshot was taken with."""
+        text = self._motor.model_dump_json() + self._settings.model_dump_json()
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
     def snapshot(self) -> dict[str, Any]:
         """The filter's state as plain JSON-able data (see :meth:`restore`)."""
         return {
             "version": SNAPSHOT_VERSION,
-            "states": self.settings.states,
+            "states": self._settings.states,
+            "parameters": self.fingerprint(),
             "t_s": self.last_time_s,
             "x": self._x.tolist(),
             "P": self._P.tolist(),
             "carry": self._carry.tolist(),
+            "every_s": self._every,
             "bucket": None if self._bucket == -math.inf else self._bucket,
-            "ambient_c": self.ambient_c,
+            "ambient_c": self._ambient_c,
         }
 
-    def restore(self, snap: dict[str, Any]) -> None:
-        """Resume exactly from a :meth:`snapshot` of an estimator with the same settings."""
-        n = self.settings.states
+    def restore(self, snap: dict[str, Any], *, other_parameters: bool = False) -> None:
+        """Resume exactly from a :meth:`snapshot`.
+
+        The snapshot is checked whole before anything changes. One taken with
+        other motor parameters or settings is refused unless
+        ``other_parameters`` (e.g. after a deliberate reconfiguration, keeping
+        the thermal memory).
+
+        Raises
+        ------
+        ValueError
+            Naming the offending field; the estimator is unchanged.
+        """
+        n = self._settings.states
         if snap.get("version") != SNAPSHOT_VERSION:
             raise ValueError(f"version: unsupported snapshot version {snap.get('version')!r}")
         if snap.get("states") != n:
             raise ValueError(f"states: snapshot has {snap.get('states')}, estimator has {n}")
-        x = np.asarray(snap["x"], dtype=np.float64)
-        p = np.asarray(snap["P"], dtype=np.float64)
-        carry = np.asarray(snap["carry"], dtype=np.float64)
+        if not other_parameters and snap.get("parameters") != self.fingerprint():
+            raise ValueError("parameters: snapshot was taken with other motor parameters/settings")
+        try:
+            x = np.asarray(snap["x"], dtype=np.float64)
+            p = np.asarray(snap["P"], dtype=np.float64)
+            carry = np.asarray(snap["carry"], dtype=np.float64)
+            ambient = float(snap["ambient_c"])
+            every = None if snap.get("every_s") is None else float(snap["every_s"])
+            bucket = -math.inf if snap.get("bucket") is None else float(snap["bucket"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"snapshot: malformed ({e})") from e
         if x.shape != (n,) or p.shape != (n, n) or carry.shape != (kn.N_CARRY,):
             raise ValueError("x, P, carry: shapes do not match the estimator")
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
-            raise ValueError("x, P: snapshot holds non-finite values")
-        self.set_ambient(float(snap["ambient_c"]))
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p)) and np.all(np.isfinite(carry))):
+            raise ValueError("x, P, carry: snapshot holds non-finite values")
+        if not np.array_equal(p, p.T):
+            raise ValueError("P: not symmetric")
+        try:
+            np.linalg.cholesky(p)
+        except np.linalg.LinAlgError as e:
+            raise ValueError("P: not positive definite") from e
+        _check_ambient(ambient)
+        self._params = parameter_vector(self._motor.at_ambient(ambient))
+        self._ambient_c = ambient
         self._x = x.copy()
         self._P = p.copy()
         self._carry = carry.copy()
-        self._bucket = -math.inf if snap["bucket"] is None else float(snap["bucket"])
+        self._every = every
+        self._bucket = bucket
+
+
+def _check_ambient(ambient_c: float) -> None:
+    if not (math.isfinite(ambient_c) and -60.0 <= ambient_c <= 100.0):
+        raise InvalidSamplesError(f"ambient_c: {ambient_c} degC is outside -60..100 degC")

@@ -8,6 +8,11 @@ Each step ``k`` goes from ``t[k-1]`` to ``t[k]`` with ``h = t[k] - t[k-1]``::
            | (va[k-1] + va[k]) / 2    (TRAPEZOID and CRANK_NICOLSON: model.md §9)
     x-     = x + h f(x, u)            (forward Euler, the paper's eqn. 5)
     F      = I + h A(x)
+    P-     = F P F^T + Qc h           (Qc: continuous process-noise densities)
+    S      = P-[0,0] + Rc / h         (Rc: current-noise density, A^2*s)
+    K      = P-[:,0] / S
+    x      = x- + K (ia[k] - x-[0])
+    P      = (I - K C) P- (I - K C)^T + K (Rc/h) K^T     (Joseph form, then symmetrised)
 
 CRANK_NICOLSON (the default) integrates the stiff electrical equation with the
 implicit trapezoidal rule instead, second order in ``h`` like the input::
@@ -20,18 +25,18 @@ implicit trapezoidal rule instead, second order in ``h`` like the input::
 are seconds to an hour). Measured on the smooth-ripple plant, 1 kHz interval
 means, 10-20 min: Euler 4.8 K and 0.57 % RMS error, Crank-Nicolson 0.7 K and
 0.09 % (0.2 K and 0.02 % at 2 kHz).
-    P-     = F P F^T + Qc h           (Qc: continuous process-noise densities)
-    S      = P-[0,0] + Rc / h         (Rc: current-noise density, A^2*s)
-    K      = P-[:,0] / S
-    x      = x- + K (ia[k] - x-[0])
-    P      = (I - K C) P- (I - K C)^T + K (Rc/h) K^T     (Joseph form, then symmetrised)
 
-A step longer than ``gap_s`` is not integrated: the fast states are re-seeded
-from the new sample and the temperature is carried across the gap by the exact
-single-node thermal solution (see ``_bridge_gap``). A sample whose current is
-non-finite or at/above ``clip_a`` is not trusted: the filter predicts through
-it without a correction. If the state or covariance ever becomes non-finite
-the step is undone (last good state kept) and counted.
+A step longer than ``gap_s`` is not integrated (see ``_bridge_gap``): the
+current is re-seeded from the new sample, speed is kept with a variance that
+covers a coast-down, and the temperature goes midway between cooling and
+holding the losses, with that spread added to its variance. A sample whose
+current is non-finite or at/above ``clip_a`` is not trusted: the filter
+predicts through it without a correction. If the state or covariance would
+become non-finite the step is undone (last good state kept) and counted.
+
+The kernel also keeps ~1 s running means of ``ia_hat^2`` and ``omega`` in
+``carry``: the heating-equivalent operating point for the thermal limits,
+independent of how often rows are recorded.
 
 Everything here takes float64 arrays and scalars only; validation lives in the
 public wrapper (:mod:`dcmonitor.estimation.estimator`).
@@ -63,7 +68,7 @@ OUT_INNOV = 9  # innovation of the recorded sample, A (NaN when it had no correc
 OUT_INNOV_RMS = 10  # RMS innovation over the samples since the previous record, A
 OUT_IA_RMS = 11  # RMS of ia_hat over the interval, A (heating-equivalent current)
 OUT_OMEGA_MEAN = 12  # mean omega over the interval, rad/s
-OUT_OBSERVABLE = 13  # fraction of the interval's samples with |ia_hat| >= obs_a
+OUT_OBSERVABLE = 13  # fraction of the interval's samples corrected with |ia_hat| >= obs_a
 OUT_COUNT = 14  # samples in the interval
 OUT_UNTRUSTED = 15  # samples in the interval without a correction (clipped / non-finite)
 N_OUT = 16
@@ -78,7 +83,11 @@ CARRY_T, CARRY_VA, CARRY_INIT = range(3)
 CARRY_SUM_I2, CARRY_SUM_W, CARRY_SUM_Y2, CARRY_N_Y, CARRY_N_OBS, CARRY_N, CARRY_N_UNTRUSTED = range(
     3, 10
 )
-N_CARRY = 10
+# Running means over ~AVG_TAU_S of ia_hat^2 (A^2) and omega (rad/s): the operating
+# point the thermal limits use.
+CARRY_I2_AVG, CARRY_W_AVG = 10, 11
+N_CARRY = 12
+AVG_TAU_S = 1.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -125,31 +134,49 @@ def _thermal_step(theta0, i2, w, p, h):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, error_model="numpy")
-def _bridge_gap(x, pm, n, p, p0, qc, h, va_k, ia_k):  # type: ignore[no-untyped-def]
+def _bridge_gap(x, pm, n, p, p0, qc, h, ia_k):  # type: ignore[no-untyped-def]
     """Carry the state across a gap of ``h`` s that is too long to integrate.
 
-    The temperature follows the exact single-node solution with the mean square
-    current and mean speed of the gap's two ends (the trapezoid idea, applied to
-    the losses); its variance grows by ``Qc h``. Current, speed (and load torque)
-    are re-seeded from the new sample: current = ia[k], speed from the EMF
-    ``(va - Ra ia)/ke``, TL = 0, with their initial covariances.
+    What the drive did during the gap is unknown, so the state says so:
+
+    - current: re-seeded from the new sample (its dynamics last milliseconds);
+    - speed (and load torque) kept, as a speed controller would hold it, with a
+      variance that also covers a coast-down, ``(omega (1 - exp(-h b/J)))^2``;
+    - temperature: midway between cooling with no current and holding the mean
+      square current of the gap's two ends (kept below thermal runaway), both by
+      the exact single-node solution; half their spread is added as a standard
+      deviation to the ``Qc h`` growth.
+
+    Writes ``x`` and ``pm`` only if the result is finite; returns ``ok``.
     """
     th = x[2]
-    ra = p[RA0] * (1.0 + p[ALPHA] * th)
-    w_new = (va_k - ra * ia_k) / p[KE]
+    w = x[1]
     i2 = 0.5 * (x[0] * x[0] + ia_k * ia_k)
-    w_mean = 0.5 * (x[1] + w_new)
-    x[2] = _thermal_step(th, i2, w_mean, p, h)
+    if p[ALPHA] > 0.0:
+        i2 = min(i2, 0.5 * p[K0] * (1.0 + p[KTF] * abs(w)) / (p[RA0] * p[ALPHA]))
+    th_hold = _thermal_step(th, i2, w, p, h)
+    th_cool = _thermal_step(th, 0.0, w, p, h)
+    spread = 0.5 * (th_hold - th_cool)
+    th_new = 0.5 * (th_hold + th_cool)
+    var_th = pm[2, 2] + qc[2] * h + spread * spread
+    coast = w * -math.expm1(-h * p[BF] / p[JM])
+    var_w = max(pm[1, 1] + qc[1] * h, p0[1]) + coast * coast
+    var_tl = max(pm[3, 3] + qc[3] * h, p0[3]) if n == 4 else 0.0
+    if not (math.isfinite(th_new) and math.isfinite(var_th) and math.isfinite(var_w)):
+        return False
+    if not math.isfinite(var_tl):
+        return False
     x[0] = ia_k
-    x[1] = w_new
-    if n == 4:
-        x[3] = 0.0
-    var_th = pm[2, 2] + qc[2] * h
+    x[2] = th_new
     for i in range(n):
         for j in range(n):
             pm[i, j] = 0.0
-        pm[i, i] = p0[i]
+    pm[0, 0] = p0[0]
+    pm[1, 1] = var_w
     pm[2, 2] = var_th
+    if n == 4:
+        pm[3, 3] = var_tl
+    return True
 
 
 @njit(cache=True, error_model="numpy")
@@ -372,6 +399,9 @@ def ekf_run(  # type: ignore[no-untyped-def]
     xn = np.zeros(n)
     h_last = math.nan
     rd = math.nan
+    ew = math.nan
+    i2_avg = carry[CARRY_I2_AVG]
+    w_avg = carry[CARRY_W_AVG]
     r = 0
     n_rec = rec_idx.shape[0]
     s_i2 = carry[CARRY_SUM_I2]
@@ -402,14 +432,18 @@ def ekf_run(  # type: ignore[no-untyped-def]
             if trusted:
                 x[0] = ik
             initialised = True
+            i2_avg = x[0] * x[0]
+            w_avg = x[1]
         else:
             h = tk - t_last
             if h != h_last:
                 rd = rc / h
+                ew = h / (AVG_TAU_S + h)
                 h_last = h
             if h > gap_s:
                 counters[CNT_GAPS] += 1
-                _bridge_gap(x, pm, n, p, p0, qc, h, vk, ik if trusted else x[0])
+                if not _bridge_gap(x, pm, n, p, p0, qc, h, ik if trusted else x[0]):
+                    counters[CNT_RESETS] += 1
             else:
                 u = va_last if mode == ZOH else 0.5 * (va_last + vk)
                 if n == 3:
@@ -422,12 +456,16 @@ def ekf_run(  # type: ignore[no-untyped-def]
                     counters[CNT_RESETS] += 1
         t_last = tk
         va_last = vk
+        # Heating-equivalent operating point: ~1 s running means, whatever is recorded.
+        if ew == ew:
+            i2_avg += ew * (x[0] * x[0] - i2_avg)
+            w_avg += ew * (x[1] - w_avg)
         # Interval statistics for the next recorded row.
         n_cnt += 1
         s_i2 += x[0] * x[0]
         s_w += x[1]
-        if abs(x[0]) >= obs_a:
-            n_obs += 1
+        if not math.isnan(innov) and abs(x[0]) >= obs_a:
+            n_obs += 1  # corrected by a sample with current: observed, not predicted
         if math.isnan(innov):
             n_untrusted += 1
         else:
@@ -464,4 +502,6 @@ def ekf_run(  # type: ignore[no-untyped-def]
     carry[CARRY_N_OBS] = n_obs
     carry[CARRY_N] = n_cnt
     carry[CARRY_N_UNTRUSTED] = n_untrusted
+    carry[CARRY_I2_AVG] = i2_avg
+    carry[CARRY_W_AVG] = w_avg
     return counters

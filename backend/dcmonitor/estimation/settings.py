@@ -35,7 +35,7 @@ class EstimatorSettings(BaseModel):
     1.0
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     states: Literal[3, 4] = Field(
         3, description="3: the paper's [ia, omega, theta]; 4: adds load torque TL as a random walk"

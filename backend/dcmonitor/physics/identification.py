@@ -174,7 +174,7 @@ def fit_time_constant_s(t_s: ArrayLike, rise_k: ArrayLike, final_rise_k: float) 
     return float(-1.0 / slope)
 
 
-def thermal_capacity(
+def thermal_capacity_j_per_k(
     tau_s: float,
     k0: float,
     kT: float,
@@ -193,7 +193,7 @@ def thermal_capacity(
 
     Examples
     --------
-    >>> round(thermal_capacity(3360.0, 4.33, 0.0028, 86.0))
+    >>> round(thermal_capacity_j_per_k(3360.0, 4.33, 0.0028, 86.0))
     18052
     """
     w = abs(_finite("speed_rad_s", speed_rad_s))
@@ -234,7 +234,7 @@ def identify_thermal_parameters(
     tests = [locked_rotor, no_load, full_load, *extra_tests]
     k0, kT, k_ir = identify_heat_transfer(tests, Ra0, alpha)
     tau = fit_time_constant_s(heating_t_s, heating_rise_k, full_load.rise_k)
-    H = thermal_capacity(
+    H = thermal_capacity_j_per_k(
         tau, k0, kT, full_load.speed_rad_s, current_a=full_load.current_a, Ra0=Ra0, alpha=alpha
     )
     return ThermalIdentification(k0=k0, kT=kT, k_ir=k_ir, H=H, time_constant_s=tau)

@@ -8,6 +8,8 @@ paper's 3 kW motor; ``J`` and ``b`` are not in the paper and are chosen so that
 
 from __future__ import annotations
 
+import math
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -26,7 +28,7 @@ class MotorParameters(BaseModel):
     True
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     Ra0: float = Field(3.43, gt=0, le=1e3, description="armature resistance at ambient, ohm")
     La: float = Field(0.034, gt=0, le=10, description="armature inductance, H")
@@ -70,7 +72,7 @@ class MotorParameters(BaseModel):
         ``Ra0' = Ra0 g`` and ``alpha' = alpha / g``.
         """
         g = 1.0 + self.alpha * (ambient_c - self.reference_temperature_c)
-        if g <= 0.0:
+        if not (math.isfinite(g) and g > 0.0):
             raise ValueError(f"ambient_c: {ambient_c} degC is outside the copper model")
         return self.model_copy(
             update={
