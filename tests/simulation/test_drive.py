@@ -32,7 +32,7 @@ def test_continuous_conduction_steady_state_matches_closed_form(alpha_deg: float
     current = vd / (m.Ra0 + m.ke * m.kt / b)  # Va = Ra I + ke w, kt I = b w
     speed = m.kt * current / b
     last = slice(-5, None)
-    assert np.all(sim.truth_column("conducting")[last] == 1.0)
+    np.testing.assert_allclose(sim.truth_column("conducting")[last], 1.0, rtol=1e-9)
     np.testing.assert_allclose(sim.truth_column("va_mean")[last], vd, rtol=2e-3)
     np.testing.assert_allclose(sim.truth_column("ia_mean")[last], current, rtol=2e-3)
     np.testing.assert_allclose(sim.truth_column("omega")[last], speed, rtol=2e-3)
@@ -135,3 +135,10 @@ def test_single_node_option_uses_the_motor_model() -> None:
     plant = _plant(choke_h=2.0, thermal=ThermalNetwork(kind="single_node"))
     sim: Simulation = simulate(plant, [Segment(0.0, load_nm_s_per_rad=0.08, alpha_deg=60.0)], 5.0)
     np.testing.assert_array_equal(sim.truth_column("theta_w"), sim.truth_column("theta_c"))
+
+
+def test_gateway_clock_runs_off_true_time() -> None:
+    plant = PlantParameters(gateway=Gateway(clock_error_ppm=1000.0))
+    sim = simulate(plant, [Segment(0.0, speed_ref_rad_s=50.0)], 2.0)
+    np.testing.assert_allclose(sim.t[[0, -1]], [0.001, 2.0])  # gateway stamps
+    np.testing.assert_allclose(sim.truth_column("t"), [1.0 / 1.001, 2.0 / 1.001])  # true time

@@ -82,6 +82,15 @@ class Gateway(BaseModel):
     adc_bits: int = Field(12, ge=4, le=32, description="ADC resolution over the ranges, bits")
     voltage_range_v: float = Field(400.0, gt=0, description="full scale +-, V (clips)")
     current_range_a: float = Field(25.0, gt=0, description="full scale +-, A (clips)")
+    clock_error_ppm: float = Field(
+        30.0,
+        ge=-1000,
+        le=1000,
+        description="how fast the gateway's sample clock runs against true time, ppm. A "
+        "crystal is tens of ppm off and never locked to the mains, so the converter's firing "
+        "pattern drifts through the sample grid; at exactly 0 a 1 kHz grid and 50 Hz mains "
+        "stay in lock step, which no real plant does",
+    )
 
 
 class PlantParameters(BaseModel):

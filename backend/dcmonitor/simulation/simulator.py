@@ -96,7 +96,10 @@ def simulate(
 ) -> Simulation:
     """Simulate ``duration_s`` of the drive sampled at ``fs_hz`` (an integer number per second).
 
-    Deterministic for a given seed: the seed drives the measurement noise only.
+    Sample times ``t`` are the gateway's (``k / fs_hz``); the truth's ``t`` is
+    true time, which differs by ``gateway.clock_error_ppm``. The schedule runs
+    on true time. Deterministic for a given seed: the seed drives the
+    measurement noise only.
     """
     per_s = int(round(fs_hz))
     if per_s <= 0 or abs(per_s - fs_hz) > 1e-9:
@@ -119,10 +122,12 @@ def simulate(
     ia_i = np.empty(n)
     truth = np.zeros((n // per_s, dk.N_TRUTH))
     energy = np.zeros(dk.N_ENERGY)
+    # The gateway counts per_s samples per second of its own clock.
+    true_fs = per_s * (1.0 + plant.gateway.clock_error_ppm * 1e-6)
     chunk = max(1, int(chunk_s)) * per_s  # whole seconds, so truth rows never straddle
     for lo in range(0, n, chunk):
         hi = min(n, lo + chunk)
-        dk.simulate_kernel(pv, sched, lo, hi, float(per_s), substeps, carry, per_s,
+        dk.simulate_kernel(pv, sched, lo, hi, true_fs, substeps, carry, per_s,
                            va, ia, va_i, ia_i, truth, energy)  # fmt: skip
         if progress is not None:
             progress(hi / per_s)
