@@ -10,12 +10,14 @@ import pytest
 
 from dcmonitor.cli import main
 from dcmonitor.replay import COLUMNS
+from dcmonitor.simulation.simulator import TRUTH_COLUMNS
 
 
 @pytest.fixture(scope="module")
 def simulated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("sim")
-    assert main(["simulate", "ripple-heating", "--duration", "0.5", "--out", str(out)]) == 0
+    args = ["simulate", "ripple-heating", "--duration", "0.5", "--out", str(out), "--no-progress"]
+    assert main(args) == 0
     return out
 
 
@@ -31,8 +33,35 @@ def test_simulate_writes_samples_and_truth(simulated: Path) -> None:
     assert samples.shape == (30_000, 3)
     np.testing.assert_allclose(samples[:3, 0], [0.001, 0.002, 0.003])
     header, truth = _read(simulated / "truth.csv")
-    assert header == ["t", "omega", "theta_w", "ia"]
+    assert header[:3] == ["t", "omega", "theta_w"]
+    assert header == list(TRUTH_COLUMNS)
     np.testing.assert_allclose(truth[:, 0], np.arange(1.0, 31.0))
+
+
+def test_simulate_thyristor_scenario(tmp_path: Path) -> None:
+    args = [
+        "simulate",
+        "paper-heating",
+        "--duration",
+        "0.25",
+        "--seed",
+        "3",
+        "--out",
+        str(tmp_path),
+    ]
+    assert main([*args, "--no-progress"]) == 0
+    _, samples = _read(tmp_path / "samples.csv")
+    header, truth = _read(tmp_path / "truth.csv")
+    assert samples.shape == (15_000, 3)
+    assert truth.shape == (15, len(TRUTH_COLUMNS))
+    omega = truth[:, header.index("omega")]
+    assert 0.0 < omega[0] < omega[-1] < 90.0  # accelerating towards 86 rad/s
+
+
+def test_simulate_unknown_scenario_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit) as err:
+        main(["simulate", "nope", "--out", str(tmp_path)])
+    assert err.value.code == 2
 
 
 def test_replay_estimates_speed_every_second(simulated: Path, tmp_path: Path) -> None:

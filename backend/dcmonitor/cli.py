@@ -21,8 +21,9 @@ from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.replay import COLUMNS, ReplayResult, replay
 from dcmonitor.samples_csv import Samples, SamplesCsvError, read_samples_csv
-from dcmonitor.simulation.ripple_plant import synthetic_run
+from dcmonitor.simulation.runner import run_scenario
 from dcmonitor.simulation.scenarios import SCENARIOS
+from dcmonitor.simulation.simulator import TRUTH_COLUMNS, TRUTH_UNITS
 
 EXIT_BAD_INPUT = 2
 
@@ -138,28 +139,30 @@ def cmd_replay(args: argparse.Namespace) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> None:
-    scenario = SCENARIOS[args.scenario]
-    if not args.fs > 0:
-        raise CliError(f"--fs: must be > 0 Hz (got {args.fs})")
-    if not args.duration > 0:
-        raise CliError(f"--duration: must be > 0 min (got {args.duration})")
-    motor = _load_model(MotorParameters, args.motor, "--motor")
-    run = synthetic_run(
-        motor, args.duration * 60.0, fs_hz=args.fs, noise_seed=args.seed, **scenario.plant
-    )
+    if not (args.fs > 0 and math.isfinite(args.fs)):
+        raise CliError(f"--fs: must be a finite rate > 0 Hz (got {args.fs})")
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise CliError(f"--duration: must be a finite number of minutes > 0 (got {args.duration})")
+    duration_s = None if args.duration is None else args.duration * 60.0
+    minutes = (duration_s or SCENARIOS[args.scenario].duration_s) / 60.0
+    with tqdm(total=round(minutes * 60.0), desc="simulate", unit="s", file=sys.stderr,
+              disable=args.no_progress or None) as bar:  # fmt: skip
+        try:
+            sim = run_scenario(
+                args.scenario, args.fs, duration_s, args.seed,
+                progress=lambda done: bar.update(round(done) - bar.n),
+            )  # fmt: skip
+        except ValueError as e:
+            raise CliError(str(e)) from e
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "samples.csv", "w", encoding="utf-8", newline="") as f:
         f.write("t,va,ia\n")
-        np.savetxt(f, np.column_stack([run.t, run.va, run.ia]), fmt="%.6f,%.4f,%.5f")
-    # Truth once per second: the sample at the end of each second.
-    per_s = np.flatnonzero(np.diff(np.floor(run.t + 1e-9), prepend=0.0) > 0)
+        np.savetxt(f, np.column_stack([sim.t, sim.va, sim.ia]), fmt="%.6f,%.4f,%.5f")
     with open(out / "truth.csv", "w", encoding="utf-8", newline="") as f:
-        f.write("t,omega,theta_w,ia\n")
-        truth = run.truth[per_s]
-        np.savetxt(f, np.column_stack([run.t[per_s], truth[:, 1], truth[:, 2], truth[:, 0]]),
-                   fmt="%.3f,%.6f,%.6f,%.6f")  # fmt: skip
-    print(f"wrote {run.t.size} samples to {out / 'samples.csv'} and truth to {out / 'truth.csv'}")
+        f.write(",".join(TRUTH_COLUMNS) + "\n")
+        np.savetxt(f, sim.truth, delimiter=",", fmt="%.6f")
+    print(f"wrote {sim.t.size} samples to {out / 'samples.csv'} and truth to {out / 'truth.csv'}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -205,21 +208,27 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     rp.set_defaults(func=cmd_replay)
 
+    truth_cols = ", ".join(f"{c} ({u})" for c, u in zip(TRUTH_COLUMNS, TRUTH_UNITS, strict=True))
     sp = sub.add_parser(
         "simulate",
         help="write gateway-style samples and the true state of a simulated drive",
         description="Simulate a drive and write DIR/samples.csv (t,va,ia: interval means, the "
-        "format replay reads) and DIR/truth.csv (per second: t s, omega rad/s, theta_w K, ia A).",
+        f"format replay reads) and DIR/truth.csv, one row per second: {truth_cols}.",
         epilog="scenarios:\n"
-        + "\n".join(f"  {name}: {sc.description}" for name, sc in SCENARIOS.items()),
+        + "\n".join(
+            f"  {name} ({sc.duration_s / 60:.0f} min): {sc.description}"
+            for name, sc in SCENARIOS.items()
+        ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sp.add_argument("scenario", choices=sorted(SCENARIOS))
     sp.add_argument("--fs", type=float, default=1000.0, metavar="HZ", help="sample rate, Hz")
-    sp.add_argument("--duration", type=float, default=10.0, metavar="MIN", help="minutes")
+    sp.add_argument(
+        "--duration", type=float, metavar="MIN", help="minutes (default: the scenario's)"
+    )
     sp.add_argument("--seed", type=int, default=1, help="seed of the measurement noise")
-    sp.add_argument("--motor", metavar="MOTOR.json", help="plant parameters (default: paper's)")
     sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sp.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     sp.set_defaults(func=cmd_simulate)
     return parser
 
