@@ -36,6 +36,8 @@ class Scenario:
     configured_motor: MotorParameters | None = None
     #: Keyword arguments for the smooth-ripple plant instead of the thyristor drive.
     ripple_plant: dict[str, Any] | None = None
+    #: The operator declares a cold start (the motor is at ambient at t = 0).
+    cold_start: bool = False
 
 
 def _erratic(seed: int, duration_s: float) -> list[Segment]:
@@ -113,6 +115,7 @@ SCENARIOS: dict[str, Scenario] = {
             motor=MotorParameters(Ra0=3.43 * 1.06, ke=0.9348 * 1.03, kt=0.9348 * 1.03),
         ),
         configured_motor=MotorParameters(),
+        cold_start=True,
     ),
     "ripple-heating": Scenario(
         "smooth-ripple plant (no converter): 107 V mean with 60 V 100 Hz ripple, from cold",

@@ -1,0 +1,105 @@
+"""Cold-resistance calibration from a declared cold start (issue 3).
+
+A cold-resistance error maps one-to-one onto temperature: with ``Ra0`` 6 %
+off, the EKF reads the winding 15 K off for ever. At a cold start the winding
+temperature is known: the ambient plus the little the model says it has
+warmed since. Over the first minutes the filter runs with its temperature set
+free (large initial and process variance), so that it follows the measured
+resistance; the single-node model, fed with the filter's own RMS current and
+speed, says what the temperature should be. Their ratio corrects ``Ra0``::
+
+    Ra_measured = Ra0_cfg (1 + alpha theta_ekf) = Ra0_true (1 + alpha theta_model)
+    Ra0_true    = Ra0_cfg * (1 + alpha theta_ekf) / (1 + alpha theta_model)
+
+The ratio is taken over the window after ``settle_s`` (while the filter
+converges) and extrapolated back to the start by a straight line: the real
+winding warms faster than the single-node model at first (the winding's own
+capacity is a fraction of ``H``), which would otherwise read as resistance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
+from dcmonitor.estimation.settings import EstimatorSettings
+from dcmonitor.physics import thermal
+from dcmonitor.physics.parameters import MotorParameters
+
+#: The temperature set free during the window: variances in K^2 and K^2/s.
+FREE_P0_K2 = 400.0
+FREE_Q_K2_PER_S = 0.05
+
+
+@dataclass(frozen=True)
+class ColdCalibration:
+    """Outcome of a cold-start calibration."""
+
+    ratio: float  # Ra0_true / Ra0_configured, 1
+    motor: MotorParameters  # the configured motor with Ra0 corrected
+    window_s: float  # s of samples used
+    rows_used: int  # 1 s rows averaged
+    model_rise_k: float  # the model's rise at the end of the window, K
+
+
+def calibrate_cold_start(
+    motor: MotorParameters,
+    settings: EstimatorSettings,
+    t: ArrayLike,
+    va: ArrayLike,
+    ia: ArrayLike,
+    *,
+    ambient_c: float = 20.0,
+    window_s: float = 120.0,
+    settle_s: float = 60.0,
+) -> ColdCalibration:
+    """Correct ``Ra0`` from the first ``window_s`` of samples after a cold start.
+
+    Parameters
+    ----------
+    motor, settings : the drive's configuration.
+    t, va, ia : samples (s, V, A) from the cold start on; only the first
+        ``window_s`` are used.
+    ambient_c : degC; the winding is at ambient at ``t[0]``.
+    window_s, settle_s : calibration window and the part skipped while the
+        filter converges, s.
+
+    Raises
+    ------
+    InvalidSamplesError
+        If the window holds fewer than 30 s of observed running after settling.
+    """
+    ts = np.asarray(t, dtype=np.float64)
+    end = int(np.searchsorted(ts, ts[0] + window_s, side="right")) if ts.size else 0
+    free = settings.model_copy(
+        update={"p0_temperature_k2": FREE_P0_K2, "q_temperature_k2_per_s": FREE_Q_K2_PER_S}
+    )
+    est = DriveEstimator(motor, free, ambient_c=ambient_c)
+    rows = est.process(ts[:end], np.asarray(va)[:end], np.asarray(ia)[:end], every_s=1.0)
+    m = motor.at_ambient(ambient_c)
+    model = np.empty(len(rows))
+    theta, t_prev = 0.0, float(ts[0]) if ts.size else 0.0
+    for k in range(len(rows)):
+        dt = float(rows.t_s[k]) - t_prev
+        theta = thermal.rise_after_k(
+            m, float(rows.ia_rms_a[k]), float(rows.omega_mean_rad_s[k]), theta, dt
+        )
+        model[k] = theta
+        t_prev = float(rows.t_s[k])
+    use = (rows.t_s - ts[0] > settle_s) & rows.observable if len(rows) else np.zeros(0, bool)
+    if int(use.sum()) < 30:
+        raise InvalidSamplesError(
+            f"window_s: {int(use.sum())} s of observed running after {settle_s:g} s of "
+            "settling; a cold-start calibration needs at least 30 s with current"
+        )
+    # The winding warms faster than the single node (its own capacity is a fraction of
+    # H), so the ratio drifts with time; at the cold start itself both are at ambient:
+    # take the straight line through the ratios back to t[0].
+    ratios = (1.0 + m.alpha * rows.theta_k[use]) / (1.0 + m.alpha * model[use])
+    ratio = float(np.polyfit(rows.t_s[use] - ts[0], ratios, 1)[1])
+    corrected = MotorParameters.model_validate({**motor.model_dump(), "Ra0": motor.Ra0 * ratio})
+    return ColdCalibration(ratio, corrected, float(ts[end - 1] - ts[0]), int(use.sum()),
+                           float(model[-1]))  # fmt: skip

@@ -1,0 +1,176 @@
+"""`make accuracy`: every scenario through the estimators and the baselines, one table.
+
+Samples come from the thyristor drive simulator (1 kHz interval means,
+gateway noise, 12-bit, clipping); each EKF runs through ``dcmonitor.replay``,
+the engine of ``dcmonitor replay`` (only the CSV parsing is skipped).
+Speed error: RMS of the relative error while running (> 5 rad/s), after the
+first minute. Temperature error: RMS and max of the winding rise error after
+20 min. Writes out/accuracy/table.md and out/accuracy/report.html (plotly,
+bundled plotly.js, works offline).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from benchmarks import baselines, report
+from dcmonitor.estimation.calibration import calibrate_cold_start
+from dcmonitor.estimation.settings import PAPER_SAMPLE_INTERVAL_S, EstimatorSettings
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.replay import replay
+from dcmonitor.simulation.runner import run_scenario, scenario
+from dcmonitor.simulation.scenarios import SCENARIOS
+from dcmonitor.simulation.simulator import Simulation
+
+FloatArray = NDArray[np.float64]
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "out" / "accuracy"
+FS_HZ = 1000.0
+
+EKF_METHODS: dict[str, EstimatorSettings] = {
+    "paper EKF (3-state, Euler, ZOH)": EstimatorSettings(discretisation="zoh"),
+    "default (3-state, CN, trapezoid)": EstimatorSettings(),
+    "4-state with load torque": EstimatorSettings(states=4),
+}
+CALIBRATED = "default + cold-start Ra0 calibration"
+EMF = "EMF speed, cold Ra0, low-pass"
+I2T = "I^2t model on mean current"
+
+
+@dataclass
+class Track:
+    """One method's per-second estimates (NaN where the method has none)."""
+
+    omega: FloatArray
+    theta: FloatArray
+
+
+@dataclass
+class Result:
+    scenario: str
+    truth_t: FloatArray
+    truth_omega: FloatArray
+    truth_theta: FloatArray
+    tracks: dict[str, Track] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def errors(self, method: str) -> tuple[float, float, float]:
+        """(speed RMS %, temperature RMS K, temperature max K); NaN where not estimated."""
+        tr = self.tracks[method]
+        run = (self.truth_t > 60.0) & (self.truth_omega > 5.0)
+        rel = tr.omega[run] / self.truth_omega[run] - 1.0
+        speed = 100.0 * float(np.sqrt(np.mean(rel**2))) if run.any() else math.nan
+        late = self.truth_t > 1200.0
+        err = tr.theta[late] - self.truth_theta[late]
+        if not late.any() or np.all(np.isnan(err)):
+            return speed, math.nan, math.nan
+        return speed, float(np.sqrt(np.mean(err**2))), float(np.max(np.abs(err)))
+
+
+def _settings_for(sim_name: str, base: EstimatorSettings) -> EstimatorSettings:
+    gw = scenario(sim_name).plant.gateway
+    step = 2.0 * gw.current_range_a / 2.0**gw.adc_bits
+    return base.model_copy(update={"current_clip_a": gw.current_range_a - 1.5 * step})
+
+
+def _ekf(sim: Simulation, motor: MotorParameters, settings: EstimatorSettings) -> Track:
+    res = replay(sim.t, sim.va, sim.ia, motor=motor, settings=settings, every_s=1.0)
+    return Track(res.columns["omega"], res.columns["theta"])
+
+
+def evaluate(name: str, sim: Simulation) -> Result:
+    sc = scenario(name)
+    motor = sc.configured_motor or sc.plant.motor
+    n = sim.truth.shape[0]
+    res = Result(name, sim.truth_column("t"), sim.truth_column("omega"),
+                 sim.truth_column("theta_w"))  # fmt: skip
+    for label, settings in EKF_METHODS.items():
+        track = _ekf(sim, motor, _settings_for(name, settings))
+        res.tracks[label] = Track(track.omega[:n], track.theta[:n])
+    if sc.cold_start:
+        settings = _settings_for(name, EstimatorSettings())
+        cal = calibrate_cold_start(motor, settings, sim.t, sim.va, sim.ia)
+        track = _ekf(sim, cal.motor, settings)
+        res.tracks[CALIBRATED] = Track(track.omega[:n], track.theta[:n])
+        res.notes.append(f"cold-start calibration: Ra0 x {cal.ratio:.4f} from {cal.rows_used} s")
+    per_s = int(FS_HZ)
+    ends = np.arange(per_s - 1, n * per_s, per_s)
+    speed = baselines.emf_speed(sim.va, sim.ia, FS_HZ, motor)
+    rise = baselines.i2t_rise(sim.ia, speed, FS_HZ, motor)
+    res.tracks[EMF] = Track(speed[ends], np.full(n, np.nan))
+    res.tracks[I2T] = Track(np.full(n, np.nan), rise[ends])
+    return res
+
+
+def sensitivity(sim: Simulation) -> dict[str, Track]:
+    """The paper's Figs. 9-12: Q11, Q22, P11 and P22 varied on the heating run."""
+    per_sample = 1.0 / PAPER_SAMPLE_INTERVAL_S
+    variants = {
+        "Q11 = 1e-2": {"q_speed_rad2_per_s3": 1e-2 * per_sample},
+        "Q11 = 1e-3 (default)": {},
+        "Q11 = 1e-4": {"q_speed_rad2_per_s3": 1e-4 * per_sample},
+        "Q22 = 1e-3": {"q_temperature_k2_per_s": 1e-3 * per_sample},
+        "Q22 = 1e-7": {"q_temperature_k2_per_s": 1e-7 * per_sample},
+        "P11 = 1": {"p0_speed_rad2_per_s2": 1.0},
+        "P11 = 20": {"p0_speed_rad2_per_s2": 20.0},
+        "P22 = 2": {"p0_temperature_k2": 2.0},
+        "P22 = 100": {"p0_temperature_k2": 100.0},
+    }
+    motor = scenario("paper-heating").plant.motor
+    out = {}
+    for label, update in variants.items():
+        settings = _settings_for("paper-heating", EstimatorSettings().model_copy(update=update))
+        out[label] = _ekf(sim, motor, settings)
+    return out
+
+
+def table(results: list[Result]) -> str:
+    lines = ["| scenario | method | speed RMS % | temperature RMS K | temperature max K |",
+             "|---|---|---|---|---|"]  # fmt: skip
+
+    def fmt(v: float, digits: int) -> str:
+        return "—" if math.isnan(v) else f"{v:.{digits}f}"
+
+    for r in results:
+        for m in r.tracks:
+            s, t_rms, t_max = r.errors(m)
+            lines.append(
+                f"| {r.scenario} | {m} | {fmt(s, 2)} | {fmt(t_rms, 1)} | {fmt(t_max, 1)} |"
+            )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    results: list[Result] = []
+    sims: dict[str, Simulation] = {}
+    t_all = time.perf_counter()
+    for name in SCENARIOS:
+        t0 = time.perf_counter()
+        sim = run_scenario(name, FS_HZ, seed=1)
+        t_sim = time.perf_counter() - t0
+        results.append(evaluate(name, sim))
+        if name in ("paper-heating", "paper-cycle", "cooling-at-rest"):
+            sims[name] = sim
+        print(f"{name}: {sim.t.size:,} samples, simulated in {t_sim:.1f} s, "
+              f"evaluated in {time.perf_counter() - t0 - t_sim:.1f} s", flush=True)  # fmt: skip
+    sens = sensitivity(sims["paper-heating"])
+    text = table(results)
+    notes = [f"{r.scenario}: {n}" for r in results for n in r.notes]
+    text += "\n\n" + "\n".join(notes) if notes else ""
+    print()
+    print(text)
+    (OUT / "table.md").write_text(text + "\n")
+    report.write(OUT / "report.html", results, sens)
+    print(f"\nwrote {OUT / 'table.md'} and {OUT / 'report.html'} "
+          f"in {time.perf_counter() - t_all:.0f} s")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
