@@ -91,36 +91,6 @@ AVG_TAU_S = 1.0
 
 
 @njit(cache=True, error_model="numpy")
-def _rhs_jac(x, u, p, n, f, a):  # type: ignore[no-untyped-def]
-    """f(x, u) into ``f`` and the Jacobian A(x) into ``a`` (model.md §4)."""
-    ia = x[0]
-    w = x[1]
-    th = x[2]
-    ra = p[RA0] * (1.0 + p[ALPHA] * th)
-    la = p[LA]
-    hh = p[HTH]
-    jm = p[JM]
-    f[0] = (u - ra * ia - p[KE] * w) / la
-    f[1] = (p[KT] * ia - p[BF] * w) / jm
-    f[2] = (ia * ia * ra + p[KIR] * w * w - p[K0] * (1.0 + p[KTF] * abs(w)) * th) / hh
-    for i in range(n):
-        for j in range(n):
-            a[i, j] = 0.0
-    a[0, 0] = -ra / la
-    a[0, 1] = -p[KE] / la
-    a[0, 2] = -p[RA0] * p[ALPHA] * ia / la
-    a[1, 0] = p[KT] / jm
-    a[1, 1] = -p[BF] / jm
-    a[2, 0] = 2.0 * ia * ra / hh
-    a[2, 1] = -(p[K0] * p[KTF] * th * np.sign(w) - 2.0 * p[KIR] * w) / hh
-    a[2, 2] = (-p[K0] * (1.0 + p[KTF] * abs(w)) + ia * ia * p[RA0] * p[ALPHA]) / hh
-    if n == 4:
-        f[1] -= x[3] / jm
-        f[3] = 0.0
-        a[1, 3] = -1.0 / jm
-
-
-@njit(cache=True, error_model="numpy")
 def _thermal_step(theta0, i2, w, p, h):  # type: ignore[no-untyped-def]
     """Exact single-node rise after ``h`` s at mean square current ``i2`` and speed ``w``."""
     aw = abs(w)
@@ -182,7 +152,7 @@ def _bridge_gap(x, pm, n, p, p0, qc, h, ia_k):  # type: ignore[no-untyped-def]
 @njit(cache=True, error_model="numpy")
 def _coefficients(p):  # type: ignore[no-untyped-def]
     """Loop-invariant coefficients of the 3-state step (divisions done once per batch)."""
-    c = np.empty(10)
+    c = np.empty(11)
     c[0] = 1.0 / p[LA]
     c[1] = p[KE] / p[LA]
     c[2] = p[KT] / p[JM]
@@ -193,6 +163,7 @@ def _coefficients(p):  # type: ignore[no-untyped-def]
     c[7] = p[K0]
     c[8] = p[K0] * p[KTF]
     c[9] = p[KIR]
+    c[10] = 1.0 / p[JM]
     return c
 
 
@@ -200,7 +171,7 @@ def _coefficients(p):  # type: ignore[no-untyped-def]
 def _step3(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-untyped-def]
     """Predict and correct one step of the 3-state filter, unrolled on scalars.
 
-    The same arithmetic as :func:`_step4` (``F`` has ``F[1, 2] = 0``), on the
+    The textbook EKF step (``F`` has ``F[1, 2] = 0``), on the
     six distinct entries of the symmetric ``P``, with the coefficients of
     :func:`_coefficients`. ``implicit`` is 1.0 for Crank-Nicolson on the
     current and 0.0 for forward Euler: one branch-free formula covers both
@@ -294,70 +265,116 @@ def _step3(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
 
 
 @njit(cache=True, error_model="numpy")
-def _step4(x, pm, p, qc, u, h, rd, ik, trusted, cn, a, fm, tmp, pn, f, kg, xn):  # type: ignore[no-untyped-def]
-    """Predict and correct one step of the 4-state filter with plain loops.
+def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-untyped-def]
+    """Predict and correct one step of the 4-state filter (load torque), unrolled.
 
-    ``a, fm, tmp, pn`` (n, n) and ``f, kg, xn`` (n,) are scratch. Leaves ``x``,
-    ``pm`` unchanged unless the result is finite with a positive diagonal;
-    returns ``(innovation or NaN, ok)``.
+    As :func:`_step3` with ``TL`` as a random walk: ``J domega/dt`` loses ``TL``,
+    so ``F[1, 3] = -h/J``, and ``F``'s last row is ``[0, 0, 0, 1]``; the ten
+    distinct entries of the symmetric ``P`` are kept in scalars.
     """
-    n = 4  # a literal bound lets the compiler unroll every loop
-    _rhs_jac(x, u, p, n, f, a)
-    for i in range(n):
-        xn[i] = x[i] + h * f[i]
-        for j in range(n):
-            fm[i, j] = h * a[i, j]
-        fm[i, i] += 1.0
-    if cn:  # the current by Crank-Nicolson, as in _step3
-        half = 0.5 * h * p[RA0] * (1.0 + p[ALPHA] * x[2]) / p[LA]
-        d = 1.0 / (1.0 + half)
-        xn[0] = (x[0] * (1.0 - half) + h * (u - p[KE] * x[1]) / p[LA]) * d
-        fm[0, 0] = (1.0 - half) * d
-        fm[0, 1] = -h * p[KE] / p[LA] * d
-        fm[0, 2] = -0.5 * h * p[RA0] * p[ALPHA] / p[LA] * (x[0] + xn[0]) * d
-    # P- = F P F^T + Qc h
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for m in range(n):
-                acc += fm[i, m] * pm[m, j]
-            tmp[i, j] = acc
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for m in range(n):
-                acc += tmp[i, m] * fm[j, m]
-            pn[i, j] = acc
-        pn[i, i] += qc[i] * h
+    ia = x[0]
+    w = x[1]
+    th = x[2]
+    tl = x[3]
+    inv_la = c[0]
+    inv_h = c[4]
+    ra = c[5] + c[6] * th
+    cool = c[7] + c[8] * abs(w)  # the fan cools in either direction
+    half = 0.5 * h * ra * inv_la
+    d = 1.0 / (1.0 + implicit * half)
+    x0 = (ia * (1.0 - (2.0 - implicit) * half) + h * (u * inv_la - c[1] * w)) * d
+    f00 = (1.0 - (2.0 - implicit) * half) * d
+    f01 = -h * c[1] * d
+    f02 = -0.5 * h * c[6] * inv_la * ((2.0 - implicit) * ia + implicit * x0) * d
+    x1 = w + h * (c[2] * ia - c[3] * w - c[10] * tl)
+    x2 = th + h * (ia * ia * ra + c[9] * w * w - cool * th) * inv_h
+    x3 = tl
+    f10 = h * c[2]
+    f11 = 1.0 - h * c[3]
+    f13 = -h * c[10]
+    f20 = 2.0 * h * ia * ra * inv_h
+    f21 = -h * (c[8] * th * np.sign(w) - 2.0 * c[9] * w) * inv_h
+    f22 = 1.0 + h * (ia * ia * c[6] - cool) * inv_h
+    p00 = pm[0, 0]
+    p01 = pm[0, 1]
+    p02 = pm[0, 2]
+    p03 = pm[0, 3]
+    p11 = pm[1, 1]
+    p12 = pm[1, 2]
+    p13 = pm[1, 3]
+    p22 = pm[2, 2]
+    p23 = pm[2, 3]
+    p33 = pm[3, 3]
+    # M = F P (rows 0-2; row 3 of M is row 3 of P)
+    m00 = f00 * p00 + f01 * p01 + f02 * p02
+    m01 = f00 * p01 + f01 * p11 + f02 * p12
+    m02 = f00 * p02 + f01 * p12 + f02 * p22
+    m03 = f00 * p03 + f01 * p13 + f02 * p23
+    m10 = f10 * p00 + f11 * p01 + f13 * p03
+    m11 = f10 * p01 + f11 * p11 + f13 * p13
+    m12 = f10 * p02 + f11 * p12 + f13 * p23
+    m13 = f10 * p03 + f11 * p13 + f13 * p33
+    m20 = f20 * p00 + f21 * p01 + f22 * p02
+    m21 = f20 * p01 + f21 * p11 + f22 * p12
+    m22 = f20 * p02 + f21 * p12 + f22 * p22
+    m23 = f20 * p03 + f21 * p13 + f22 * p23
+    # P- = M F^T + Qc h (upper triangle)
+    q00 = m00 * f00 + m01 * f01 + m02 * f02 + qc[0] * h
+    q01 = m00 * f10 + m01 * f11 + m03 * f13
+    q02 = m00 * f20 + m01 * f21 + m02 * f22
+    q03 = m03
+    q11 = m10 * f10 + m11 * f11 + m13 * f13 + qc[1] * h
+    q12 = m10 * f20 + m11 * f21 + m12 * f22
+    q13 = m13
+    q22 = m20 * f20 + m21 * f21 + m22 * f22 + qc[2] * h
+    q23 = m23
+    q33 = p33 + qc[3] * h
     innov = math.nan
     if trusted:
-        s = pn[0, 0] + rd
-        innov = ik - xn[0]
-        for i in range(n):
-            kg[i] = pn[i, 0] / s
-            xn[i] += kg[i] * innov
-        # Joseph form keeps P positive semi-definite whatever rounding does to K:
-        # M = (I - K C) P-,  P = M (I - K C)^T + K rd K^T.
-        for i in range(n):
-            for j in range(n):
-                tmp[i, j] = pn[i, j] - kg[i] * pn[0, j]
-        for i in range(n):
-            for j in range(n):
-                pn[i, j] = tmp[i, j] - tmp[i, 0] * kg[j] + rd * kg[i] * kg[j]
-    # Symmetrise against rounding drift; commit only a finite, positive result.
-    for i in range(n):
-        if not (math.isfinite(xn[i]) and math.isfinite(pn[i, i]) and pn[i, i] > 0.0):
-            return math.nan, False
-        for j in range(i + 1, n):
-            sym = 0.5 * (pn[i, j] + pn[j, i])
-            if not math.isfinite(sym):
-                return math.nan, False
-            pn[i, j] = sym
-            pn[j, i] = sym
-    for i in range(n):
-        x[i] = xn[i]
-        for j in range(n):
-            pm[i, j] = pn[i, j]
+        s_inv = 1.0 / (q00 + rd)
+        k0 = q00 * s_inv
+        k1 = q01 * s_inv
+        k2 = q02 * s_inv
+        k3 = q03 * s_inv
+        innov = ik - x0
+        x0 += k0 * innov
+        x1 += k1 * innov
+        x2 += k2 * innov
+        x3 += k3 * innov
+        # Joseph form written out, as in _step3.
+        t0 = q00 - k0 * q00
+        t1 = q01 - k1 * q00
+        t2 = q02 - k2 * q00
+        t3 = q03 - k3 * q00
+        n00 = q00 - k0 * q00 - t0 * k0 + rd * k0 * k0
+        n01 = q01 - k0 * q01 - t0 * k1 + rd * k0 * k1
+        n02 = q02 - k0 * q02 - t0 * k2 + rd * k0 * k2
+        n03 = q03 - k0 * q03 - t0 * k3 + rd * k0 * k3
+        n11 = q11 - k1 * q01 - t1 * k1 + rd * k1 * k1
+        n12 = q12 - k1 * q02 - t1 * k2 + rd * k1 * k2
+        n13 = q13 - k1 * q03 - t1 * k3 + rd * k1 * k3
+        n22 = q22 - k2 * q02 - t2 * k2 + rd * k2 * k2
+        n23 = q23 - k2 * q03 - t2 * k3 + rd * k2 * k3
+        n33 = q33 - k3 * q03 - t3 * k3 + rd * k3 * k3
+        q00, q01, q02, q03, q11 = n00, n01, n02, n03, n11
+        q12, q13, q22, q23, q33 = n12, n13, n22, n23, n33
+    total = x0 + x1 + x2 + x3 + q00 + q01 + q02 + q03 + q11 + q12 + q13 + q22 + q23 + q33
+    if not (math.isfinite(total) and q00 > 0.0 and q11 > 0.0 and q22 > 0.0 and q33 > 0.0):
+        return math.nan, False
+    x[0] = x0
+    x[1] = x1
+    x[2] = x2
+    x[3] = x3
+    pm[0, 0] = q00
+    pm[0, 1] = pm[1, 0] = q01
+    pm[0, 2] = pm[2, 0] = q02
+    pm[0, 3] = pm[3, 0] = q03
+    pm[1, 1] = q11
+    pm[1, 2] = pm[2, 1] = q12
+    pm[1, 3] = pm[3, 1] = q13
+    pm[2, 2] = q22
+    pm[2, 3] = pm[3, 2] = q23
+    pm[3, 3] = q33
     return innov, True
 
 
@@ -390,13 +407,6 @@ def ekf_run(  # type: ignore[no-untyped-def]
     cf = _coefficients(p)
     cn = mode == CRANK_NICOLSON
     implicit = 1.0 if cn else 0.0
-    a = np.zeros((n, n))
-    fm = np.zeros((n, n))
-    tmp = np.zeros((n, n))
-    pn = np.zeros((n, n))
-    f = np.zeros(n)
-    kg = np.zeros(n)
-    xn = np.zeros(n)
     h_last = math.nan
     rd = math.nan
     ew = math.nan
@@ -449,9 +459,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
                 if n == 3:
                     innov, ok = _step3(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
                 else:
-                    innov, ok = _step4(
-                        x, pm, p, qc, u, h, rd, ik, trusted, cn, a, fm, tmp, pn, f, kg, xn
-                    )
+                    innov, ok = _step4(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
                 if not ok:
                     counters[CNT_RESETS] += 1
         t_last = tk
