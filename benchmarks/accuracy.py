@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from benchmarks import baselines, report
 from dcmonitor.estimation.calibration import calibrate_cold_start
-from dcmonitor.estimation.settings import PAPER_SAMPLE_INTERVAL_S, EstimatorSettings
+from dcmonitor.estimation.settings import PAPER_SAMPLE_INTERVAL_S, PAPER_TUNING, EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.replay import replay
 from dcmonitor.simulation.runner import run_scenario, scenario
@@ -34,9 +34,12 @@ OUT = ROOT / "out" / "accuracy"
 FS_HZ = 1000.0
 
 EKF_METHODS: dict[str, EstimatorSettings] = {
-    "paper EKF (3-state, Euler, ZOH)": EstimatorSettings(discretisation="zoh"),
-    "default (3-state, CN, trapezoid)": EstimatorSettings(),
-    "4-state with load torque": EstimatorSettings(states=4),
+    "paper EKF (3-state, Euler, ZOH)": EstimatorSettings(**PAPER_TUNING, discretisation="zoh"),
+    "3-state, CN, paper tuning": EstimatorSettings(**PAPER_TUNING),
+    "4-state, CN, paper tuning": EstimatorSettings(
+        **{**PAPER_TUNING, "states": 4}, q_load_torque_nm2_per_s=1.0
+    ),
+    "default: 4-state, CN, tuned": EstimatorSettings(),
 }
 CALIBRATED = "default + cold-start Ra0 calibration"
 EMF = "EMF speed, cold Ra0, low-pass"
@@ -112,15 +115,19 @@ def sensitivity(sim: Simulation) -> dict[str, Track]:
     """The paper's Figs. 9-12: Q11, Q22, P11 and P22 varied on the heating run."""
     per_sample = 1.0 / PAPER_SAMPLE_INTERVAL_S
     variants = {
+        # Relative to the default; the paper's own per-sample figures in the labels.
         "Q11 = 1e-2": {"q_speed_rad2_per_s3": 1e-2 * per_sample},
         "Q11 = 1e-3 (default)": {},
         "Q11 = 1e-4": {"q_speed_rad2_per_s3": 1e-4 * per_sample},
+        "Q22 = 1e-6 (paper)": {"q_temperature_k2_per_s": 1e-6 * per_sample},
         "Q22 = 1e-3": {"q_temperature_k2_per_s": 1e-3 * per_sample},
-        "Q22 = 1e-7": {"q_temperature_k2_per_s": 1e-7 * per_sample},
+        "Q22 = 1e-7 (default)": {},
+        "Q22 = 1e-8": {"q_temperature_k2_per_s": 1e-8 * per_sample},
         "P11 = 1": {"p0_speed_rad2_per_s2": 1.0},
+        "P11 = 10 (default)": {},
         "P11 = 20": {"p0_speed_rad2_per_s2": 20.0},
         "P22 = 2": {"p0_temperature_k2": 2.0},
-        "P22 = 100": {"p0_temperature_k2": 100.0},
+        "P22 = 100 (default)": {},
     }
     motor = scenario("paper-heating").plant.motor
     out = {}

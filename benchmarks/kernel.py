@@ -10,7 +10,7 @@ import numpy as np
 from dcmonitor.estimation import kernel as kn
 from dcmonitor.estimation.estimator import DriveEstimator, parameter_vector
 from dcmonitor.estimation.reference import run_filterpy
-from dcmonitor.estimation.settings import EstimatorSettings
+from dcmonitor.estimation.settings import PAPER_TUNING, EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
 
@@ -65,7 +65,7 @@ def main(n_fast: int = 3_000_000, n_filterpy: int = 20_000) -> list[tuple[str, f
     small = SyntheticRun(
         run.t[:n_filterpy], run.va[:n_filterpy], run.ia[:n_filterpy], run.truth[:n_filterpy]
     )
-    zoh = EstimatorSettings(discretisation="zoh")
+    zoh = EstimatorSettings(**PAPER_TUNING, discretisation="zoh")
     t_fp = best_of(1, lambda: run_filterpy(small.t, small.va, small.ia, motor, zoh))
     fp_rate = n_filterpy / t_fp
     rows: list[tuple[str, float]] = [("filterpy ExtendedKalmanFilter, 3-state ZOH", fp_rate)]
@@ -73,8 +73,8 @@ def main(n_fast: int = 3_000_000, n_filterpy: int = 20_000) -> list[tuple[str, f
     print(f"{rows[0][0]:55s} {fp_rate:14,.0f} {1.0:11.1f}")
     for label, settings in [
         ("kernel 3-state ZOH (the same filter as filterpy)", zoh),
-        ("kernel 3-state Crank-Nicolson (default)", EstimatorSettings()),
-        ("kernel 4-state Crank-Nicolson", EstimatorSettings(states=4)),
+        ("kernel 3-state Crank-Nicolson", EstimatorSettings(**PAPER_TUNING)),
+        ("kernel 4-state Crank-Nicolson (default)", EstimatorSettings()),
     ]:
         rate = run.t.size / kernel_seconds(run, settings)
         rows.append((label, rate))

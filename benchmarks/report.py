@@ -11,8 +11,6 @@ import plotly.io as pio
 if TYPE_CHECKING:
     from benchmarks.accuracy import Result, Track
 
-DEFAULT = "default (3-state, CN, trapezoid)"
-
 
 def _fig(title: str, y_title: str) -> go.Figure:
     fig = go.Figure()

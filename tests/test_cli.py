@@ -200,3 +200,27 @@ def test_console_script_is_installed_in_the_venv(simulated: Path, tmp_path: Path
         rows = list(csv.reader(f))
     assert rows[0][:3] == ["t", "omega", "theta"]
     assert [float(r[0]) for r in rows[1:]] == [10.0, 20.0, 30.0]
+
+
+def test_replay_cold_start_calibrates_the_resistance(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out_dir = tmp_path / "sim"
+    args = ["simulate", "parameter-mismatch", "--duration", "3", "--out", str(out_dir)]
+    assert main([*args, "--no-progress"]) == 0
+    src = str(out_dir / "samples.csv")
+    assert (
+        main(["replay", src, "--cold-start", "--out", str(tmp_path / "e.csv"), "--no-progress"])
+        == 0
+    )
+    err = capsys.readouterr().err
+    assert "cold start: Ra0 calibrated x 1.06" in err  # the plant's Ra0 is 6 % up (ke 3 %)
+
+
+def test_replay_cold_start_needs_running(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = tmp_path / "idle.csv"
+    src.write_text("t,va,ia\n" + "".join(f"{k / 1000:.3f},0,0\n" for k in range(1, 5001)))
+    assert main(["replay", str(src), "--cold-start", "--no-progress"]) == 2
+    assert "--cold-start: window_s: 0 s of observed running" in capsys.readouterr().err

@@ -17,6 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 from tqdm import tqdm
 
+from dcmonitor.estimation.calibration import calibrate_cold_start
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.replay import COLUMNS, ReplayResult, replay
@@ -111,6 +112,20 @@ def cmd_replay(args: argparse.Namespace) -> None:
     samples = _read(args.samples, show)
     _report_bad_rows(args.samples, samples, args.skip_bad_rows, sys.stderr)
     ambient = samples.ambient_c if samples.ambient_c is not None else args.ambient_c
+    if args.cold_start:
+        first_ambient = float(ambient[0]) if isinstance(ambient, np.ndarray) else float(ambient)
+        try:
+            cal = calibrate_cold_start(
+                motor, settings, samples.t, samples.va, samples.ia, ambient_c=first_ambient
+            )
+        except ValueError as e:
+            raise CliError(f"--cold-start: {e}") from e
+        motor = cal.motor
+        print(
+            f"cold start: Ra0 calibrated x {cal.ratio:.4f} to {motor.Ra0:.4f} ohm "
+            f"from {cal.rows_used} s of running",
+            file=sys.stderr,
+        )
     with tqdm(
         total=samples.t.size, desc="filter", unit="row", unit_scale=True, file=sys.stderr,
         disable=not show or None,
@@ -204,6 +219,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--skip-bad-rows",
         action="store_true",
         help="replay the good rows when some are bad (they are still listed)",
+    )
+    rp.add_argument(
+        "--cold-start",
+        action="store_true",
+        help="the motor is at ambient at the first sample: calibrate Ra0 from the first 120 s",
     )
     rp.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     rp.set_defaults(func=cmd_replay)

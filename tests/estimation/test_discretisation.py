@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dcmonitor.estimation.estimator import DriveEstimator
-from dcmonitor.estimation.settings import EstimatorSettings
+from dcmonitor.estimation.settings import PAPER_TUNING, EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
 
@@ -16,7 +16,9 @@ def heating_run(paper_motor: MotorParameters) -> SyntheticRun:
 
 
 def _errors(motor: MotorParameters, run: SyntheticRun, discretisation: str, after_s: float):
-    est = DriveEstimator(motor, EstimatorSettings(discretisation=discretisation))  # type: ignore[arg-type]
+    # The paper's 3-state filter and tuning: the discretisation is what varies.
+    settings = EstimatorSettings(**PAPER_TUNING, discretisation=discretisation)
+    est = DriveEstimator(motor, settings)
     out = est.process(run.t, run.va, run.ia, every_s=1.0)
     truth = run.truth[np.searchsorted(run.t, out.t_s - 1e-9)]
     keep = out.t_s > after_s

@@ -6,7 +6,7 @@ import pytest
 from dcmonitor.estimation.estimator import DriveEstimator
 from dcmonitor.estimation.reference import discrete_step, run_filterpy, run_reference
 from dcmonitor.estimation.results import Estimates
-from dcmonitor.estimation.settings import EstimatorSettings
+from dcmonitor.estimation.settings import PAPER_TUNING, EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import SyntheticRun
 
@@ -25,7 +25,7 @@ def _max_relative_error(a: np.ndarray, b: np.ndarray) -> float:
 def test_zoh_kernel_agrees_with_filterpy(
     paper_motor: MotorParameters, short_run: SyntheticRun
 ) -> None:
-    settings = EstimatorSettings(discretisation="zoh")
+    settings = EstimatorSettings(**PAPER_TUNING, discretisation="zoh")
     out = DriveEstimator(paper_motor, settings).process(short_run.t, short_run.va, short_run.ia)
     expected = run_filterpy(short_run.t, short_run.va, short_run.ia, paper_motor, settings)
     assert len(out) == 10_000
@@ -62,7 +62,7 @@ def test_nonuniform_intervals_agree_with_reference(paper_motor: MotorParameters)
     settings = EstimatorSettings()
     out = DriveEstimator(paper_motor, settings).process(t, va, ia)
     expected = run_reference(t, va, ia, paper_motor, settings)
-    assert _max_relative_error(_states(out, 3), expected) < 1e-9
+    assert _max_relative_error(_states(out, settings.states), expected) < 1e-9
 
 
 @pytest.mark.parametrize("discretisation", ["crank_nicolson", "trapezoid"])

@@ -4,14 +4,21 @@ Noise is stated as continuous-time spectral densities so that the filter's
 behaviour does not depend on the sample rate; the kernel converts them with
 each step's actual interval ``h``: ``Q_d = Qc * h`` and ``R_d = Rc / h``.
 
-The defaults restate the paper's per-sample tuning (R = 0.65, Q11 = 1e-3,
-Q22 = 1e-6, Q00 = 0.2, P(0) = diag(1, 10, 4)) at a reference sample
-interval of 1 ms.
+The current, speed and measurement noise restate the paper's per-sample
+tuning (R = 0.65, Q00 = 0.2, Q11 = 1e-3, P(0) = diag(1, 10, .)) at a
+reference sample interval of 1 ms. The model order, the temperature noise,
+the initial temperature variance and the load-torque noise were chosen by the
+accuracy study (``make accuracy``, README): the 4-state filter with load
+torque is the only one that holds under erratic duty and at low speed; a
+temperature density of 1e-4 K^2/s (the paper's Q22 = 1e-6 per sample is
+1e-3) halves the error of steady runs; an initial temperature variance of
+100 K^2 says honestly that a monitor switched on may find the motor warm.
+:data:`PAPER_TUNING` restores the paper's filter.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -30,15 +37,15 @@ class EstimatorSettings(BaseModel):
     Examples
     --------
     >>> EstimatorSettings().states
-    3
-    >>> EstimatorSettings(states=4).q_load_torque_nm2_per_s
-    1.0
+    4
+    >>> EstimatorSettings(**PAPER_TUNING).q_temperature_k2_per_s
+    0.001
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     states: Literal[3, 4] = Field(
-        3, description="3: the paper's [ia, omega, theta]; 4: adds load torque TL as a random walk"
+        4, description="3: the paper's [ia, omega, theta]; 4: adds load torque TL as a random walk"
     )
     discretisation: Discretisation = Field(
         "crank_nicolson",
@@ -56,14 +63,14 @@ class EstimatorSettings(BaseModel):
     q_speed_rad2_per_s3: float = Field(
         1e-3 / PAPER_SAMPLE_INTERVAL_S, gt=0, description="(rad/s)^2/s"
     )
-    q_temperature_k2_per_s: float = Field(1e-6 / PAPER_SAMPLE_INTERVAL_S, gt=0, description="K^2/s")
-    q_load_torque_nm2_per_s: float = Field(1.0, gt=0, description="(N*m)^2/s, 4-state model only")
+    q_temperature_k2_per_s: float = Field(1e-4, gt=0, description="K^2/s")
+    q_load_torque_nm2_per_s: float = Field(10.0, gt=0, description="(N*m)^2/s, 4-state model only")
     r_current_a2_s: float = Field(
         0.65 * PAPER_SAMPLE_INTERVAL_S, gt=0, description="current measurement noise, A^2*s"
     )
     p0_current_a2: float = Field(1.0, gt=0, description="initial variance of ia, A^2")
     p0_speed_rad2_per_s2: float = Field(10.0, gt=0, description="initial variance of omega")
-    p0_temperature_k2: float = Field(4.0, gt=0, description="initial variance of theta, K^2")
+    p0_temperature_k2: float = Field(100.0, gt=0, description="initial variance of theta, K^2")
     p0_load_torque_nm2: float = Field(1.0, gt=0, description="initial variance of TL, (N*m)^2")
     max_step_s: float = Field(
         0.05,
@@ -94,3 +101,12 @@ class EstimatorSettings(BaseModel):
         """Initial variances per state, in the state order."""
         p0 = (self.p0_current_a2, self.p0_speed_rad2_per_s2, self.p0_temperature_k2)
         return p0 + ((self.p0_load_torque_nm2,) if self.states == 4 else ())
+
+
+#: The paper's filter restated as densities at 1 ms: 3 states, Q22 = 1e-6 and
+#: P22(0) = 4 per sample (combine with ``discretisation="zoh"`` for eqn. 5 itself).
+PAPER_TUNING: dict[str, Any] = {
+    "states": 3,
+    "q_temperature_k2_per_s": 1e-6 / PAPER_SAMPLE_INTERVAL_S,
+    "p0_temperature_k2": 4.0,
+}
