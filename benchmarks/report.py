@@ -19,22 +19,32 @@ def _fig(title: str, y_title: str) -> go.Figure:
     return fig
 
 
+MAX_POINTS = 2000  # per trace: enough for the eye, and the file stays small
+
+
+def _thin(y: object, stride: int) -> object:
+    return y[::stride]  # type: ignore[index]
+
+
 def _scenario_figs(r: Result, fig_no: str) -> list[go.Figure]:
-    t = r.truth_t / 60.0
+    k = max(1, -(-r.truth_t.size // MAX_POINTS))
+    t = r.truth_t[::k] / 60.0
     temp = _fig(f"{fig_no}{r.scenario}: armature temperature rise", "rise above ambient, K")
-    temp.add_trace(go.Scatter(x=t, y=r.truth_theta, name="true (winding)", line={"width": 3}))
+    temp.add_trace(
+        go.Scatter(x=t, y=_thin(r.truth_theta, k), name="true (winding)", line={"width": 3})
+    )
     speed = _fig(f"{r.scenario}: speed", "speed, rad/s")
-    speed.add_trace(go.Scatter(x=t, y=r.truth_omega, name="true", line={"width": 3}))
+    speed.add_trace(go.Scatter(x=t, y=_thin(r.truth_omega, k), name="true", line={"width": 3}))
     for method, tr in r.tracks.items():
         if not all(v != v for v in tr.theta[:1]):  # skip methods without a temperature
-            temp.add_trace(go.Scatter(x=t, y=tr.theta, name=method))
+            temp.add_trace(go.Scatter(x=t, y=_thin(tr.theta, k), name=method))
         if not all(v != v for v in tr.omega[:1]):
-            speed.add_trace(go.Scatter(x=t, y=tr.omega, name=method))
+            speed.add_trace(go.Scatter(x=t, y=_thin(tr.omega, k), name=method))
     return [temp, speed]
 
 
 def _sensitivity_figs(r: Result, sens: dict[str, Track]) -> list[go.Figure]:
-    t = r.truth_t / 60.0
+    k_all = max(1, -(-r.truth_t.size // MAX_POINTS))
     figs = []
     groups = [("Fig. 9: speed with Q11 varied", "Q11", "omega"),
               ("Fig. 10: temperature with Q22 varied", "Q22", "theta"),
@@ -42,13 +52,14 @@ def _sensitivity_figs(r: Result, sens: dict[str, Track]) -> list[go.Figure]:
               ("Fig. 12: temperature with P22 varied", "P22", "theta")]  # fmt: skip
     for title, key, what in groups:
         fig = _fig(title + " (paper heating run)", "speed, rad/s" if what == "omega" else "rise, K")
+        # Speed: the first 10 min at full resolution (the start-up); temperature: all of it.
+        stop, k = (600, 1) if what == "omega" else (r.truth_t.size, k_all)
+        t = r.truth_t[:stop:k] / 60.0
         truth = r.truth_omega if what == "omega" else r.truth_theta
-        fig.add_trace(go.Scatter(x=t, y=truth, name="true", line={"width": 3}))
+        fig.add_trace(go.Scatter(x=t, y=truth[:stop:k], name="true", line={"width": 3}))
         for label, tr in sens.items():
             if label.startswith(key):
-                fig.add_trace(go.Scatter(x=t, y=getattr(tr, what), name=label))
-        if what == "omega":
-            fig.update_xaxes(range=[0, 10])
+                fig.add_trace(go.Scatter(x=t, y=getattr(tr, what)[:stop:k], name=label))
         figs.append(fig)
     return figs
 
