@@ -40,6 +40,9 @@ def _scenario_figs(r: Result, fig_no: str) -> list[go.Figure]:
             temp.add_trace(go.Scatter(x=t, y=_thin(tr.theta, k), name=method))
         if not all(v != v for v in tr.omega[:1]):
             speed.add_trace(go.Scatter(x=t, y=_thin(tr.omega, k), name=method))
+    # Scaled to the truth: a method that diverges leaves the plot (see the table).
+    temp.update_yaxes(range=[-5.0, 1.3 * float(max(r.truth_theta)) + 5.0])
+    speed.update_yaxes(range=[0.0, 1.2 * float(max(r.truth_omega)) + 1.0])
     return [temp, speed]
 
 

@@ -167,17 +167,13 @@ def _coefficients(p):  # type: ignore[no-untyped-def]
     return c
 
 
-@njit(cache=True, error_model="numpy")
-def _step3(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-untyped-def]
-    """Predict and correct one step of the 3-state filter, unrolled on scalars.
+@njit(cache=True, error_model="numpy", inline="always")
+def _predict(x, c, u, h, implicit):  # type: ignore[no-untyped-def]
+    """The prediction of current, speed (without TL) and temperature, and their rows of F.
 
-    The textbook EKF step (``F`` has ``F[1, 2] = 0``), on the
-    six distinct entries of the symmetric ``P``, with the coefficients of
-    :func:`_coefficients`. ``implicit`` is 1.0 for Crank-Nicolson on the
-    current and 0.0 for forward Euler: one branch-free formula covers both
-    (a branch here costs the compiler's vectorisation, 2-3x in throughput).
-    Writes ``x`` and ``pm`` only if the result is finite with a positive
-    diagonal; returns ``(innovation or NaN, ok)``.
+    ``implicit`` is 1.0 for Crank-Nicolson on the current and 0.0 for forward
+    Euler: one branch-free formula covers both (a branch costs the compiler's
+    vectorisation). Returns ``x0, x1, x2, f00, f01, f02, f10, f11, f20, f21, f22``.
     """
     ia = x[0]
     w = x[1]
@@ -201,100 +197,29 @@ def _step3(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     f20 = 2.0 * h * ia * ra * inv_h
     f21 = -h * (c[8] * th * np.sign(w) - 2.0 * c[9] * w) * inv_h
     f22 = 1.0 + h * (ia * ia * c[6] - cool) * inv_h
-    p00 = pm[0, 0]
-    p01 = pm[0, 1]
-    p02 = pm[0, 2]
-    p11 = pm[1, 1]
-    p12 = pm[1, 2]
-    p22 = pm[2, 2]
-    # M = F P
-    m00 = f00 * p00 + f01 * p01 + f02 * p02
-    m01 = f00 * p01 + f01 * p11 + f02 * p12
-    m02 = f00 * p02 + f01 * p12 + f02 * p22
-    m10 = f10 * p00 + f11 * p01
-    m11 = f10 * p01 + f11 * p11
-    m12 = f10 * p02 + f11 * p12
-    m20 = f20 * p00 + f21 * p01 + f22 * p02
-    m21 = f20 * p01 + f21 * p11 + f22 * p12
-    m22 = f20 * p02 + f21 * p12 + f22 * p22
-    # P- = M F^T + Qc h (upper triangle)
-    q00 = m00 * f00 + m01 * f01 + m02 * f02 + qc[0] * h
-    q01 = m00 * f10 + m01 * f11
-    q02 = m00 * f20 + m01 * f21 + m02 * f22
-    q11 = m10 * f10 + m11 * f11 + qc[1] * h
-    q12 = m10 * f20 + m11 * f21 + m12 * f22
-    q22 = m20 * f20 + m21 * f21 + m22 * f22 + qc[2] * h
-    innov = math.nan
-    if trusted:
-        s_inv = 1.0 / (q00 + rd)
-        k0 = q00 * s_inv
-        k1 = q01 * s_inv
-        k2 = q02 * s_inv
-        innov = ik - x0
-        x0 += k0 * innov
-        x1 += k1 * innov
-        x2 += k2 * innov
-        # Joseph form, P = (I - K C) P- (I - K C)^T + K rd K^T, written out:
-        # P_ij = q_ij - K_i q_0j - (q_i0 - K_i q_00) K_j + rd K_i K_j.
-        t0 = q00 - k0 * q00
-        t1 = q01 - k1 * q00
-        t2 = q02 - k2 * q00
-        n00 = q00 - k0 * q00 - t0 * k0 + rd * k0 * k0
-        n01 = q01 - k0 * q01 - t0 * k1 + rd * k0 * k1
-        n02 = q02 - k0 * q02 - t0 * k2 + rd * k0 * k2
-        n11 = q11 - k1 * q01 - t1 * k1 + rd * k1 * k1
-        n12 = q12 - k1 * q02 - t1 * k2 + rd * k1 * k2
-        n22 = q22 - k2 * q02 - t2 * k2 + rd * k2 * k2
-        q00, q01, q02, q11, q12, q22 = n00, n01, n02, n11, n12, n22
-    total = x0 + x1 + x2 + q00 + q01 + q02 + q11 + q12 + q22
-    if not (math.isfinite(total) and q00 > 0.0 and q11 > 0.0 and q22 > 0.0):
-        return math.nan, False
-    x[0] = x0
-    x[1] = x1
-    x[2] = x2
-    pm[0, 0] = q00
-    pm[0, 1] = q01
-    pm[1, 0] = q01
-    pm[0, 2] = q02
-    pm[2, 0] = q02
-    pm[1, 1] = q11
-    pm[1, 2] = q12
-    pm[2, 1] = q12
-    pm[2, 2] = q22
-    return innov, True
+    return x0, x1, x2, f00, f01, f02, f10, f11, f20, f21, f22
 
 
 @njit(cache=True, error_model="numpy")
 def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-untyped-def]
-    """Predict and correct one step of the 4-state filter (load torque), unrolled.
+    """Predict and correct one EKF step, unrolled on scalars.
 
-    As :func:`_step3` with ``TL`` as a random walk: ``J domega/dt`` loses ``TL``,
-    so ``F[1, 3] = -h/J``, and ``F``'s last row is ``[0, 0, 0, 1]``; the ten
-    distinct entries of the symmetric ``P`` are kept in scalars.
+    State ``[ia, omega, theta, TL]`` with ``TL`` a random walk: ``F[1, 2] = 0``,
+    ``F[1, 3] = -h/J``, ``F``'s last row ``[0, 0, 0, 1]``; the ten distinct
+    entries of the symmetric ``P`` are kept in scalars, with the coefficients
+    of :func:`_coefficients` and the prediction of :func:`_predict`. The
+    3-state filter is this step with ``TL`` and its variance held at exactly
+    zero (``qc[3] = 0``): every extra term is then an exact ``+ 0.0``, so the
+    results are those of the 3-state algebra, bit for bit.
+
+    Writes ``x`` and ``pm`` only if the result is finite with a positive
+    diagonal; returns ``(innovation or NaN, ok)``.
     """
-    ia = x[0]
-    w = x[1]
-    th = x[2]
+    x0, x1, x2, f00, f01, f02, f10, f11, f20, f21, f22 = _predict(x, c, u, h, implicit)
     tl = x[3]
-    inv_la = c[0]
-    inv_h = c[4]
-    ra = c[5] + c[6] * th
-    cool = c[7] + c[8] * abs(w)  # the fan cools in either direction
-    half = 0.5 * h * ra * inv_la
-    d = 1.0 / (1.0 + implicit * half)
-    x0 = (ia * (1.0 - (2.0 - implicit) * half) + h * (u * inv_la - c[1] * w)) * d
-    f00 = (1.0 - (2.0 - implicit) * half) * d
-    f01 = -h * c[1] * d
-    f02 = -0.5 * h * c[6] * inv_la * ((2.0 - implicit) * ia + implicit * x0) * d
-    x1 = w + h * (c[2] * ia - c[3] * w - c[10] * tl)
-    x2 = th + h * (ia * ia * ra + c[9] * w * w - cool * th) * inv_h
+    x1 -= h * c[10] * tl
     x3 = tl
-    f10 = h * c[2]
-    f11 = 1.0 - h * c[3]
     f13 = -h * c[10]
-    f20 = 2.0 * h * ia * ra * inv_h
-    f21 = -h * (c[8] * th * np.sign(w) - 2.0 * c[9] * w) * inv_h
-    f22 = 1.0 + h * (ia * ia * c[6] - cool) * inv_h
     p00 = pm[0, 0]
     p01 = pm[0, 1]
     p02 = pm[0, 2]
@@ -341,7 +266,8 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
         x1 += k1 * innov
         x2 += k2 * innov
         x3 += k3 * innov
-        # Joseph form written out, as in _step3.
+        # Joseph form, P = (I - K C) P- (I - K C)^T + K rd K^T, written out:
+        # P_ij = q_ij - K_i q_0j - (q_i0 - K_i q_00) K_j + rd K_i K_j.
         t0 = q00 - k0 * q00
         t1 = q01 - k1 * q00
         t2 = q02 - k2 * q00
@@ -359,7 +285,7 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
         q00, q01, q02, q03, q11 = n00, n01, n02, n03, n11
         q12, q13, q22, q23, q33 = n12, n13, n22, n23, n33
     total = x0 + x1 + x2 + x3 + q00 + q01 + q02 + q03 + q11 + q12 + q13 + q22 + q23 + q33
-    if not (math.isfinite(total) and q00 > 0.0 and q11 > 0.0 and q22 > 0.0 and q33 > 0.0):
+    if not (math.isfinite(total) and q00 > 0.0 and q11 > 0.0 and q22 > 0.0 and q33 >= 0.0):
         return math.nan, False
     x[0] = x0
     x[1] = x1
@@ -403,6 +329,19 @@ def ekf_run(  # type: ignore[no-untyped-def]
     (N_COUNTERS,) int64 counters: clipped, non-finite, numeric resets, gaps.
     """
     n = x.shape[0]
+    # Work on 4 states; with 3, TL and its variance stay exactly zero (see _step4).
+    x_out = x
+    pm_out = pm
+    x = np.zeros(4)
+    pm = np.zeros((4, 4))
+    x[:n] = x_out
+    pm[:n, :n] = pm_out
+    qc4 = np.zeros(4)
+    qc4[:n] = qc
+    qc = qc4
+    p04 = np.zeros(4)
+    p04[:n] = p0
+    p0 = p04
     counters = np.zeros(N_COUNTERS, dtype=np.int64)
     cf = _coefficients(p)
     cn = mode == CRANK_NICOLSON
@@ -456,10 +395,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
                     counters[CNT_RESETS] += 1
             else:
                 u = va_last if mode == ZOH else 0.5 * (va_last + vk)
-                if n == 3:
-                    innov, ok = _step3(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
-                else:
-                    innov, ok = _step4(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
+                innov, ok = _step4(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
                 if not ok:
                     counters[CNT_RESETS] += 1
         t_last = tk
@@ -500,6 +436,8 @@ def ekf_run(  # type: ignore[no-untyped-def]
             n_obs = 0
             n_cnt = 0
             n_untrusted = 0
+    x_out[:] = x[:n]
+    pm_out[:, :] = pm[:n, :n]
     carry[CARRY_T] = t_last
     carry[CARRY_VA] = va_last
     carry[CARRY_INIT] = 1.0 if initialised else 0.0
