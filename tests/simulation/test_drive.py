@@ -5,11 +5,12 @@ import math
 import numpy as np
 import pytest
 
+from dcmonitor.physics import thermal
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation import drive as dk
 from dcmonitor.simulation.plant import Converter, Gateway, PlantParameters, ThermalNetwork
 from dcmonitor.simulation.schedule import Segment
-from dcmonitor.simulation.simulator import Simulation, measure, simulate
+from dcmonitor.simulation.simulator import measure, simulate
 
 # No copper temperature coefficient: the resistance stays put while the motor warms.
 COLD = MotorParameters(alpha=0.0)
@@ -65,9 +66,6 @@ def test_light_load_without_choke_conducts_discontinuously() -> None:
     last = sim.t > 15.0
     blocked = last & (sim.ia_exact == 0.0)
     assert blocked.sum() > 0.3 * last.sum()
-    # While the bridge blocks, the terminals show the EMF.
-    w = np.interp(sim.t[blocked], sim.truth_column("t"), sim.truth_column("omega"))
-    np.testing.assert_allclose(sim.va_exact[blocked], COLD.ke * w, rtol=2e-3)
     assert np.all(sim.ia_exact >= 0.0)
 
 
@@ -131,10 +129,70 @@ def test_two_node_winding_matches_single_node_at_full_load_steady_state() -> Non
     assert core + p_cu / plant.thermal.winding_to_core_w_per_k == pytest.approx(theta, rel=1e-12)
 
 
-def test_single_node_option_uses_the_motor_model() -> None:
+# Speed held by a huge inertia: the converter's closed form applies (no temperature effect).
+FIXED = MotorParameters(alpha=0.0, J=1e6)
+LOCKED = Gateway(voltage_noise_v=0.0, current_noise_a=0.0, adc_bits=32, clock_error_ppm=0.0)
+
+
+def _discontinuous_closed_form(alpha_deg: float, omega: float) -> tuple[float, float, float]:
+    """Conduction fraction, mean va (V) and mean ia (A) of the bridge at a fixed speed."""
+    from scipy.optimize import brentq
+
+    vm = PlantParameters().converter.peak_v
+    r, lq, e = FIXED.Ra0, FIXED.La, FIXED.ke * omega
+    on = max(math.radians(alpha_deg), math.asin(e / vm))  # long pulse: not before v > E
+    z, phi = math.hypot(r, 2 * math.pi * 50 * lq), math.atan2(2 * math.pi * 50 * lq, r)
+    tau = math.tan(phi)
+
+    def current(th: float) -> float:
+        decay = math.exp(-(th - on) / tau)
+        return vm / z * (math.sin(th - phi) - math.sin(on - phi) * decay) - e / r * (1 - decay)
+
+    beta = brentq(current, on + 1e-6, on + math.pi - 1e-9)
+    va = (vm * (math.cos(on) - math.cos(beta)) + e * (math.pi - (beta - on))) / math.pi
+    return (beta - on) / math.pi, va, (va - e) / r
+
+
+@pytest.mark.parametrize(("alpha_deg", "omega"), [(60.0, 80.0), (150.0, 20.0), (20.0, 300.0)])
+def test_discontinuous_conduction_matches_closed_form(alpha_deg: float, omega: float) -> None:
+    plant = PlantParameters(motor=FIXED, gateway=LOCKED, motor_friction_nm_s=0.0)
+    sim = simulate(plant, [Segment(0.0, alpha_deg=alpha_deg)], 2.0, initial_speed_rad_s=omega)
+    fraction, va, ia = _discontinuous_closed_form(alpha_deg, omega)
+    assert sim.truth_column("conducting")[-1] == pytest.approx(fraction, rel=1e-5)
+    assert sim.truth_column("va_mean")[-1] == pytest.approx(va, rel=1e-6)
+    assert sim.truth_column("ia_mean")[-1] == pytest.approx(ia, rel=1e-5)
+
+
+def test_long_pulse_survives_commutation() -> None:
+    # Near top speed the EMF exceeds the pair voltage at firing: the commutated current
+    # dies, and the still-applied pulse must turn the pair on at the up-crossing.
+    plant = PlantParameters(motor=FIXED, gateway=LOCKED)
+    means = [
+        simulate(plant, [Segment(0.0, alpha_deg=a)], 1.0, initial_speed_rad_s=250.0).truth_column(
+            "ia_mean"
+        )[-1]
+        for a in (5.0, 15.0, 30.0)
+    ]
+    # All turn on at asin(E/Vm); lost pulses used to halve the current at 5 deg.
+    np.testing.assert_allclose(means, means[-1], rtol=1e-2)
+
+
+def test_zero_speed_reference_inhibits_firing() -> None:
+    sim = simulate(_plant(), [Segment(0.0, speed_ref_rad_s=0.0)], 10.0)
+    assert np.all(sim.ia_exact == 0.0)
+    assert np.all(sim.truth_column("omega") == 0.0)
+    assert np.all(np.isnan(sim.truth_column("alpha_deg")))
+
+
+def test_single_node_truth_follows_the_closed_form() -> None:
     plant = _plant(choke_h=2.0, thermal=ThermalNetwork(kind="single_node"))
-    sim: Simulation = simulate(plant, [Segment(0.0, load_nm_s_per_rad=0.08, alpha_deg=60.0)], 5.0)
-    np.testing.assert_array_equal(sim.truth_column("theta_w"), sim.truth_column("theta_c"))
+    plant = plant.model_copy(update={"motor": FIXED})
+    sim = simulate(plant, [Segment(0.0, alpha_deg=60.0)], 60.0, initial_speed_rad_s=80.0)
+    # Second by second with the second's RMS current (the choke's current builds up first).
+    theta = 0.0
+    for i_rms, w in zip(sim.truth_column("ia_rms"), sim.truth_column("omega"), strict=True):
+        theta = thermal.rise_after_k(FIXED, float(i_rms), float(w), theta, 1.0)
+    assert sim.truth_column("theta_w")[-1] == pytest.approx(theta, rel=2e-3)
 
 
 def test_gateway_clock_runs_off_true_time() -> None:

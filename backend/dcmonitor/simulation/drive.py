@@ -49,8 +49,8 @@ N_ENERGY = 5
 
 # Integrator state carried between samples.
 (C_I, C_W, C_THW, C_THC, C_COND, C_SIGN, C_WREF, C_IW, C_II, C_HC_INT, C_HC_N,
- C_HC_IDX, C_TFIRE, C_FSIGN, C_ALPHA) = range(15)  # fmt: skip
-N_CARRY = 15
+ C_HC_IDX, C_TFIRE, C_FSIGN, C_ALPHA, C_ARMED) = range(16)  # fmt: skip
+N_CARRY = 16
 
 
 @njit(cache=True, error_model="numpy")
@@ -160,8 +160,8 @@ def _control(c, pv, seg, ra):  # type: ignore[no-untyped-def]
         c[C_II] = 0.0
         c[C_WREF] = c[C_W]
         return math.nan
-    if not math.isnan(seg[S_ALPHA]):
-        return seg[S_ALPHA] * math.pi / 180.0
+    if not math.isnan(seg[S_ALPHA]):  # open loop, within the converter's range
+        return min(max(seg[S_ALPHA] * math.pi / 180.0, pv[AMIN]), pv[AMAX])
     # Speed reference ramps towards the segment's target.
     target = seg[S_WREF]
     step = pv[RAMP] * dt
@@ -171,6 +171,9 @@ def _control(c, pv, seg, ra):  # type: ignore[no-untyped-def]
     if 0.0 < i_ref < pv[ILIM] or (i_ref >= pv[ILIM] and e_w < 0) or (i_ref <= 0 and e_w > 0):
         c[C_IW] += pv[KIW] * e_w * dt  # conditional integration: no wind-up
     i_ref = min(max(i_ref, 0.0), pv[ILIM])
+    if i_ref == 0.0:
+        c[C_II] = 0.0
+        return math.nan  # pulse inhibit: no current wanted (a single-quadrant bridge)
     e_i = i_ref - i_meas
     vd0 = 2.0 * pv[VM] / math.pi
     v_ref = pv[KPI] * e_i + c[C_II] + pv[KE] * c[C_W] + ra * i_ref
@@ -226,17 +229,24 @@ def simulate_kernel(  # type: ignore[no-untyped-def]
                         cond_time += done
                     t += done
                     if t < t_ev:
-                        continue  # the current went to zero inside the piece
+                        # The current went to zero inside the piece. A pair commutated
+                        # in below the EMF still has its gate pulse: re-check turn-on.
+                        if c[C_ARMED] != 0.0:
+                            c[C_ARMED] = 0.0
+                            c[C_TFIRE] = t
+                        continue
                 t = t_ev
                 if t >= t_hc:
                     # A new half-cycle: the controller decides its firing angle.
                     c[C_HC_IDX] += 1.0
+                    c[C_ARMED] = 0.0
                     alpha = _control(c, pv, seg, ra)
                     c[C_HC_INT] = 0.0
                     m = c[C_HC_IDX]
                     c[C_FSIGN] = 1.0 if int(m) % 2 == 0 else -1.0
                     if math.isnan(alpha):
                         c[C_TFIRE] = math.inf
+                        c[C_ALPHA] = math.nan  # not firing
                     else:
                         c[C_ALPHA] = alpha
                         c[C_TFIRE] = (m * math.pi + alpha) / wmn
@@ -248,6 +258,8 @@ def simulate_kernel(  # type: ignore[no-untyped-def]
                     if c[C_COND] != 0.0:
                         c[C_SIGN] = sgn  # commutation: the incoming pair has the higher voltage
                         c[C_TFIRE] = math.inf
+                        if v_pair <= emf:
+                            c[C_ARMED] = 1.0  # the long pulse stays on if the current dies
                     elif v_pair > emf:
                         c[C_COND] = 1.0
                         c[C_SIGN] = sgn

@@ -132,10 +132,11 @@ def simulate(
         if progress is not None:
             progress(hi / per_s)
     gw: Gateway = plant.gateway
-    rng = np.random.default_rng(seed)
+    # One generator per channel: the current noise does not depend on the voltage's.
+    rng_v, rng_i = np.random.default_rng(seed).spawn(2)
     src_v, src_i = (va, ia) if gw.sample_semantics == "interval_mean" else (va_i, ia_i)
-    va_meas = measure(src_v, gw.voltage_noise_v, gw.voltage_range_v, gw.adc_bits, rng)
-    ia_meas = measure(src_i, gw.current_noise_a, gw.current_range_a, gw.adc_bits, rng)
+    va_meas = measure(src_v, gw.voltage_noise_v, gw.voltage_range_v, gw.adc_bits, rng_v)
+    ia_meas = measure(src_i, gw.current_noise_a, gw.current_range_a, gw.adc_bits, rng_i)
     t = np.arange(1, n + 1) / per_s
     final = np.array([carry[dk.C_I], carry[dk.C_W], carry[dk.C_THW], carry[dk.C_THC]])
     return Simulation(t, va_meas, ia_meas, truth, src_v, src_i, energy, final)
