@@ -48,3 +48,26 @@ def test_calibration_needs_running_with_current() -> None:
     t = np.arange(1, 200_001) * 1e-3
     with pytest.raises(InvalidSamplesError, match=r"^window_s: 0 s of observed running"):
         calibrate_cold_start(CONFIGURED, EstimatorSettings(), t, np.zeros(t.size), np.zeros(t.size))
+
+
+def test_calibration_starts_when_the_drive_does() -> None:
+    # Declared cold, then 90 s idle before the drive starts: the window waits for current.
+    plant = PlantParameters(
+        motor=MotorParameters(Ra0=3.43 * 1.06), converter=Converter(choke_h=0.15)
+    )
+    segs = [
+        Segment(0.0, enabled=False),
+        Segment(90.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S),
+    ]
+    s = simulate(plant, segs, 300.0)
+    cal = calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)
+    assert cal.ratio == pytest.approx(1.06, abs=0.012)  # 1.069 measured (0.997 before the fix)
+
+
+def test_calibration_refuses_a_warm_motor() -> None:
+    # "Cold" start declared on a motor 40 K above ambient: ~16 % too much resistance.
+    plant = PlantParameters(converter=Converter(choke_h=0.15))
+    segs = [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
+    s = simulate(plant, segs, 200.0, initial_rise_k=40.0)
+    with pytest.raises(InvalidSamplesError, match=r"^Ra0: the cold start reads 1\.1"):
+        calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)

@@ -32,6 +32,9 @@ from dcmonitor.physics.parameters import MotorParameters
 #: The temperature set free during the window: variances in K^2 and K^2/s.
 FREE_P0_K2 = 400.0
 FREE_Q_K2_PER_S = 0.05
+#: A cold resistance further off than this is not a calibration but a wrong
+#: motor or a motor that was not cold: refused.
+MAX_CORRECTION = 0.15
 
 
 @dataclass(frozen=True)
@@ -67,18 +70,37 @@ def calibrate_cold_start(
     window_s, settle_s : calibration window and the part skipped while the
         filter converges, s.
 
+    The window starts at the first sample with current (a drive may stand
+    idle after the declared cold start); at least 80 % of the
+    ``window_s - settle_s`` seconds after settling must be observed running.
+
     Raises
     ------
     InvalidSamplesError
-        If the window holds fewer than 30 s of observed running after settling.
+        If the window holds too little observed running, or the correction is
+        larger than ``MAX_CORRECTION`` (not a cold motor, or the wrong motor).
     """
     ts = np.asarray(t, dtype=np.float64)
-    end = int(np.searchsorted(ts, ts[0] + window_s, side="right")) if ts.size else 0
+    cs = np.asarray(ia, dtype=np.float64)
+    # The drive starts where the current's 100 ms mean first exceeds the observability
+    # threshold (a single noisy sample does not count).
+    width = max(1, int(round(0.1 / float(np.median(np.diff(ts)))))) if ts.size > 1 else 1
+    csum = np.concatenate(([0.0], np.cumsum(cs)))
+    mean = (csum[width:] - csum[:-width]) / width
+    running = np.flatnonzero(np.abs(mean) >= settings.observable_current_a)
+    start = int(running[0]) if running.size else ts.size
+    if ts.size - start < 2:
+        raise InvalidSamplesError(
+            "window_s: 0 s of observed running; a cold-start calibration needs current"
+        )
+    # The winding stays at ambient while the drive stands idle: the model starts there.
+    ts, vs, cs = ts[start:], np.asarray(va, dtype=np.float64)[start:], cs[start:]
+    end = int(np.searchsorted(ts, ts[0] + window_s, side="right"))
     free = settings.model_copy(
         update={"p0_temperature_k2": FREE_P0_K2, "q_temperature_k2_per_s": FREE_Q_K2_PER_S}
     )
     est = DriveEstimator(motor, free, ambient_c=ambient_c)
-    rows = est.process(ts[:end], np.asarray(va)[:end], np.asarray(ia)[:end], every_s=1.0)
+    rows = est.process(ts[:end], vs[:end], cs[:end], every_s=1.0)
     m = motor.at_ambient(ambient_c)
     model = np.empty(len(rows))
     theta, t_prev = 0.0, float(ts[0]) if ts.size else 0.0
@@ -89,17 +111,23 @@ def calibrate_cold_start(
         )
         model[k] = theta
         t_prev = float(rows.t_s[k])
-    use = (rows.t_s - ts[0] > settle_s) & rows.observable if len(rows) else np.zeros(0, bool)
-    if int(use.sum()) < 30:
+    use = (rows.t_s - ts[0] > settle_s) & rows.observable
+    needed = int(0.8 * (window_s - settle_s))
+    if int(use.sum()) < needed:
         raise InvalidSamplesError(
             f"window_s: {int(use.sum())} s of observed running after {settle_s:g} s of "
-            "settling; a cold-start calibration needs at least 30 s with current"
+            f"settling; a cold-start calibration needs {needed} s with current"
         )
     # The winding warms faster than the single node (its own capacity is a fraction of
     # H), so the ratio drifts with time; at the cold start itself both are at ambient:
     # take the straight line through the ratios back to t[0].
     ratios = (1.0 + m.alpha * rows.theta_k[use]) / (1.0 + m.alpha * model[use])
     ratio = float(np.polyfit(rows.t_s[use] - ts[0], ratios, 1)[1])
+    if abs(ratio - 1.0) > MAX_CORRECTION:
+        raise InvalidSamplesError(
+            f"Ra0: the cold start reads {ratio:.3f} x the configured {motor.Ra0} ohm; more than "
+            f"{MAX_CORRECTION:.0%} off means the motor was not cold or is not this motor"
+        )
     corrected = MotorParameters.model_validate({**motor.model_dump(), "Ra0": motor.Ra0 * ratio})
     return ColdCalibration(ratio, corrected, float(ts[end - 1] - ts[0]), int(use.sum()),
                            float(model[-1]))  # fmt: skip
