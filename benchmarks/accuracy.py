@@ -44,6 +44,8 @@ EKF_METHODS: dict[str, EstimatorSettings] = {
 CALIBRATED = "default + cold-start Ra0 calibration"
 EMF = "EMF speed, cold Ra0, low-pass"
 I2T = "I^2t model on mean current"
+I2T_RMS = "I^2t model on RMS current"
+DIVERGED_K = 100.0  # beyond this a temperature estimate has run away (see the kernel's guard)
 
 
 @dataclass
@@ -63,17 +65,22 @@ class Result:
     tracks: dict[str, Track] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
-    def errors(self, method: str) -> tuple[float, float, float]:
-        """(speed RMS %, temperature RMS K, temperature max K); NaN where not estimated."""
+    def errors(self, method: str) -> tuple[float, float, float, float]:
+        """Speed RMS %, temperature RMS and max K after 20 min, temperature max K after 1 min.
+
+        NaN where the method does not estimate the quantity.
+        """
         tr = self.tracks[method]
         run = (self.truth_t > 60.0) & (self.truth_omega > 5.0)
         rel = tr.omega[run] / self.truth_omega[run] - 1.0
         speed = 100.0 * float(np.sqrt(np.mean(rel**2))) if run.any() else math.nan
-        late = self.truth_t > 1200.0
-        err = tr.theta[late] - self.truth_theta[late]
-        if not late.any() or np.all(np.isnan(err)):
-            return speed, math.nan, math.nan
-        return speed, float(np.sqrt(np.mean(err**2))), float(np.max(np.abs(err)))
+        err = tr.theta - self.truth_theta
+        late = err[self.truth_t > 1200.0]
+        early = err[self.truth_t > 60.0]
+        if late.size == 0 or np.all(np.isnan(late)):
+            return speed, math.nan, math.nan, math.nan
+        return (speed, float(np.sqrt(np.mean(late**2))), float(np.max(np.abs(late))),
+                float(np.max(np.abs(early))))  # fmt: skip
 
 
 def _settings_for(sim_name: str, base: EstimatorSettings) -> EstimatorSettings:
@@ -105,9 +112,10 @@ def evaluate(name: str, sim: Simulation) -> Result:
     per_s = int(FS_HZ)
     ends = np.arange(per_s - 1, n * per_s, per_s)
     speed = baselines.emf_speed(sim.va, sim.ia, FS_HZ, motor)
-    rise = baselines.i2t_rise(sim.ia, speed, FS_HZ, motor)
     res.tracks[EMF] = Track(speed[ends], np.full(n, np.nan))
-    res.tracks[I2T] = Track(np.full(n, np.nan), rise[ends])
+    for label, rms in ((I2T, False), (I2T_RMS, True)):
+        rise = baselines.i2t_rise(sim.ia, speed, FS_HZ, motor, rms=rms)
+        res.tracks[label] = Track(np.full(n, np.nan), rise[ends])
     return res
 
 
@@ -138,18 +146,19 @@ def sensitivity(sim: Simulation) -> dict[str, Track]:
 
 
 def table(results: list[Result]) -> str:
-    lines = ["| scenario | method | speed RMS % | temperature RMS K | temperature max K |",
-             "|---|---|---|---|---|"]  # fmt: skip
+    lines = ["| scenario | method | speed RMS % | temp. RMS K | temp. max K | max K after 1 min |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
 
     def fmt(v: float, digits: int) -> str:
-        return "—" if math.isnan(v) else f"{v:.{digits}f}"
+        if math.isnan(v):
+            return "—"
+        return "diverged" if digits == 1 and v > DIVERGED_K else f"{v:.{digits}f}"
 
     for r in results:
         for m in r.tracks:
-            s, t_rms, t_max = r.errors(m)
-            lines.append(
-                f"| {r.scenario} | {m} | {fmt(s, 2)} | {fmt(t_rms, 1)} | {fmt(t_max, 1)} |"
-            )
+            s, t_rms, t_max, t_early = r.errors(m)
+            lines.append(f"| {r.scenario} | {m} | {fmt(s, 2)} | {fmt(t_rms, 1)} | {fmt(t_max, 1)} "
+                         f"| {fmt(t_early, 1)} |")  # fmt: skip
     return "\n".join(lines)
 
 

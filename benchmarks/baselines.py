@@ -3,7 +3,10 @@
 - EMF speed: ``omega = LPF((va - Ra0 * ia) / ke)`` with the cold ``Ra0``: a
   drive's "EMF feedback" (steady-state eqn. 1 of the paper).
 - I^2 t thermal model: the single-node model fed with the low-pass filtered
-  *mean* current (and the EMF speed for the fan), open loop from ambient.
+  *mean* current (and the EMF speed for the fan), open loop from ambient,
+  as a drive's motor model fed by its current-loop feedback does; and the
+  same model fed with the RMS of the samples, the best an open-loop model
+  can do with the same 1 kHz data.
 """
 
 from __future__ import annotations
@@ -48,8 +51,11 @@ def emf_speed(va: FloatArray, ia: FloatArray, fs_hz: float, motor: MotorParamete
 
 
 def i2t_rise(ia: FloatArray, speed: FloatArray, fs_hz: float, motor: MotorParameters,
-             tau_s: float = 1.0) -> FloatArray:  # fmt: skip
-    """Temperature rise of the single-node model fed with the filtered mean current, K."""
-    i_mean = _lowpass(ia, 1.0 / fs_hz, tau_s)
+             tau_s: float = 1.0, rms: bool = False) -> FloatArray:  # fmt: skip
+    """Temperature rise of the single-node model fed with the filtered mean (or RMS) current, K."""
+    if rms:
+        current = np.sqrt(_lowpass(ia * ia, 1.0 / fs_hz, tau_s))
+    else:
+        current = _lowpass(ia, 1.0 / fs_hz, tau_s)
     m = motor
-    return _thermal(i_mean, speed, 1.0 / fs_hz, m.Ra0, m.alpha, m.k0, m.kT, m.k_ir, m.H)  # type: ignore[no-any-return]
+    return _thermal(current, speed, 1.0 / fs_hz, m.Ra0, m.alpha, m.k0, m.kT, m.k_ir, m.H)  # type: ignore[no-any-return]

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.simulation.plant import Converter, PlantParameters
+from dcmonitor.simulation.plant import Converter, Gateway, PlantParameters
 from dcmonitor.simulation.schedule import Segment
 
 #: The paper's load: generator into resistors, proportional to speed, so that
@@ -69,6 +69,13 @@ SCENARIOS: dict[str, Scenario] = {
         150 * MIN,
         [_paper()],
         PlantParameters(converter=CHOKE),
+    ),
+    "paper-heating-locked": Scenario(
+        "the paper's heating run with the gateway's sample clock locked to the mains "
+        "(0 ppm): the firing pattern stays at one sub-sample phase",
+        60 * MIN,
+        [_paper()],
+        PlantParameters(converter=CHOKE, gateway=Gateway(clock_error_ppm=0.0)),
     ),
     "paper-cycle": Scenario(
         "the paper's heating-cooling cycle (Fig. 8): 160 min on, 60 min off, 120 min on",
