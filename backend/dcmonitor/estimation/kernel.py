@@ -304,7 +304,7 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     return innov, True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def ekf_run(  # type: ignore[no-untyped-def]
     t, va, ia, x, pm, carry, p, qc, rc, p0, mode, gap_s, clip_a, obs_a, rec_idx, out
 ):
