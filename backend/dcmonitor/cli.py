@@ -180,6 +180,21 @@ def cmd_simulate(args: argparse.Namespace) -> None:
     print(f"wrote {sim.t.size} samples to {out / 'samples.csv'} and truth to {out / 'truth.csv'}")
 
 
+def cmd_serve(args: argparse.Namespace) -> None:
+    import uvicorn
+
+    from dcmonitor.service.app import create_app
+    from dcmonitor.service.settings import Settings
+
+    overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
+    try:
+        settings = Settings(**overrides)
+        settings.sqlite_path()
+    except (ValidationError, ValueError) as e:
+        raise CliError(str(e)) from e
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dcmonitor", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -250,6 +265,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, metavar="DIR", help="output folder")
     sp.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     sp.set_defaults(func=cmd_simulate)
+
+    sv = sub.add_parser(
+        "serve",
+        help="run the monitoring service",
+        description="Run the monitoring service. Every setting also comes from the "
+        "environment (DCMONITOR_HOST, DCMONITOR_PORT, DCMONITOR_DATABASE_URL, "
+        "DCMONITOR_HISTORY_RESOLUTION_S, ...) or a JSON file named by DCMONITOR_CONFIG_FILE.",
+    )
+    sv.add_argument("--host", help="bind address (default 127.0.0.1)")
+    sv.add_argument("--port", type=int, help="TCP port (default 8000)")
+    sv.set_defaults(func=cmd_serve)
     return parser
 
 

@@ -1,0 +1,59 @@
+"""The FastAPI application: ``create_app(settings)``."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from dcmonitor.estimation.estimator import InvalidSamplesError
+from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack
+from dcmonitor.service.routes import drives, ingest, readings
+from dcmonitor.service.settings import Settings
+from dcmonitor.service.store import SqliteStore
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store = SqliteStore(settings.sqlite_path())
+        fleet = Fleet(store, settings.history_resolution_s)
+        fleet.load()
+        app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
+        try:
+            yield
+        finally:
+            store.close()
+
+    app = FastAPI(title="dcmonitor", version="1", lifespan=lifespan)
+    for router in (drives.router, ingest.router, readings.router):
+        app.include_router(router)
+
+    @app.exception_handler(DriveNotFound)
+    async def not_found(_: Request, exc: DriveNotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(DriveExists)
+    async def exists(_: Request, exc: DriveExists) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(TimeWentBack)
+    async def went_back(_: Request, exc: TimeWentBack) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(RequestValidationError)
+    async def bad_request(_: Request, exc: RequestValidationError) -> JSONResponse:
+        # Field, message and type only: an echoed input may be huge or NaN (not JSON).
+        detail = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
+        return JSONResponse({"detail": detail}, status_code=422)
+
+    @app.exception_handler(InvalidSamplesError)
+    async def invalid(_: Request, exc: InvalidSamplesError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    return app

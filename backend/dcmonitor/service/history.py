@@ -1,0 +1,54 @@
+"""History downsampling: at most ``max_points`` buckets, each with mean, min and max."""
+
+from __future__ import annotations
+
+import csv
+import io
+from typing import Any
+
+import numpy as np
+
+from dcmonitor.service.store import HistoryRow
+
+FIELDS = ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
+
+
+def downsample(rows: list[HistoryRow], start: float, end: float, max_points: int) -> dict[str, Any]:
+    """Columns per bucket: ``t`` (bucket end, epoch s), ``<field>_mean|_min|_max``, ``n``.
+
+    Buckets split ``[start, end]`` evenly; empty buckets are left out, so gaps
+    stay gaps. ``observable_fraction`` tells how much of a bucket was observed.
+    """
+    if not rows:
+        empty: dict[str, Any] = {f"{f}_{s}": [] for f in FIELDS for s in ("mean", "min", "max")}
+        return {"t": [], "n": [], **empty, "observable_fraction": []}
+    t = np.array([r.t for r in rows])
+    width = (end - start) / max_points
+    idx = (
+        np.minimum(((t - start) / width).astype(np.int64), max_points - 1)
+        if width > 0
+        else (np.zeros(t.size, np.int64))
+    )
+    buckets, first = np.unique(idx, return_index=True)
+    bounds = np.append(first, t.size)
+    out: dict[str, Any] = {"t": [float(t[b - 1]) for b in bounds[1:]],
+                           "n": np.diff(bounds).tolist()}  # fmt: skip
+    for f in FIELDS:
+        v = np.array([getattr(r, f) for r in rows])
+        out[f"{f}_mean"] = np.add.reduceat(v, first).__truediv__(np.diff(bounds)).tolist()
+        out[f"{f}_min"] = np.minimum.reduceat(v, first).tolist()
+        out[f"{f}_max"] = np.maximum.reduceat(v, first).tolist()
+    obs = np.array([r.observable for r in rows], dtype=np.float64)
+    out["observable_fraction"] = (np.add.reduceat(obs, first) / np.diff(bounds)).tolist()
+    del buckets
+    return out
+
+
+def to_csv(columns: dict[str, Any]) -> str:
+    names = list(columns)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for row in zip(*(columns[n] for n in names), strict=True):
+        w.writerow(row)
+    return buf.getvalue()

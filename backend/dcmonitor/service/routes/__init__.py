@@ -1,0 +1,1 @@
+"""HTTP routes: they only translate HTTP to fleet and store calls."""

@@ -1,0 +1,48 @@
+"""Drives: create, list, read, reconfigure, delete."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response, status
+
+from dcmonitor.service.deps import DriveDep, FleetDep, StoreDep
+from dcmonitor.service.fleet import DriveNotFound
+from dcmonitor.service.schemas import Drive, DriveConfig, DriveCreate, DrivePatch
+from dcmonitor.service.store import DriveRecord
+
+router = APIRouter(prefix="/api/v1/drives", tags=["drives"])
+
+
+def _drive(rec: DriveRecord) -> Drive:
+    return Drive(id=rec.id, created_at=rec.created_at, updated_at=rec.updated_at, **rec.config)
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+async def create_drive(body: DriveCreate, fleet: FleetDep) -> Drive:
+    config = DriveConfig.model_validate(body.model_dump(exclude={"id"}))
+    return _drive(await fleet.create(body.id, config))
+
+
+@router.get("")
+def list_drives(store: StoreDep) -> list[Drive]:
+    return [_drive(r) for r in store.list_drives()]
+
+
+@router.get("/{drive_id}")
+def get_drive(drive: DriveDep, store: StoreDep) -> Drive:
+    rec = store.get_drive(drive.drive_id)
+    if rec is None:
+        raise DriveNotFound(drive.drive_id)
+    return _drive(rec)
+
+
+@router.patch("/{drive_id}")
+async def patch_drive(body: DrivePatch, drive: DriveDep, fleet: FleetDep) -> Drive:
+    merged = drive.config.model_copy(update=body.model_dump(exclude_none=True))
+    config = DriveConfig.model_validate(merged.model_dump())
+    return _drive(await fleet.reconfigure(drive.drive_id, config))
+
+
+@router.delete("/{drive_id}", status_code=status.HTTP_204_NO_CONTENT)
+async def delete_drive(drive: DriveDep, fleet: FleetDep) -> Response:
+    await fleet.delete(drive.drive_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -1,0 +1,63 @@
+"""Readings: the present estimate and the downsampled history of a drive."""
+
+from __future__ import annotations
+
+import math
+import time
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+import anyio.to_thread
+from fastapi import APIRouter, HTTPException, Query, Response
+
+from dcmonitor.service.deps import DriveDep, StoreDep
+from dcmonitor.service.history import downsample, to_csv
+from dcmonitor.service.schemas import Estimate
+
+router = APIRouter(prefix="/api/v1/drives/{drive_id}", tags=["readings"])
+
+
+@router.get("/estimate")
+def get_estimate(drive: DriveDep) -> Estimate:
+    est = drive.estimate()
+    if est is None:
+        raise HTTPException(404, f"drive '{drive.drive_id}' has no samples yet")
+    return est
+
+
+def _epoch(name: str, value: str | None, default: float) -> float:
+    if value is None:
+        return default
+    try:
+        return float(value)
+    except ValueError:
+        pass
+    try:
+        dt = datetime.fromisoformat(value)
+    except ValueError:
+        raise HTTPException(422, f"{name}: not epoch seconds or ISO 8601 ({value!r})") from None
+    if dt.tzinfo is None:
+        raise HTTPException(422, f"{name}: ISO 8601 time needs a time zone ({value!r})")
+    return dt.timestamp()
+
+
+@router.get("/history", response_model=None)
+async def get_history(
+    drive: DriveDep,
+    store: StoreDep,
+    start: Annotated[
+        str | None, Query(description="epoch s or ISO 8601; default end - 1 h")
+    ] = None,
+    end: Annotated[str | None, Query(description="epoch s or ISO 8601; default now")] = None,
+    max_points: Annotated[int, Query(ge=1, le=10_000)] = 1000,
+    format: Annotated[Literal["json", "csv"], Query()] = "json",
+) -> dict[str, Any] | Response:
+    t_end = _epoch("end", end, time.time())
+    t_start = _epoch("start", start, t_end - 3600.0)
+    if not (math.isfinite(t_start) and math.isfinite(t_end)) or t_start >= t_end:
+        raise HTTPException(422, "start: must be before end")
+    rows = await anyio.to_thread.run_sync(store.history, drive.drive_id, t_start, t_end)
+    cols = downsample(rows, t_start, t_end, max_points)
+    if format == "csv":
+        return Response(to_csv(cols), media_type="text/csv")
+    return {"drive_id": drive.drive_id, "start": t_start, "end": t_end, **cols}

@@ -1,0 +1,115 @@
+"""API schemas (v1): drives, sample batches, estimates, history. Units in every name or doc."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
+
+from dcmonitor.estimation.settings import EstimatorSettings
+from dcmonitor.physics.parameters import MotorParameters
+
+DriveId = Annotated[
+    str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,64}$"), Field(description="drive id")
+]
+
+
+class ThermalLimitsConfig(BaseModel):
+    """Alarm thresholds as temperature rise above ambient, K."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    warning_rise_k: float = Field(80.0, gt=0, le=300, description="warning above this rise, K")
+    trip_rise_k: float = Field(105.0, gt=0, le=300, description="trip above this rise, K")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ThermalLimitsConfig:
+        if self.trip_rise_k <= self.warning_rise_k:
+            raise ValueError("trip_rise_k: must be above warning_rise_k")
+        return self
+
+
+class DriveConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    name: str = Field("", max_length=200, description="display name")
+    motor: MotorParameters = Field(default_factory=MotorParameters)
+    estimator: EstimatorSettings = Field(default_factory=EstimatorSettings)
+    ambient_c: float = Field(20.0, ge=-60, le=100, description="ambient temperature, degC")
+    limits: ThermalLimitsConfig = Field(default_factory=ThermalLimitsConfig)
+
+
+class DriveCreate(DriveConfig):
+    id: DriveId
+
+
+class DrivePatch(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    name: str | None = Field(None, max_length=200)
+    motor: MotorParameters | None = None
+    estimator: EstimatorSettings | None = None
+    ambient_c: float | None = Field(None, ge=-60, le=100)
+    limits: ThermalLimitsConfig | None = None
+
+
+class Drive(DriveConfig):
+    id: str
+    created_at: float = Field(description="epoch s")
+    updated_at: float = Field(description="epoch s")
+
+
+class SampleBatch(BaseModel):
+    """Samples ``k`` stamped ``t0 + k*dt`` (interval means over the interval ending there)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    seq: int = Field(ge=0, description="gateway sequence number, increasing per drive")
+    t0: float = Field(gt=0, lt=1e11, description="time stamp of the first sample, epoch s")
+    dt: float = Field(gt=1e-6, le=1.0, description="sample interval, s")
+    va: list[float] = Field(min_length=1, description="armature voltage, V")
+    ia: list[float] = Field(min_length=1, description="armature current, A")
+
+    @model_validator(mode="after")
+    def _same_length(self) -> SampleBatch:
+        if len(self.va) != len(self.ia):
+            raise ValueError(f"ia: {len(self.ia)} samples, va has {len(self.va)}")
+        return self
+
+
+class DriveBatch(SampleBatch):
+    drive_id: DriveId
+
+
+class Limits(BaseModel):
+    continuous_current_a: float
+    short_time_current_60s_a: float
+    short_time_current_600s_a: float
+    time_to_limit_s: float | None = Field(description="s at the present current; null: never")
+
+
+class Estimate(BaseModel):
+    drive_id: str
+    t: float = Field(description="time of the estimate, epoch s")
+    speed_rad_s: float
+    speed_rpm: float
+    temperature_c: float = Field(description="armature temperature, degC")
+    temperature_rise_k: float = Field(description="above ambient, K")
+    current_a: float = Field(description="filtered armature current, A")
+    current_rms_a: float = Field(description="RMS current over the last ~1 s, A")
+    observable: bool = Field(description="false: the temperature is a model prediction only")
+    limits: Limits
+    alarm: str = Field(description="ok | warning | trip")
+
+
+class IngestAck(BaseModel):
+    drive_id: str
+    seq: int
+    accepted: bool = Field(description="false for a duplicate seq (already applied)")
+    duplicate: bool
+    estimate: Estimate | None
+
+
+def finite_or_none(v: float) -> float | None:
+    return v if math.isfinite(v) else None

@@ -1,0 +1,64 @@
+"""Service settings: environment (``DCMONITOR_*``), an optional JSON config file, defaults.
+
+Precedence: keyword arguments, then the environment, then the file named by
+``DCMONITOR_CONFIG_FILE``, then the defaults, which work with no configuration
+at all (an SQLite file under ``./data/``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="DCMONITOR_", extra="forbid")
+
+    host: str = Field("127.0.0.1", description="bind address")
+    port: int = Field(8000, ge=0, le=65535, description="TCP port")
+    database_url: str = Field(
+        "sqlite:///data/dcmonitor.db", description="sqlite:///PATH (relative to the cwd)"
+    )
+    history_resolution_s: float = Field(1.0, gt=0, le=3600, description="history row spacing, s")
+    waveform_buffer_s: float = Field(0.2, gt=0, le=10, description="raw waveform kept, s")
+    max_batch_samples: int = Field(100_000, gt=0, description="longest accepted batch, samples")
+    config_file: Path | None = Field(None, description="optional JSON file with these settings")
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return init_settings, env_settings, _JsonFileSource(settings_cls)
+
+    def sqlite_path(self) -> Path:
+        """The SQLite file of ``database_url``; ``ValueError`` for any other scheme."""
+        prefix = "sqlite:///"
+        if not self.database_url.startswith(prefix):
+            raise ValueError(f"database_url: only {prefix}PATH is supported ({self.database_url})")
+        return Path(self.database_url[len(prefix) :])
+
+
+class _JsonFileSource(PydanticBaseSettingsSource):
+    """Settings from the JSON file named by DCMONITOR_CONFIG_FILE, if any."""
+
+    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:
+        return None, field_name, False
+
+    def __call__(self) -> dict[str, Any]:
+        path = os.environ.get("DCMONITOR_CONFIG_FILE")
+        if not path:
+            return {}
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        if not isinstance(data, dict):
+            raise ValueError(f"config_file: {path} must hold a JSON object")
+        return data

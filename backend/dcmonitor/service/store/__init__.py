@@ -1,0 +1,6 @@
+"""Storage behind one small interface (``Store``); SQLite is the embedded default."""
+
+from dcmonitor.service.store.base import DriveRecord, HistoryRow, Store, StoreError
+from dcmonitor.service.store.sqlite import SqliteStore
+
+__all__ = ["DriveRecord", "HistoryRow", "SqliteStore", "Store", "StoreError"]

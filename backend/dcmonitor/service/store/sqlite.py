@@ -1,0 +1,184 @@
+"""SQLite store: WAL, one writer thread fed by a queue with group commits, readers on their own.
+
+Every write goes through the writer thread; a caller waits until the
+transaction holding its write has committed, so an acknowledgement means the
+data is on disk. Writes that arrive together share one commit.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import sqlite3
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any, TypeVar
+
+from dcmonitor.service.store.base import DriveRecord, HistoryRow, StoreError
+
+T = TypeVar("T")
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS drives (
+    id TEXT PRIMARY KEY, config TEXT NOT NULL, created_at REAL NOT NULL, updated_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS history (
+    drive_id TEXT NOT NULL, t REAL NOT NULL, temperature_c REAL NOT NULL, rise_k REAL NOT NULL,
+    speed_rad_s REAL NOT NULL, current_rms_a REAL NOT NULL, observable INTEGER NOT NULL,
+    PRIMARY KEY (drive_id, t)
+) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS checkpoints (
+    drive_id TEXT PRIMARY KEY, seq INTEGER NOT NULL, snapshot TEXT NOT NULL
+);
+"""
+_MAX_GROUP = 256  # writes per commit at most
+
+
+def _connect(path: Path) -> sqlite3.Connection:
+    conn = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
+    conn.execute("PRAGMA journal_mode=WAL")
+    conn.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable across process crashes
+    conn.execute("PRAGMA busy_timeout=5000")
+    return conn
+
+
+class SqliteStore:
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._path = path
+        self._writer = _connect(path)
+        self._writer.executescript(_SCHEMA)
+        self._local = threading.local()
+        self._queue: queue.Queue[tuple[Callable[[sqlite3.Connection], Any], Future[Any]] | None]
+        self._queue = queue.Queue()
+        self._thread = threading.Thread(target=self._write_loop, name="sqlite-writer", daemon=True)
+        self._thread.start()
+
+    # -- writer ------------------------------------------------------------------------
+    def _write_loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            group = [item]
+            while len(group) < _MAX_GROUP:
+                try:
+                    nxt = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    self._queue.put(None)
+                    break
+                group.append(nxt)
+            results: list[tuple[Future[Any], Any, BaseException | None]] = []
+            try:
+                self._writer.execute("BEGIN IMMEDIATE")
+                for fn, fut in group:
+                    self._writer.execute("SAVEPOINT w")
+                    try:
+                        results.append((fut, fn(self._writer), None))
+                        self._writer.execute("RELEASE w")
+                    except Exception as e:  # one bad write must not sink the group
+                        self._writer.execute("ROLLBACK TO w")
+                        self._writer.execute("RELEASE w")
+                        results.append((fut, None, e))
+                self._writer.execute("COMMIT")
+            except sqlite3.Error as e:
+                for _, fut in group:
+                    fut.set_exception(StoreError(f"sqlite write failed: {e}"))
+                continue
+            for fut, value, err in results:
+                if err is None:
+                    fut.set_result(value)
+                else:
+                    fut.set_exception(err)
+
+    def _write(self, fn: Callable[[sqlite3.Connection], T]) -> T:
+        fut: Future[T] = Future()
+        self._queue.put((fn, fut))
+        return fut.result()
+
+    def _reader(self) -> sqlite3.Connection:
+        conn: sqlite3.Connection | None = getattr(self._local, "conn", None)
+        if conn is None:
+            conn = _connect(self._path)
+            self._local.conn = conn
+        return conn
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=10)
+        self._writer.close()
+
+    # -- drives ------------------------------------------------------------------------
+    def create_drive(self, record: DriveRecord) -> bool:
+        def fn(c: sqlite3.Connection) -> bool:
+            cur = c.execute(
+                "INSERT OR IGNORE INTO drives VALUES (?, ?, ?, ?)",
+                (record.id, json.dumps(record.config), record.created_at, record.updated_at),
+            )
+            return cur.rowcount == 1
+
+        return self._write(fn)
+
+    def get_drive(self, drive_id: str) -> DriveRecord | None:
+        row = self._reader().execute("SELECT * FROM drives WHERE id = ?", (drive_id,)).fetchone()
+        return None if row is None else DriveRecord(row[0], json.loads(row[1]), row[2], row[3])
+
+    def list_drives(self) -> list[DriveRecord]:
+        rows = self._reader().execute("SELECT * FROM drives ORDER BY id").fetchall()
+        return [DriveRecord(r[0], json.loads(r[1]), r[2], r[3]) for r in rows]
+
+    def update_drive(self, record: DriveRecord) -> None:
+        self._write(
+            lambda c: c.execute(
+                "UPDATE drives SET config = ?, updated_at = ? WHERE id = ?",
+                (json.dumps(record.config), record.updated_at, record.id),
+            )
+        )
+
+    def delete_drive(self, drive_id: str) -> bool:
+        def fn(c: sqlite3.Connection) -> bool:
+            c.execute("DELETE FROM history WHERE drive_id = ?", (drive_id,))
+            c.execute("DELETE FROM checkpoints WHERE drive_id = ?", (drive_id,))
+            return c.execute("DELETE FROM drives WHERE id = ?", (drive_id,)).rowcount == 1
+
+        return self._write(fn)
+
+    # -- batches -----------------------------------------------------------------------
+    def commit_batch(
+        self, drive_id: str, seq: int, rows: list[HistoryRow], checkpoint: dict[str, Any]
+    ) -> None:
+        data = [
+            (drive_id, r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
+             int(r.observable))
+            for r in rows
+        ]  # fmt: skip
+        snap = json.dumps(checkpoint)
+
+        def fn(c: sqlite3.Connection) -> None:
+            c.executemany("INSERT OR REPLACE INTO history VALUES (?, ?, ?, ?, ?, ?, ?)", data)
+            c.execute("INSERT OR REPLACE INTO checkpoints VALUES (?, ?, ?)", (drive_id, seq, snap))
+
+        self._write(fn)
+
+    def checkpoint(self, drive_id: str) -> tuple[int, dict[str, Any]] | None:
+        row = (
+            self._reader()
+            .execute("SELECT seq, snapshot FROM checkpoints WHERE drive_id = ?", (drive_id,))
+            .fetchone()
+        )
+        return None if row is None else (int(row[0]), json.loads(row[1]))
+
+    def history(self, drive_id: str, start: float, end: float) -> list[HistoryRow]:
+        rows = (
+            self._reader()
+            .execute(
+                "SELECT t, temperature_c, rise_k, speed_rad_s, current_rms_a, observable"
+                " FROM history WHERE drive_id = ? AND t >= ? AND t <= ? ORDER BY t",
+                (drive_id, start, end),
+            )
+            .fetchall()
+        )
+        return [HistoryRow(r[0], r[1], r[2], r[3], r[4], bool(r[5])) for r in rows]

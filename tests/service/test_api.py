@@ -1,0 +1,203 @@
+"""The HTTP API against a real SQLite file: drives, ingest, estimates, history, restart."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.service.app import create_app
+from dcmonitor.service.settings import Settings
+from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+
+T0 = 1_700_000_000.0
+
+
+@pytest.fixture(scope="module")
+def run() -> SyntheticRun:
+    return synthetic_run(MotorParameters(), 30.0, noise_seed=4)
+
+
+def _batch(run: SyntheticRun, seq: int, n: int = 1000) -> dict[str, object]:
+    sl = slice(seq * n, (seq + 1) * n)
+    return {"seq": seq, "t0": T0 + run.t[sl][0], "dt": 0.001,
+            "va": run.va[sl].tolist(), "ia": run.ia[sl].tolist()}  # fmt: skip
+
+
+def _create(client: TestClient, drive_id: str = "m1") -> None:
+    r = client.post("/api/v1/drives", json={"id": drive_id, "name": "mill 1"})
+    assert r.status_code == 201, r.text
+
+
+def test_create_list_get_delete(client: TestClient) -> None:
+    _create(client)
+    assert [d["id"] for d in client.get("/api/v1/drives").json()] == ["m1"]
+    d = client.get("/api/v1/drives/m1").json()
+    assert d["name"] == "mill 1"
+    assert d["motor"]["Ra0"] == 3.43
+    assert d["estimator"]["states"] == 4
+    assert client.delete("/api/v1/drives/m1").status_code == 204
+    r = client.get("/api/v1/drives/m1")
+    assert r.status_code == 404
+    assert r.json() == {"detail": "drive 'm1' not found"}
+
+
+def test_duplicate_drive_is_a_conflict(client: TestClient) -> None:
+    _create(client)
+    r = client.post("/api/v1/drives", json={"id": "m1"})
+    assert r.status_code == 409
+    assert r.json() == {"detail": "drive 'm1' already exists"}
+
+
+def test_invalid_motor_names_the_field(client: TestClient) -> None:
+    r = client.post("/api/v1/drives", json={"id": "m1", "motor": {"Ra0": -1}})
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["loc"] == ["body", "motor", "Ra0"]
+    assert client.get("/api/v1/drives").json() == []
+
+
+def test_patch_keeps_the_thermal_memory(client: TestClient, run: SyntheticRun) -> None:
+    _create(client)
+    for seq in range(3):
+        client.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+    before = client.get("/api/v1/drives/m1/estimate").json()
+    r = client.patch("/api/v1/drives/m1", json={"name": "mill one", "ambient_c": 20.0})
+    assert r.status_code == 200
+    assert r.json()["name"] == "mill one"
+    after = client.get("/api/v1/drives/m1/estimate").json()
+    assert after["temperature_rise_k"] == before["temperature_rise_k"]
+
+
+def test_ingest_converges_on_the_speed(client: TestClient, run: SyntheticRun) -> None:
+    _create(client)
+    for seq in range(30):
+        r = client.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+        assert r.status_code == 200, r.text
+        assert r.json()["accepted"] is True
+    est = client.get("/api/v1/drives/m1/estimate").json()
+    assert est["t"] == pytest.approx(T0 + 30.0)
+    assert est["speed_rad_s"] == pytest.approx(run.truth[-1, 1], rel=0.01)
+    assert est["speed_rpm"] == pytest.approx(est["speed_rad_s"] * 60 / (2 * np.pi))
+    assert est["temperature_c"] == pytest.approx(20.0 + est["temperature_rise_k"])
+    assert est["limits"]["continuous_current_a"] > 9.0
+    assert est["alarm"] == "ok"
+
+
+def test_duplicate_seq_is_not_applied_twice(client: TestClient, run: SyntheticRun) -> None:
+    _create(client)
+    first = client.post("/api/v1/drives/m1/samples", json=_batch(run, 0)).json()
+    second = client.post("/api/v1/drives/m1/samples", json=_batch(run, 1)).json()
+    again = client.post("/api/v1/drives/m1/samples", json=_batch(run, 1)).json()
+    assert (first["accepted"], second["accepted"], again["accepted"]) == (True, True, False)
+    assert again["duplicate"] is True
+    assert again["estimate"] == second["estimate"]
+    hist = client.get("/api/v1/drives/m1/history", params={"start": T0, "end": T0 + 10}).json()
+    assert sum(hist["n"]) == 2  # one row per second, not three
+
+
+def test_batch_back_in_time_is_refused(client: TestClient, run: SyntheticRun) -> None:
+    _create(client)
+    client.post("/api/v1/drives/m1/samples", json=_batch(run, 1))
+    old = _batch(run, 0) | {"seq": 2}
+    r = client.post("/api/v1/drives/m1/samples", json=old)
+    assert r.status_code == 409
+    assert r.json()["detail"].startswith("t0: ")
+
+
+@pytest.mark.parametrize(
+    ("change", "loc"),
+    [
+        ({"ia": [1.0, 2.0]}, ["body"]),  # lengths differ
+        ({"dt": 0.0}, ["body", "dt"]),
+        ({"va": []}, ["body", "va"]),
+        ({"seq": -1}, ["body", "seq"]),
+    ],
+)
+def test_bad_batch_is_refused_and_changes_nothing(
+    client: TestClient, run: SyntheticRun, change: dict[str, object], loc: list[str]
+) -> None:
+    _create(client)
+    client.post("/api/v1/drives/m1/samples", json=_batch(run, 0))
+    before = client.get("/api/v1/drives/m1/estimate").json()
+    r = client.post("/api/v1/drives/m1/samples", json=_batch(run, 1) | change)
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["loc"][: len(loc)] == loc
+    assert client.get("/api/v1/drives/m1/estimate").json() == before
+
+
+def test_nan_sample_is_refused(client: TestClient, run: SyntheticRun) -> None:
+    _create(client)
+    body = json.dumps(_batch(run, 0)).replace('"va": [', '"va": [NaN, ', 1)
+    body = body.replace('"ia": [', '"ia": [0.0, ', 1)
+    r = client.post("/api/v1/drives/m1/samples", content=body,
+                    headers={"content-type": "application/json"})  # fmt: skip
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["loc"] == ["body", "va", 0]
+
+
+def test_unknown_drive_is_404(client: TestClient, run: SyntheticRun) -> None:
+    r = client.post("/api/v1/drives/nope/samples", json=_batch(run, 0))
+    assert r.status_code == 404
+    assert r.json() == {"detail": "drive 'nope' not found"}
+
+
+def test_multi_drive_batches_are_all_or_nothing_on_unknown_drives(
+    client: TestClient, run: SyntheticRun
+) -> None:
+    _create(client, "a")
+    _create(client, "b")
+    batches = [_batch(run, 0) | {"drive_id": "a"}, _batch(run, 0) | {"drive_id": "b"}]
+    acks = client.post("/api/v1/samples", json=batches).json()
+    assert [(a["drive_id"], a["accepted"]) for a in acks] == [("a", True), ("b", True)]
+    bad = [_batch(run, 1) | {"drive_id": "a"}, _batch(run, 1) | {"drive_id": "zz"}]
+    assert client.post("/api/v1/samples", json=bad).status_code == 404
+    again = client.post("/api/v1/drives/a/samples", json=_batch(run, 1)).json()
+    assert again["accepted"] is True  # seq 1 of drive a was not applied by the refused request
+
+
+def test_history_downsampling_keeps_min_and_max(client: TestClient, run: SyntheticRun) -> None:
+    _create(client)
+    for seq in range(30):
+        client.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+    params = {"start": T0, "end": T0 + 30.0, "max_points": 5}
+    h = client.get("/api/v1/drives/m1/history", params=params).json()
+    full = client.get("/api/v1/drives/m1/history",
+                      params=params | {"max_points": 1000}).json()  # fmt: skip
+    assert len(h["t"]) == 5
+    assert sum(h["n"]) == 30 == len(full["t"])
+    speeds = np.array(full["speed_rad_s_mean"])
+    assert h["speed_rad_s_min"][0] == pytest.approx(speeds[: h["n"][0]].min())
+    assert h["speed_rad_s_max"][0] == pytest.approx(speeds[: h["n"][0]].max())
+    assert all(lo <= m <= hi for lo, m, hi in zip(h["speed_rad_s_min"], h["speed_rad_s_mean"],
+                                                   h["speed_rad_s_max"], strict=True))  # fmt: skip
+
+
+def test_history_as_csv_and_iso_times(client: TestClient, run: SyntheticRun) -> None:
+    _create(client)
+    client.post("/api/v1/drives/m1/samples", json=_batch(run, 0))
+    r = client.get("/api/v1/drives/m1/history", params={
+        "start": "2023-11-14T22:13:20+00:00", "end": T0 + 10, "format": "csv"})  # fmt: skip
+    assert r.headers["content-type"].startswith("text/csv")
+    lines = r.text.strip().splitlines()
+    assert lines[0].startswith("t,n,temperature_c_mean,")
+    assert len(lines) == 2
+    bad = client.get("/api/v1/drives/m1/history", params={"start": "yesterday"})
+    assert bad.status_code == 422
+    assert bad.json() == {"detail": "start: not epoch seconds or ISO 8601 ('yesterday')"}
+
+
+def test_restart_resumes_drives_state_and_seq(db_url: str, run: SyntheticRun) -> None:
+    with TestClient(create_app(Settings(database_url=db_url))) as c:
+        _create(c)
+        for seq in range(5):
+            c.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+        before = c.get("/api/v1/drives/m1/estimate").json()
+    with TestClient(create_app(Settings(database_url=db_url))) as c:
+        assert c.get("/api/v1/drives/m1/estimate").json() == before
+        dup = c.post("/api/v1/drives/m1/samples", json=_batch(run, 4)).json()
+        assert dup["duplicate"] is True
+        nxt = c.post("/api/v1/drives/m1/samples", json=_batch(run, 5)).json()
+        assert nxt["accepted"] is True
