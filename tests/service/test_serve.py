@@ -1,46 +1,54 @@
-"""`dcmonitor serve` as a real process: configuration from the environment, HTTP on a port."""
+"""`dcmonitor serve` as a real process: configuration from the environment, HTTP and WebSocket."""
 
 from __future__ import annotations
 
-import os
-import socket
-import subprocess
-import sys
-import time
+import json
 from pathlib import Path
 
 import httpx2 as httpx
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.simulation.ripple_plant import synthetic_run
+
+T0 = 1_700_000_000.0
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def test_serve_reads_the_environment_and_answers(live_server: str, tmp_path: Path) -> None:
+    r = httpx.get(f"{live_server}/api/v1/drives")
+    assert r.status_code == 200 and r.json() == []
+    assert httpx.get(f"{live_server}/openapi.json").json()["info"]["title"] == "dcmonitor"
+    assert (tmp_path / "live.db").exists()
 
 
-def test_serve_reads_the_environment_and_answers(tmp_path: Path) -> None:
-    port = _free_port()
-    env = os.environ | {"DCMONITOR_PORT": str(port),
-                        "DCMONITOR_DATABASE_URL": f"sqlite:///{tmp_path / 'x.db'}"}  # fmt: skip
-    exe = Path(sys.executable).parent / "dcmonitor"
-    proc = subprocess.Popen([str(exe), "serve"], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT)  # fmt: skip
-    try:
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                r = httpx.get(f"http://127.0.0.1:{port}/api/v1/drives", timeout=1)
-                break
-            except httpx.TransportError:
-                assert time.monotonic() < deadline, "server did not start"
-                time.sleep(0.2)
-        assert r.status_code == 200 and r.json() == []
-        assert httpx.get(f"http://127.0.0.1:{port}/openapi.json").json()["info"]["title"] == (
-            "dcmonitor"
-        )
-        assert (tmp_path / "x.db").exists()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
-        assert proc.stdout is not None
-        proc.stdout.close()
+def test_websocket_ingest_acks_each_batch_and_survives_a_bad_one(live_server: str) -> None:
+    assert httpx.post(f"{live_server}/api/v1/drives", json={"id": "ws1"}).status_code == 201
+    run = synthetic_run(MotorParameters(), 5.0, noise_seed=3)
+    ws_url = live_server.replace("http://", "ws://") + "/api/v1/drives/ws1/stream"
+    with connect(ws_url) as ws:
+        for seq in range(5):
+            sl = slice(seq * 1000, (seq + 1) * 1000)
+            batch = {"seq": seq, "t0": T0 + run.t[sl][0], "dt": 0.001,
+                     "va": run.va[sl].tolist(), "ia": run.ia[sl].tolist()}  # fmt: skip
+            ws.send(json.dumps(batch))
+            assert json.loads(ws.recv()) == {"seq": seq, "accepted": True, "duplicate": False}
+            if seq == 2:
+                ws.send(json.dumps(batch | {"dt": -1}))  # bad: the connection must survive
+                err = json.loads(ws.recv())
+                assert err["status"] == 422 and err["detail"][0]["loc"] == ["dt"]
+                ws.send(json.dumps(batch))  # a retry of an applied seq
+                assert json.loads(ws.recv()) == {"seq": 2, "accepted": False, "duplicate": True}
+    est = httpx.get(f"{live_server}/api/v1/drives/ws1/estimate").json()
+    assert est["t"] == pytest.approx(T0 + 5.0)
+    assert est["speed_rad_s"] == pytest.approx(run.truth[-1, 1], rel=0.02)
+
+
+def test_websocket_to_an_unknown_drive_is_closed(live_server: str) -> None:
+    ws_url = live_server.replace("http://", "ws://") + "/api/v1/drives/nope/stream"
+    with connect(ws_url) as ws:
+        assert json.loads(ws.recv()) == {"error": "drive 'nope' not found", "status": 404}
+        with pytest.raises(ConnectionClosed) as closed:
+            ws.recv()
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 4404

@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack
-from dcmonitor.service.routes import drives, ingest, readings
+from dcmonitor.service.routes import drives, ingest, readings, stream
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import SqliteStore
 
@@ -31,7 +31,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             store.close()
 
     app = FastAPI(title="dcmonitor", version="1", lifespan=lifespan)
-    for router in (drives.router, ingest.router, readings.router):
+    for router in (drives.router, ingest.router, readings.router, stream.router):
         app.include_router(router)
 
     @app.exception_handler(DriveNotFound)

@@ -1,0 +1,52 @@
+"""Sample ingest over WebSocket: the same batch objects, one ack (or error) per message."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from dcmonitor.estimation.estimator import InvalidSamplesError
+from dcmonitor.service.fleet import DriveNotFound, Fleet, TimeWentBack
+from dcmonitor.service.schemas import SampleBatch
+
+router = APIRouter(prefix="/api/v1", tags=["ingest"])
+
+#: Close code for an unknown drive (application range 4000-4999; 4404 reads as 404).
+CLOSE_UNKNOWN_DRIVE = 4404
+
+
+@router.websocket("/drives/{drive_id}/stream")
+async def stream(ws: WebSocket, drive_id: str) -> None:
+    fleet: Fleet = ws.app.state.fleet
+    await ws.accept()
+    try:
+        fleet.runtime(drive_id)
+    except DriveNotFound as e:
+        await ws.send_json({"error": str(e), "status": 404})
+        await ws.close(code=CLOSE_UNKNOWN_DRIVE)
+        return
+    try:
+        while True:
+            text = await ws.receive_text()
+            try:
+                batch = SampleBatch.model_validate_json(text)
+            except ValidationError as e:
+                errors = [{"loc": list(x["loc"]), "msg": x["msg"]} for x in e.errors()]
+                await ws.send_json({"error": "invalid batch", "status": 422, "detail": errors})
+                continue
+            try:
+                ack = await fleet.ingest(drive_id, batch)
+            except InvalidSamplesError as e:
+                await ws.send_json({"seq": batch.seq, "error": str(e), "status": 422})
+                continue
+            except TimeWentBack as e:
+                await ws.send_json({"seq": batch.seq, "error": str(e), "status": 409})
+                continue
+            except DriveNotFound as e:  # deleted while streaming
+                await ws.send_json({"seq": batch.seq, "error": str(e), "status": 404})
+                await ws.close(code=CLOSE_UNKNOWN_DRIVE)
+                return
+            await ws.send_json({"seq": ack.seq, "accepted": ack.accepted,
+                                "duplicate": ack.duplicate})  # fmt: skip
+    except WebSocketDisconnect:
+        return
