@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: test lint typecheck pytest bench accuracy clean
+.PHONY: test run lint typecheck pytest bench accuracy clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ typecheck: $(STAMP)
 
 pytest: $(STAMP)
 	$(BIN)/pytest
+
+# The service on the embedded default (SQLite under ./data/) with a simulated fleet.
+run: $(STAMP)
+	$(BIN)/dcmonitor demo
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run

@@ -195,6 +195,29 @@ def cmd_serve(args: argparse.Namespace) -> None:
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
 
 
+def cmd_demo(args: argparse.Namespace) -> None:
+    import threading
+
+    import uvicorn
+
+    from dcmonitor.service.app import create_app
+    from dcmonitor.service.settings import Settings
+    from dcmonitor.simulation.gateway import run_fleet
+
+    overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
+    settings = Settings(**overrides)
+    url = f"http://{settings.host}:{settings.port}"
+    stop = threading.Event()
+    run_fleet(url, args.drives, stop)
+    print(f"dcmonitor: {args.drives} simulated drives streaming to {url}  "
+          f"(API docs: {url}/docs; Ctrl-C stops)", flush=True)  # fmt: skip
+    try:
+        uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
+                    log_level="warning")  # fmt: skip
+    finally:
+        stop.set()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dcmonitor", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -276,6 +299,18 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--host", help="bind address (default 127.0.0.1)")
     sv.add_argument("--port", type=int, help="TCP port (default 8000)")
     sv.set_defaults(func=cmd_serve)
+
+    dm = sub.add_parser(
+        "demo",
+        help="run the service with a simulated fleet streaming to it (what make run does)",
+        description="Run the service on its configured database and start simulated gateways: "
+        "thyristor-fed drives (steady, erratic, overheating, stopped, ...) sending 1 kHz "
+        "interval means in real time, half over HTTP batches, half over WebSocket.",
+    )
+    dm.add_argument("--host", help="bind address (default 127.0.0.1)")
+    dm.add_argument("--port", type=int, help="TCP port (default 8000)")
+    dm.add_argument("--drives", type=int, default=6, help="simulated drives (default 6)")
+    dm.set_defaults(func=cmd_demo)
     return parser
 
 

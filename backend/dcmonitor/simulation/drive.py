@@ -191,8 +191,10 @@ def simulate_kernel(  # type: ignore[no-untyped-def]
 ):
     """Integrate samples ``k_lo <= k < k_hi`` (each ``1/fs`` s), in place on ``c`` (carry).
 
-    Sample ``k`` covers ``[k/fs, (k+1)/fs]``; truth row ``r`` is written at the
-    end of sample ``(r+1)*truth_every - 1``; ``k_lo`` must start a truth row.
+    Sample ``k`` covers ``[k/fs, (k+1)/fs]`` and goes to index ``k - k_lo`` of the
+    output arrays; a truth row is written at the end of every ``truth_every``-th
+    sample, at index ``(k + 1) // truth_every - 1 - k_lo // truth_every``;
+    ``k_lo`` must start a truth row.
     """
     ts = 1.0 / fs
     wmn = pv[WM]
@@ -279,15 +281,16 @@ def simulate_kernel(  # type: ignore[no-untyped-def]
                         else:
                             c[C_TFIRE] = math.inf  # past the peak: no conduction this half-cycle
         # Interval means and instantaneous values at the sample's end.
-        ia_mean[k] = acc[0] / ts
-        va_mean[k] = acc[2] / ts
-        ia_inst[k] = c[C_I]
+        o = k - k_lo  # output arrays hold this call's samples only
+        ia_mean[o] = acc[0] / ts
+        va_mean[o] = acc[2] / ts
+        ia_inst[o] = c[C_I]
         if c[C_COND] != 0.0:
             v_src = c[C_SIGN] * pv[VM] * math.sin(wmn * (k + 1) * ts)
             di, _ = _derivs((k + 1) * ts, c[C_I], c[C_W], c[C_SIGN], True, pv, ra, visc, t0)
-            va_inst[k] = v_src - pv[LCH] * di
+            va_inst[o] = v_src - pv[LCH] * di
         else:
-            va_inst[k] = pv[KE] * c[C_W]
+            va_inst[o] = pv[KE] * c[C_W]
         # Thermal network, once per sample with the sample's mean losses.
         p_cu = ra * acc[1] / ts
         w = c[C_W]
@@ -307,7 +310,7 @@ def simulate_kernel(  # type: ignore[no-untyped-def]
         tr_i2 += acc[1]
         tr_va += acc[2]
         tr_cond += cond_time
-        r = (k + 1) // truth_every - 1
+        r = (k + 1) // truth_every - 1 - k_lo // truth_every
         if (k + 1) % truth_every == 0 and r < truth.shape[0]:
             span = truth_every * ts
             row = truth[r]

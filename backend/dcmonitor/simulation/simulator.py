@@ -81,6 +81,50 @@ def measure(
     return np.clip(np.round(noisy / step) * step, -full_scale, full_scale - step)
 
 
+class PlantStream:
+    """The drive plant advanced piece by piece (a live gateway), exact samples only.
+
+    ``advance(n)`` integrates the next ``n`` samples (a whole number of seconds
+    keeps truth rows aligned) and returns the exact interval means and
+    instantaneous values; :func:`measure` turns them into what an ADC sends.
+    """
+
+    def __init__(self, plant: PlantParameters, segments: list[Segment], per_s: int,
+                 substeps: int = 20, initial_rise_k: float = 0.0,
+                 initial_speed_rad_s: float = 0.0) -> None:  # fmt: skip
+        self.per_s = per_s
+        self.substeps = substeps
+        self.pv = plant_vector(plant)
+        self.sched = schedule_array(segments)
+        # The gateway counts per_s samples per second of its own clock.
+        self.true_fs = per_s * (1.0 + plant.gateway.clock_error_ppm * 1e-6)
+        self.carry = np.zeros(dk.N_CARRY)
+        self.carry[dk.C_W] = initial_speed_rad_s
+        self.carry[dk.C_WREF] = initial_speed_rad_s
+        self.carry[dk.C_THW] = initial_rise_k
+        self.carry[dk.C_THC] = initial_rise_k
+        self.carry[dk.C_HC_IDX] = -1.0
+        self.carry[dk.C_TFIRE] = np.inf
+        self.energy = np.zeros(dk.N_ENERGY)
+        self.k = 0  # samples done
+
+    def advance_into(self, n: int, va: FloatArray, ia: FloatArray, va_i: FloatArray,
+                     ia_i: FloatArray, truth: FloatArray) -> None:  # fmt: skip
+        dk.simulate_kernel(
+            self.pv, self.sched, self.k, self.k + n, self.true_fs, self.substeps,
+            self.carry, self.per_s, va, ia, va_i, ia_i, truth, self.energy,
+        )  # fmt: skip
+        self.k += n
+
+    def advance(self, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The next ``n`` samples: gateway time stamps (s), exact interval-mean va (V), ia (A)."""
+        va, ia, va_i, ia_i = (np.empty(n) for _ in range(4))
+        truth = np.zeros((max(0, (self.k + n) // self.per_s - self.k // self.per_s), dk.N_TRUTH))
+        t = (self.k + 1 + np.arange(n)) / self.per_s
+        self.advance_into(n, va, ia, va_i, ia_i, truth)
+        return t, va, ia
+
+
 def simulate(
     plant: PlantParameters,
     segments: list[Segment],
@@ -107,30 +151,20 @@ def simulate(
     n = int(round(duration_s * per_s))
     if n <= 0:
         raise ValueError(f"duration_s: must be > 0 ({duration_s})")
-    pv = plant_vector(plant)
-    sched = schedule_array(segments)
-    carry = np.zeros(dk.N_CARRY)
-    carry[dk.C_W] = initial_speed_rad_s
-    carry[dk.C_WREF] = initial_speed_rad_s
-    carry[dk.C_THW] = initial_rise_k
-    carry[dk.C_THC] = initial_rise_k
-    carry[dk.C_HC_IDX] = -1.0
-    carry[dk.C_TFIRE] = np.inf
+    stream = PlantStream(plant, segments, per_s, substeps, initial_rise_k, initial_speed_rad_s)
     va = np.empty(n)
     ia = np.empty(n)
     va_i = np.empty(n)
     ia_i = np.empty(n)
     truth = np.zeros((n // per_s, dk.N_TRUTH))
-    energy = np.zeros(dk.N_ENERGY)
-    # The gateway counts per_s samples per second of its own clock.
-    true_fs = per_s * (1.0 + plant.gateway.clock_error_ppm * 1e-6)
     chunk = max(1, int(chunk_s)) * per_s  # whole seconds, so truth rows never straddle
     for lo in range(0, n, chunk):
         hi = min(n, lo + chunk)
-        dk.simulate_kernel(pv, sched, lo, hi, true_fs, substeps, carry, per_s,
-                           va, ia, va_i, ia_i, truth, energy)  # fmt: skip
+        stream.advance_into(hi - lo, va[lo:hi], ia[lo:hi], va_i[lo:hi], ia_i[lo:hi],
+                            truth[lo // per_s : hi // per_s])  # fmt: skip
         if progress is not None:
             progress(hi / per_s)
+    carry, energy = stream.carry, stream.energy
     gw: Gateway = plant.gateway
     # One generator per channel: the current noise does not depend on the voltage's.
     rng_v, rng_i = np.random.default_rng(seed).spawn(2)

@@ -1,0 +1,174 @@
+"""Gateway emulator: simulated drives streaming to a dcmonitor service as real gateways do.
+
+Each drive runs the thyristor drive plant in real time at 1 kHz, measures it
+through the gateway's ADC chain, and posts a batch of interval means every
+``batch_s`` seconds, over HTTP batches or a WebSocket, retrying a batch until
+it is acknowledged. The demo motor is the paper's with a thermal capacity of
+900 J/K instead of 18 000 (a time constant of minutes, not an hour), so a
+newcomer sees drives heat within minutes on real, simulated data.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from websockets.sync.client import connect
+
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.simulation.plant import Converter, PlantParameters
+from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S, _erratic
+from dcmonitor.simulation.schedule import Segment
+from dcmonitor.simulation.simulator import PlantStream, measure
+
+DEMO_MOTOR = MotorParameters(H=900.0)
+FS_HZ = 1000
+
+
+@dataclass(frozen=True)
+class DemoDrive:
+    id: str
+    name: str
+    segments: list[Segment]
+    choke_h: float
+    transport: str  # "http" or "ws"
+
+
+def demo_fleet(n: int = 6) -> list[DemoDrive]:
+    """``n`` drives (6 kinds, repeated): steady, erratic, overheating, stopped, light, torque."""
+    kinds = [
+        ("mill", [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)], 0.15),
+        ("extruder", _erratic(7, 24 * 3600.0), 0.0),
+        ("hoist", [Segment(0.0, speed_ref_rad_s=15.0, load_nm=11.0)], 0.0),  # overheats
+        ("pump", [Segment(0.0, enabled=False)], 0.0),  # stopped
+        ("fan", [Segment(0.0, speed_ref_rad_s=100.0, load_nm_s_per_rad=0.01)], 0.0),
+        ("conveyor", [Segment(0.0, speed_ref_rad_s=50.0, load_nm=6.0)], 0.15),
+    ]
+    out = []
+    for k in range(n):
+        kind, segs, choke = kinds[k % len(kinds)]
+        out.append(DemoDrive(f"{kind}-{k + 1}", f"{kind} {k + 1}", segs, choke,
+                             "ws" if k % 2 else "http"))  # fmt: skip
+    return out
+
+
+def _request(method: str, url: str, body: Any | None = None) -> tuple[int, Any]:
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, method=method,
+                                 headers={"content-type": "application/json"})  # fmt: skip
+    try:
+        with urllib.request.urlopen(req, timeout=10) as resp:
+            return resp.status, json.loads(resp.read() or b"null")
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read() or b"null")
+
+
+def wait_for(base_url: str, timeout_s: float = 60.0) -> None:
+    """Block until the service answers."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            _request("GET", f"{base_url}/api/v1/drives")
+            return
+        except (urllib.error.URLError, ConnectionError):
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+class GatewayEmulator:
+    """Streams one simulated drive to the service until ``stop`` is set."""
+
+    def __init__(self, base_url: str, drive: DemoDrive, stop: threading.Event,
+                 batch_s: float = 0.5, seed: int = 1) -> None:  # fmt: skip
+        self.base = base_url
+        self.drive = drive
+        self.stop = stop
+        self.n = int(batch_s * FS_HZ)
+        plant = PlantParameters(motor=DEMO_MOTOR, converter=Converter(choke_h=drive.choke_h))
+        self.gateway = plant.gateway
+        self.plant = PlantStream(plant, drive.segments, FS_HZ)
+        self.rng = np.random.default_rng(seed)
+        self.seq = 0
+        self.t_start = time.time()
+
+    def ensure_drive(self) -> None:
+        status, _ = _request("GET", f"{self.base}/api/v1/drives/{self.drive.id}")
+        if status == 404:
+            body = {"id": self.drive.id, "name": self.drive.name,
+                    "motor": DEMO_MOTOR.model_dump(),
+                    "estimator": {"current_clip_a": 24.9}}  # fmt: skip
+            _request("POST", f"{self.base}/api/v1/drives", body)
+
+    def next_batch(self) -> dict[str, Any]:
+        t, va, ia = self.plant.advance(self.n)
+        gw = self.gateway
+        va = measure(va, gw.voltage_noise_v, gw.voltage_range_v, gw.adc_bits, self.rng)
+        ia = measure(ia, gw.current_noise_a, gw.current_range_a, gw.adc_bits, self.rng)
+        batch = {"seq": self.seq, "t0": self.t_start + float(t[0]), "dt": 1.0 / FS_HZ,
+                 "va": va.round(4).tolist(), "ia": ia.round(5).tolist()}  # fmt: skip
+        self.seq += 1
+        return batch
+
+    def _pace(self) -> None:
+        due = self.t_start + self.plant.k / FS_HZ
+        delay = due - time.time()
+        if delay > 0:
+            self.stop.wait(delay)
+
+    def run(self) -> None:
+        self.ensure_drive()
+        if self.drive.transport == "ws":
+            self._run_ws()
+        else:
+            self._run_http()
+
+    def _run_http(self) -> None:
+        url = f"{self.base}/api/v1/drives/{self.drive.id}/samples"
+        while not self.stop.is_set():
+            batch = self.next_batch()
+            while not self.stop.is_set():  # retry until acknowledged
+                try:
+                    status, _ = _request("POST", url, batch)
+                    if status < 500:
+                        break
+                except (urllib.error.URLError, ConnectionError):
+                    pass
+                self.stop.wait(1.0)
+            self._pace()
+
+    def _run_ws(self) -> None:
+        url = self.base.replace("http", "ws", 1) + f"/api/v1/drives/{self.drive.id}/stream"
+        pending: dict[str, Any] | None = None
+        while not self.stop.is_set():
+            try:
+                with connect(url) as ws:
+                    while not self.stop.is_set():
+                        batch = pending or self.next_batch()
+                        pending = batch
+                        ws.send(json.dumps(batch))
+                        json.loads(ws.recv(timeout=30))
+                        pending = None
+                        self._pace()
+            except Exception:  # the connection dropped: reconnect and resend
+                self.stop.wait(1.0)
+
+
+def run_fleet(base_url: str, n: int, stop: threading.Event) -> list[threading.Thread]:
+    """Start ``n`` emulated gateways in daemon threads once the service answers."""
+
+    def start() -> None:
+        wait_for(base_url)
+        for k, drive in enumerate(demo_fleet(n)):
+            em = GatewayEmulator(base_url, drive, stop, seed=k + 1)
+            threading.Thread(target=em.run, name=f"gw-{drive.id}", daemon=True).start()
+
+    th = threading.Thread(target=start, name="fleet", daemon=True)
+    th.start()
+    return [th]
