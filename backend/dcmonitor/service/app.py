@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack
-from dcmonitor.service.routes import drives, ingest, readings, stream
+from dcmonitor.service.routes import alarms, drives, ingest, live, readings, stream
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import SqliteStore
 
@@ -22,7 +22,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = SqliteStore(settings.sqlite_path())
-        fleet = Fleet(store, settings.history_resolution_s)
+        fleet = Fleet(store, settings.history_resolution_s, settings.waveform_buffer_s)
         fleet.load()
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
         try:
@@ -31,7 +31,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             store.close()
 
     app = FastAPI(title="dcmonitor", version="1", lifespan=lifespan)
-    for router in (drives.router, ingest.router, readings.router, stream.router):
+    routers = (drives, ingest, readings, stream, alarms, live)
+    for module in routers:
+        router = module.router
         app.include_router(router)
 
     @app.exception_handler(DriveNotFound)

@@ -18,6 +18,8 @@ import anyio.to_thread
 import numpy as np
 
 from dcmonitor.estimation.estimator import DriveEstimator
+from dcmonitor.service import alarms as alarm_logic
+from dcmonitor.service.live import LiveHub
 from dcmonitor.service.schemas import (
     DriveConfig,
     Estimate,
@@ -26,7 +28,7 @@ from dcmonitor.service.schemas import (
     SampleBatch,
     finite_or_none,
 )
-from dcmonitor.service.store import DriveRecord, HistoryRow, Store
+from dcmonitor.service.store import AlarmUpdate, DriveRecord, HistoryRow, Store
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
@@ -53,6 +55,12 @@ class DriveRuntime:
     estimator: DriveEstimator
     last_seq: int | None = None
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    alarm_state: dict[str, str] = field(default_factory=dict)  # kind -> ok|warning|trip
+    #: Recent batches for the waveform: (estimator snapshot before, t, va, ia).
+    recent: list[tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray]] = field(
+        default_factory=list
+    )
+    waveform_s: float = 0.2
 
     @classmethod
     def build(cls, drive_id: str, config: DriveConfig) -> DriveRuntime:
@@ -68,11 +76,6 @@ class DriveRuntime:
         rise = float(x[2])
         lim = est.thermal_limits(self.config.limits.trip_rise_k)
         current_rms, _ = est.operating_point
-        alarm = "ok"
-        if rise >= self.config.limits.trip_rise_k:
-            alarm = "trip"
-        elif rise >= self.config.limits.warning_rise_k:
-            alarm = "warning"
         return Estimate(
             drive_id=self.drive_id,
             t=t,
@@ -89,7 +92,7 @@ class DriveRuntime:
                 short_time_current_600s_a=lim.short_time_current_600s_a,
                 time_to_limit_s=finite_or_none(lim.time_to_limit_s),
             ),
-            alarm=alarm,
+            alarm=alarm_logic.worst(self.alarm_state),
         )
 
     def apply(self, batch: SampleBatch, every_s: float) -> tuple[list[HistoryRow], dict[str, Any]]:
@@ -101,7 +104,11 @@ class DriveRuntime:
             raise TimeWentBack(
                 f"t0: {batch.t0!r} s is not after the drive's last sample ({last!r} s)"
             )
-        rows = self.estimator.process(t, batch.va, batch.ia, every_s=every_s)
+        va = np.asarray(batch.va, dtype=np.float64)
+        ia = np.asarray(batch.ia, dtype=np.float64)
+        before = self.estimator.snapshot()
+        rows = self.estimator.process(t, va, ia, every_s=every_s)
+        self._keep_recent(before, t, va, ia)
         history = [
             HistoryRow(float(r_t), float(temp), float(th), float(w), float(i), bool(obs))
             for r_t, temp, th, w, i, obs in zip(
@@ -111,17 +118,51 @@ class DriveRuntime:
         ]  # fmt: skip
         return history, self.estimator.snapshot()
 
+    def _keep_recent(self, before: dict[str, Any], t: np.ndarray, va: np.ndarray,
+                     ia: np.ndarray) -> None:  # fmt: skip
+        self.recent.append((before, t, va, ia))
+        # Keep the fewest newest batches that still cover the waveform window.
+        while len(self.recent) > 1 and self.recent[-1][1][-1] - self.recent[1][1][0] >= (
+            self.waveform_s
+        ):
+            self.recent.pop(0)
+
+    def waveform(self) -> dict[str, Any]:
+        """Last ``waveform_s`` of raw va, ia and the filter's ia_hat (replayed from a snapshot)."""
+        if not self.recent:
+            return {"t": [], "va": [], "ia": [], "ia_hat": []}
+        snap = self.recent[0][0]
+        t = np.concatenate([r[1] for r in self.recent])
+        va = np.concatenate([r[2] for r in self.recent])
+        ia = np.concatenate([r[3] for r in self.recent])
+        scratch = DriveEstimator(self.config.motor, self.config.estimator, self.config.ambient_c)
+        scratch.restore(snap, other_parameters=True)
+        ia_hat = scratch.process(t, va, ia).ia_hat_a
+        keep = t > t[-1] - self.waveform_s
+        return {"t": t[keep].tolist(), "va": va[keep].tolist(), "ia": ia[keep].tolist(),
+                "ia_hat": ia_hat[keep].tolist()}  # fmt: skip
+
 
 class Fleet:
-    def __init__(self, store: Store, history_resolution_s: float) -> None:
+    def __init__(self, store: Store, history_resolution_s: float, waveform_s: float = 0.2,
+                 live: LiveHub | None = None) -> None:  # fmt: skip
         self._store = store
         self._every = history_resolution_s
+        self._waveform_s = waveform_s
+        self.live = live or LiveHub()
         self._drives: dict[str, DriveRuntime] = {}
+
+    def _build(self, drive_id: str, config: DriveConfig) -> DriveRuntime:
+        rt = DriveRuntime.build(drive_id, config)
+        rt.waveform_s = self._waveform_s
+        return rt
 
     def load(self) -> None:
         """Build every stored drive's estimator and resume it from its checkpoint."""
         for rec in self._store.list_drives():
-            rt = DriveRuntime.build(rec.id, DriveConfig.model_validate(rec.config))
+            rt = self._build(rec.id, DriveConfig.model_validate(rec.config))
+            for a in self._store.alarms(active=True, drive_id=rec.id):
+                rt.alarm_state[a.kind] = a.level
             cp = self._store.checkpoint(rec.id)
             if cp is not None:
                 rt.last_seq = cp[0]
@@ -144,7 +185,7 @@ class Fleet:
             self._store.create_drive, rec
         ):
             raise DriveExists(drive_id)
-        self._drives[drive_id] = DriveRuntime.build(drive_id, config)
+        self._drives[drive_id] = self._build(drive_id, config)
         return rec
 
     async def reconfigure(self, drive_id: str, config: DriveConfig) -> DriveRecord:
@@ -156,7 +197,8 @@ class Fleet:
                 raise DriveNotFound(drive_id)
             rec = DriveRecord(drive_id, config.model_dump(mode="json"), stored.created_at,
                               time.time())  # fmt: skip
-            new = DriveRuntime.build(drive_id, config)
+            new = self._build(drive_id, config)
+            new.alarm_state = rt.alarm_state
             if config.estimator.states == rt.config.estimator.states:
                 new.estimator.restore(rt.estimator.snapshot(), other_parameters=True)
             new.last_seq = rt.last_seq
@@ -178,9 +220,18 @@ class Fleet:
                 return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=False,
                                  duplicate=True, estimate=rt.estimate())  # fmt: skip
             rows, snap = await anyio.to_thread.run_sync(rt.apply, batch, self._every)
+            est = rt.estimate()
+            changes = [] if est is None else alarm_logic.evaluate(
+                est, rt.config.limits, rt.alarm_state)  # fmt: skip
+            updates = [AlarmUpdate(c.kind, c.level, c.value, c.threshold, est.t)
+                       for c in changes if est is not None]  # fmt: skip
             await anyio.to_thread.run_sync(
-                self._store.commit_batch, drive_id, batch.seq, rows, snap
+                self._store.commit_batch, drive_id, batch.seq, rows, snap, updates
             )
             rt.last_seq = batch.seq
+            est = rt.estimate()
+            if est is not None:
+                self.live.publish(drive_id, {"type": "estimate", **est.model_dump()},
+                                  force=bool(changes))  # fmt: skip
             return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=True, duplicate=False,
-                             estimate=rt.estimate())  # fmt: skip
+                             estimate=est)  # fmt: skip

@@ -25,6 +25,14 @@ def get_estimate(drive: DriveDep) -> Estimate:
     return est
 
 
+@router.get("/waveform")
+async def get_waveform(drive: DriveDep) -> dict[str, Any]:
+    """The last ~200 ms of raw ``va`` (V), ``ia`` (A) and the filter's ``ia_hat`` (A), ``t`` (s)."""
+    async with drive.lock:  # a consistent view between batches
+        wave = await anyio.to_thread.run_sync(drive.waveform)
+    return {"drive_id": drive.drive_id, **wave}
+
+
 def _epoch(name: str, value: str | None, default: float) -> float:
     if value is None:
         return default

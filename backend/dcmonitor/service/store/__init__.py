@@ -1,6 +1,21 @@
 """Storage behind one small interface (``Store``); SQLite is the embedded default."""
 
-from dcmonitor.service.store.base import DriveRecord, HistoryRow, Store, StoreError
+from dcmonitor.service.store.base import (
+    AlarmRecord,
+    AlarmUpdate,
+    DriveRecord,
+    HistoryRow,
+    Store,
+    StoreError,
+)
 from dcmonitor.service.store.sqlite import SqliteStore
 
-__all__ = ["DriveRecord", "HistoryRow", "SqliteStore", "Store", "StoreError"]
+__all__ = [
+    "AlarmRecord",
+    "AlarmUpdate",
+    "DriveRecord",
+    "HistoryRow",
+    "SqliteStore",
+    "Store",
+    "StoreError",
+]

@@ -30,6 +30,31 @@ class HistoryRow:
     observable: bool
 
 
+@dataclass(frozen=True)
+class AlarmRecord:
+    id: int
+    drive_id: str
+    kind: str  # "temperature" | "current"
+    level: str  # "warning" | "trip"
+    value: float  # K or A at the last change
+    threshold: float  # K or A
+    raised_at: float  # epoch s
+    cleared_at: float | None  # epoch s; None while active
+    acked_by: str | None
+    acked_at: float | None  # epoch s
+
+
+@dataclass(frozen=True)
+class AlarmUpdate:
+    """A level change of one drive's alarm of one kind, at drive time ``t`` (epoch s)."""
+
+    kind: str
+    level: str  # "ok" clears the active alarm
+    value: float
+    threshold: float
+    t: float
+
+
 class Store(Protocol):
     def close(self) -> None: ...
     def create_drive(self, record: DriveRecord) -> bool:
@@ -41,10 +66,21 @@ class Store(Protocol):
     def update_drive(self, record: DriveRecord) -> None: ...
     def delete_drive(self, drive_id: str) -> bool: ...
     def commit_batch(
-        self, drive_id: str, seq: int, rows: list[HistoryRow], checkpoint: dict[str, Any]
+        self,
+        drive_id: str,
+        seq: int,
+        rows: list[HistoryRow],
+        checkpoint: dict[str, Any],
+        alarms: list[AlarmUpdate] | None = None,
     ) -> None:
-        """Durably store a processed batch's history rows and the new checkpoint, atomically."""
+        """Durably store a batch's history rows, checkpoint and alarm changes, atomically."""
         ...
+
+    def alarms(
+        self, active: bool | None = None, drive_id: str | None = None
+    ) -> list[AlarmRecord]: ...
+
+    def ack_alarm(self, alarm_id: int, by: str, at: float) -> AlarmRecord | None: ...
 
     def checkpoint(self, drive_id: str) -> tuple[int, dict[str, Any]] | None:
         """(last applied seq, estimator snapshot) of a drive."""

@@ -16,7 +16,13 @@ from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, TypeVar
 
-from dcmonitor.service.store.base import DriveRecord, HistoryRow, StoreError
+from dcmonitor.service.store.base import (
+    AlarmRecord,
+    AlarmUpdate,
+    DriveRecord,
+    HistoryRow,
+    StoreError,
+)
 
 T = TypeVar("T")
 _SCHEMA = """
@@ -31,7 +37,16 @@ CREATE TABLE IF NOT EXISTS history (
 CREATE TABLE IF NOT EXISTS checkpoints (
     drive_id TEXT PRIMARY KEY, seq INTEGER NOT NULL, snapshot TEXT NOT NULL
 );
+CREATE TABLE IF NOT EXISTS alarms (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, drive_id TEXT NOT NULL, kind TEXT NOT NULL,
+    level TEXT NOT NULL, value REAL NOT NULL, threshold REAL NOT NULL, raised_at REAL NOT NULL,
+    cleared_at REAL, acked_by TEXT, acked_at REAL
+);
+CREATE INDEX IF NOT EXISTS alarms_active ON alarms (cleared_at, drive_id);
 """
+_ALARM_COLS = (
+    "id, drive_id, kind, level, value, threshold, raised_at, cleared_at, acked_by, acked_at"
+)
 _MAX_GROUP = 256  # writes per commit at most
 
 
@@ -142,13 +157,19 @@ class SqliteStore:
         def fn(c: sqlite3.Connection) -> bool:
             c.execute("DELETE FROM history WHERE drive_id = ?", (drive_id,))
             c.execute("DELETE FROM checkpoints WHERE drive_id = ?", (drive_id,))
+            c.execute("DELETE FROM alarms WHERE drive_id = ?", (drive_id,))
             return c.execute("DELETE FROM drives WHERE id = ?", (drive_id,)).rowcount == 1
 
         return self._write(fn)
 
     # -- batches -----------------------------------------------------------------------
     def commit_batch(
-        self, drive_id: str, seq: int, rows: list[HistoryRow], checkpoint: dict[str, Any]
+        self,
+        drive_id: str,
+        seq: int,
+        rows: list[HistoryRow],
+        checkpoint: dict[str, Any],
+        alarms: list[AlarmUpdate] | None = None,
     ) -> None:
         data = [
             (drive_id, r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
@@ -160,8 +181,34 @@ class SqliteStore:
         def fn(c: sqlite3.Connection) -> None:
             c.executemany("INSERT OR REPLACE INTO history VALUES (?, ?, ?, ?, ?, ?, ?)", data)
             c.execute("INSERT OR REPLACE INTO checkpoints VALUES (?, ?, ?)", (drive_id, seq, snap))
+            for a in alarms or ():
+                _apply_alarm(c, drive_id, a)
 
         self._write(fn)
+
+    def alarms(self, active: bool | None = None, drive_id: str | None = None) -> list[AlarmRecord]:
+        where: list[str] = []
+        args: list[Any] = []
+        if active is not None:
+            where.append("cleared_at IS NULL" if active else "cleared_at IS NOT NULL")
+        if drive_id is not None:
+            where.append("drive_id = ?")
+            args.append(drive_id)
+        sql = f"SELECT {_ALARM_COLS} FROM alarms"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        rows = self._reader().execute(sql + " ORDER BY id", args).fetchall()
+        return [AlarmRecord(*r) for r in rows]
+
+    def ack_alarm(self, alarm_id: int, by: str, at: float) -> AlarmRecord | None:
+        def fn(c: sqlite3.Connection) -> AlarmRecord | None:
+            c.execute("UPDATE alarms SET acked_by = ?, acked_at = ? WHERE id = ?",
+                      (by, at, alarm_id))  # fmt: skip
+            row = c.execute(f"SELECT {_ALARM_COLS} FROM alarms WHERE id = ?",
+                            (alarm_id,)).fetchone()  # fmt: skip
+            return None if row is None else AlarmRecord(*row)
+
+        return self._write(fn)
 
     def checkpoint(self, drive_id: str) -> tuple[int, dict[str, Any]] | None:
         row = (
@@ -182,3 +229,23 @@ class SqliteStore:
             .fetchall()
         )
         return [HistoryRow(r[0], r[1], r[2], r[3], r[4], bool(r[5])) for r in rows]
+
+
+def _apply_alarm(c: sqlite3.Connection, drive_id: str, a: AlarmUpdate) -> None:
+    """One active alarm per drive and kind: raised, escalated or eased, and cleared."""
+    active = c.execute(
+        "SELECT id FROM alarms WHERE drive_id = ? AND kind = ? AND cleared_at IS NULL",
+        (drive_id, a.kind),
+    ).fetchone()
+    if a.level == "ok":
+        if active is not None:
+            c.execute("UPDATE alarms SET cleared_at = ? WHERE id = ?", (a.t, active[0]))
+    elif active is None:
+        c.execute(
+            "INSERT INTO alarms (drive_id, kind, level, value, threshold, raised_at)"
+            " VALUES (?, ?, ?, ?, ?, ?)",
+            (drive_id, a.kind, a.level, a.value, a.threshold, a.t),
+        )
+    else:
+        c.execute("UPDATE alarms SET level = ?, value = ?, threshold = ? WHERE id = ?",
+                  (a.level, a.value, a.threshold, active[0]))  # fmt: skip

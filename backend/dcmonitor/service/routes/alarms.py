@@ -1,0 +1,37 @@
+"""Alarms: list (active or all) and acknowledge (who and when are stored)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from typing import Annotated, Any
+
+import anyio.to_thread
+from fastapi import APIRouter, HTTPException, Query
+from pydantic import BaseModel, ConfigDict, Field
+
+from dcmonitor.service.deps import StoreDep
+
+router = APIRouter(prefix="/api/v1/alarms", tags=["alarms"])
+
+
+class Ack(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    by: str = Field(min_length=1, max_length=200, description="who acknowledges")
+
+
+@router.get("")
+def list_alarms(
+    store: StoreDep,
+    active: Annotated[bool | None, Query(description="true: active only; false: cleared")] = None,
+    drive_id: Annotated[str | None, Query()] = None,
+) -> list[dict[str, Any]]:
+    return [asdict(a) | {"active": a.cleared_at is None} for a in store.alarms(active, drive_id)]
+
+
+@router.post("/{alarm_id}/ack")
+async def ack_alarm(alarm_id: int, body: Ack, store: StoreDep) -> dict[str, Any]:
+    rec = await anyio.to_thread.run_sync(store.ack_alarm, alarm_id, body.by, time.time())
+    if rec is None:
+        raise HTTPException(404, f"alarm {alarm_id} not found")
+    return asdict(rec) | {"active": rec.cleared_at is None}

@@ -1,0 +1,84 @@
+"""Waveform, alarms and live push through the API."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import httpx2 as httpx
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from websockets.sync.client import connect
+
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+
+T0 = 1_700_000_000.0
+
+
+@pytest.fixture(scope="module")
+def run() -> SyntheticRun:
+    return synthetic_run(MotorParameters(), 10.0, noise_seed=5)
+
+
+def _batch(run: SyntheticRun, seq: int, n: int = 1000) -> dict[str, object]:
+    sl = slice(seq * n, (seq + 1) * n)
+    return {"seq": seq, "t0": T0 + run.t[sl][0], "dt": 0.001,
+            "va": run.va[sl].tolist(), "ia": run.ia[sl].tolist()}  # fmt: skip
+
+
+def test_waveform_is_the_last_200_ms_with_the_filtered_current(
+    client: TestClient, run: SyntheticRun
+) -> None:
+    client.post("/api/v1/drives", json={"id": "m1"})
+    for seq in range(3):
+        client.post("/api/v1/drives/m1/samples", json=_batch(run, seq, n=150))
+    w = client.get("/api/v1/drives/m1/waveform").json()
+    assert len(w["t"]) == 200  # spans the last two batches of 150 samples
+    np.testing.assert_allclose(w["t"][-1], T0 + run.t[449])
+    np.testing.assert_allclose(w["ia"], run.ia[250:450])
+    np.testing.assert_allclose(w["va"], run.va[250:450])
+    assert np.sqrt(np.mean((np.array(w["ia_hat"]) - run.ia[250:450]) ** 2)) < 0.5
+
+
+def test_alarm_raised_listed_and_acknowledged(client: TestClient, run: SyntheticRun) -> None:
+    limits = {"warning_rise_k": 0.05, "trip_rise_k": 100.0}  # warms past 0.05 K in seconds
+    client.post("/api/v1/drives", json={"id": "m1", "limits": limits})
+    for seq in range(10):
+        client.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+    est = client.get("/api/v1/drives/m1/estimate").json()
+    assert est["alarm"] == "warning"
+    active = client.get("/api/v1/alarms", params={"active": True}).json()
+    temp = [a for a in active if a["kind"] == "temperature"]
+    assert len(temp) == 1 and temp[0]["level"] == "warning" and temp[0]["threshold"] == 0.05
+    assert temp[0]["acked_by"] is None
+    ack = client.post(f"/api/v1/alarms/{temp[0]['id']}/ack", json={"by": "shift lead"}).json()
+    assert ack["acked_by"] == "shift lead" and ack["acked_at"] > 0
+    assert client.post("/api/v1/alarms/999/ack", json={"by": "x"}).status_code == 404
+    assert client.post(f"/api/v1/alarms/{temp[0]['id']}/ack", json={}).status_code == 422
+
+
+def test_live_pushes_subscribed_drives_only(live_server: str, run: SyntheticRun) -> None:
+    for d in ("a", "b"):
+        httpx.post(f"{live_server}/api/v1/drives", json={"id": d})
+    ws_url = live_server.replace("http://", "ws://") + "/api/v1/live?drives=a"
+    got: list[dict[str, object]] = []
+    with connect(ws_url) as ws:
+        ready = threading.Event()
+
+        def post() -> None:
+            ready.wait(5)
+            for seq in range(4):
+                for d in ("a", "b"):
+                    httpx.post(f"{live_server}/api/v1/drives/{d}/samples", json=_batch(run, seq))
+
+        th = threading.Thread(target=post)
+        th.start()
+        ready.set()
+        for _ in range(3):
+            got.append(json.loads(ws.recv(timeout=20)))
+        th.join()
+    assert {m["drive_id"] for m in got} == {"a"}
+    assert all(m["type"] == "estimate" for m in got)
+    assert [m["t"] for m in got] == sorted(m["t"] for m in got)
