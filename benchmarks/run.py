@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import platform
 
-from benchmarks import kernel, replay
+from benchmarks import ingest, kernel, replay
 
 
 def main() -> None:
@@ -15,6 +15,8 @@ def main() -> None:
     kernel.main()
     print("\n== replay ==")
     replay.main()
+    print("\n== service ingest and history ==")
+    ingest.main()
 
 
 if __name__ == "__main__":

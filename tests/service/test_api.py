@@ -201,3 +201,20 @@ def test_restart_resumes_drives_state_and_seq(db_url: str, run: SyntheticRun) ->
         assert dup["duplicate"] is True
         nxt = c.post("/api/v1/drives/m1/samples", json=_batch(run, 5)).json()
         assert nxt["accepted"] is True
+
+
+def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(db_url: str, run: SyntheticRun) -> None:
+    import sqlite3
+
+    with TestClient(create_app(Settings(database_url=db_url))) as c:
+        _create(c)
+        c.post("/api/v1/drives/m1/samples", json=_batch(run, 0))
+    conn = sqlite3.connect(db_url.removeprefix("sqlite:///"))
+    conn.execute("UPDATE checkpoints SET snapshot = '{\"version\": 99}'")
+    conn.commit()
+    conn.close()
+    with TestClient(create_app(Settings(database_url=db_url))) as c:  # the service starts
+        r = c.post("/api/v1/drives/m1/samples", json=_batch(run, 1))
+        assert r.status_code == 200
+        assert r.json()["estimate"]["temperature_rise_k"] > 50.0  # from the 80 K warning rise
+        assert c.post("/api/v1/drives/m1/samples", json=_batch(run, 1)).json()["duplicate"]

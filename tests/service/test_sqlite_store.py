@@ -53,3 +53,25 @@ def test_delete_removes_history_and_checkpoint(tmp_path: Path) -> None:
     assert store.checkpoint("a") is None
     assert not store.delete_drive("a")
     store.close()
+
+
+def test_sql_buckets_agree_with_the_numpy_reference(tmp_path: Path) -> None:
+    import numpy as np
+
+    from dcmonitor.service.history import downsample
+
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0.0, 1000.0, 700))
+    rows = [HistoryRow(float(x), float(20 + v), float(v), float(w), float(i), bool(o))
+            for x, v, w, i, o in zip(t, rng.normal(40, 5, t.size), rng.normal(80, 3, t.size),
+                                     rng.uniform(0, 9, t.size), rng.random(t.size) > 0.2,
+                                     strict=True)]  # fmt: skip
+    store = SqliteStore(tmp_path / "db.sqlite")
+    store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+    store.commit_batch("a", 1, rows, {})
+    got = store.history_buckets("a", 0.0, 1000.0, 37)
+    want = downsample(rows, 0.0, 1000.0, 37)
+    assert got.keys() == want.keys()
+    for key in want:
+        np.testing.assert_allclose(got[key], want[key], rtol=1e-12, err_msg=key)
+    store.close()

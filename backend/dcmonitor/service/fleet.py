@@ -9,6 +9,7 @@ committed.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ from dcmonitor.service.schemas import (
 from dcmonitor.service.store import AlarmUpdate, DriveRecord, HistoryRow, Store
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+log = logging.getLogger("dcmonitor.fleet")
 
 
 class DriveNotFound(LookupError):
@@ -63,8 +65,11 @@ class DriveRuntime:
     waveform_s: float = 0.2
 
     @classmethod
-    def build(cls, drive_id: str, config: DriveConfig) -> DriveRuntime:
-        est = DriveEstimator(config.motor, config.estimator, ambient_c=config.ambient_c)
+    def build(cls, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
+        """A fresh estimator; ``hot`` starts it at the warning rise (unknown history)."""
+        rise = config.limits.warning_rise_k if hot else 0.0
+        est = DriveEstimator(config.motor, config.estimator, ambient_c=config.ambient_c,
+                             initial_rise_k=rise)  # fmt: skip
         return cls(drive_id, config, est)
 
     def estimate(self) -> Estimate | None:
@@ -152,8 +157,8 @@ class Fleet:
         self.live = live or LiveHub()
         self._drives: dict[str, DriveRuntime] = {}
 
-    def _build(self, drive_id: str, config: DriveConfig) -> DriveRuntime:
-        rt = DriveRuntime.build(drive_id, config)
+    def _build(self, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
+        rt = DriveRuntime.build(drive_id, config, hot)
         rt.waveform_s = self._waveform_s
         return rt
 
@@ -166,7 +171,14 @@ class Fleet:
             cp = self._store.checkpoint(rec.id)
             if cp is not None:
                 rt.last_seq = cp[0]
-                rt.estimator.restore(cp[1], other_parameters=True)
+                try:
+                    rt.estimator.restore(cp[1], other_parameters=True)
+                except ValueError as e:
+                    # A corrupt checkpoint must neither stop the service nor start the
+                    # drive cold: assume it is as warm as its warning threshold.
+                    log.warning("drive %s: checkpoint unusable (%s); hot start", rec.id, e)
+                    rt = self._build(rec.id, rt.config, hot=True)
+                    rt.last_seq = cp[0]
             self._drives[rec.id] = rt
 
     def runtime(self, drive_id: str) -> DriveRuntime:

@@ -11,7 +11,7 @@ import anyio.to_thread
 from fastapi import APIRouter, HTTPException, Query, Response
 
 from dcmonitor.service.deps import DriveDep, StoreDep
-from dcmonitor.service.history import downsample, to_csv
+from dcmonitor.service.history import to_csv
 from dcmonitor.service.schemas import Estimate
 
 router = APIRouter(prefix="/api/v1/drives/{drive_id}", tags=["readings"])
@@ -64,8 +64,9 @@ async def get_history(
     t_start = _epoch("start", start, t_end - 3600.0)
     if not (math.isfinite(t_start) and math.isfinite(t_end)) or t_start >= t_end:
         raise HTTPException(422, "start: must be before end")
-    rows = await anyio.to_thread.run_sync(store.history, drive.drive_id, t_start, t_end)
-    cols = downsample(rows, t_start, t_end, max_points)
+    cols = await anyio.to_thread.run_sync(
+        store.history_buckets, drive.drive_id, t_start, t_end, max_points
+    )
     if format == "csv":
         return Response(to_csv(cols), media_type="text/csv")
     return {"drive_id": drive.drive_id, "start": t_start, "end": t_end, **cols}

@@ -48,6 +48,7 @@ _ALARM_COLS = (
     "id, drive_id, kind, level, value, threshold, raised_at, cleared_at, acked_by, acked_at"
 )
 _MAX_GROUP = 256  # writes per commit at most
+HISTORY_FIELDS = ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
 
 
 def _connect(path: Path) -> sqlite3.Connection:
@@ -217,6 +218,29 @@ class SqliteStore:
             .fetchone()
         )
         return None if row is None else (int(row[0]), json.loads(row[1]))
+
+    def history_buckets(
+        self, drive_id: str, start: float, end: float, max_points: int
+    ) -> dict[str, list[Any]]:
+        """Rows in ``[start, end]`` aggregated in SQL into at most ``max_points`` buckets."""
+        width = (end - start) / max_points
+        aggs = ", ".join(f"AVG({f}), MIN({f}), MAX({f})" for f in HISTORY_FIELDS)
+        rows = (
+            self._reader()
+            .execute(
+                f"SELECT MIN(CAST((t - ?) / ? AS INTEGER), ?) AS b, MAX(t), COUNT(*), {aggs},"
+                " AVG(observable) FROM history WHERE drive_id = ? AND t >= ? AND t <= ?"
+                " GROUP BY b ORDER BY b",
+                (start, width, max_points - 1, drive_id, start, end),
+            )
+            .fetchall()
+        )
+        out: dict[str, list[Any]] = {"t": [r[1] for r in rows], "n": [r[2] for r in rows]}
+        for k, f in enumerate(HISTORY_FIELDS):
+            for j, stat in enumerate(("mean", "min", "max")):
+                out[f"{f}_{stat}"] = [r[3 + 3 * k + j] for r in rows]
+        out["observable_fraction"] = [r[-1] for r in rows]
+        return out
 
     def history(self, drive_id: str, start: float, end: float) -> list[HistoryRow]:
         rows = (
