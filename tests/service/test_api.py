@@ -218,3 +218,12 @@ def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(db_url: str, run: Synt
         assert r.status_code == 200
         assert r.json()["estimate"]["temperature_rise_k"] > 50.0  # from the 80 K warning rise
         assert c.post("/api/v1/drives/m1/samples", json=_batch(run, 1)).json()["duplicate"]
+
+
+def test_oversized_batch_is_refused(db_url: str, run: SyntheticRun) -> None:
+    with TestClient(create_app(Settings(database_url=db_url, max_batch_samples=500))) as c:
+        _create(c)
+        r = c.post("/api/v1/drives/m1/samples", json=_batch(run, 0))
+        assert r.status_code == 422
+        assert r.json() == {"detail": "va: 1000 samples exceed max_batch_samples (500)"}
+        assert c.get("/api/v1/drives/m1/estimate").status_code == 404  # nothing applied

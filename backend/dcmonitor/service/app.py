@@ -22,7 +22,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = SqliteStore(settings.sqlite_path())
-        fleet = Fleet(store, settings.history_resolution_s, settings.waveform_buffer_s)
+        fleet = Fleet(store, settings.history_resolution_s, settings.waveform_buffer_s,
+                      max_batch_samples=settings.max_batch_samples)  # fmt: skip
         fleet.load()
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
         try:

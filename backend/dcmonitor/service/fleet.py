@@ -18,7 +18,7 @@ from typing import Any
 import anyio.to_thread
 import numpy as np
 
-from dcmonitor.estimation.estimator import DriveEstimator
+from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.service import alarms as alarm_logic
 from dcmonitor.service.live import LiveHub
 from dcmonitor.service.schemas import (
@@ -149,9 +149,16 @@ class DriveRuntime:
 
 
 class Fleet:
-    def __init__(self, store: Store, history_resolution_s: float, waveform_s: float = 0.2,
-                 live: LiveHub | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        store: Store,
+        history_resolution_s: float,
+        waveform_s: float = 0.2,
+        live: LiveHub | None = None,
+        max_batch_samples: int = 100_000,
+    ) -> None:
         self._store = store
+        self._max_batch = max_batch_samples
         self._every = history_resolution_s
         self._waveform_s = waveform_s
         self.live = live or LiveHub()
@@ -227,6 +234,10 @@ class Fleet:
 
     async def ingest(self, drive_id: str, batch: SampleBatch) -> IngestAck:
         rt = self.runtime(drive_id)
+        if len(batch.va) > self._max_batch:
+            raise InvalidSamplesError(
+                f"va: {len(batch.va)} samples exceed max_batch_samples ({self._max_batch})"
+            )
         async with rt.lock:
             if rt.last_seq is not None and batch.seq <= rt.last_seq:
                 return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=False,
