@@ -227,3 +227,33 @@ def test_oversized_batch_is_refused(db_url: str, run: SyntheticRun) -> None:
         assert r.status_code == 422
         assert r.json() == {"detail": "va: 1000 samples exceed max_batch_samples (500)"}
         assert c.get("/api/v1/drives/m1/estimate").status_code == 404  # nothing applied
+
+
+def test_older_seq_never_applied_is_a_conflict(client: TestClient, run: SyntheticRun) -> None:
+    _create(client)
+    client.post("/api/v1/drives/m1/samples", json=_batch(run, 2))
+    r = client.post("/api/v1/drives/m1/samples", json=_batch(run, 1))
+    assert r.status_code == 409
+    assert r.json() == {"detail": "seq: 1 is older than the last applied 2 and was never applied"}
+    assert client.post("/api/v1/drives/m1/samples", json=_batch(run, 2)).json()["duplicate"]
+
+
+def test_multi_drive_list_is_checked_whole_before_any_is_applied(
+    client: TestClient, run: SyntheticRun
+) -> None:
+    _create(client, "a")
+    bad = [_batch(run, 1) | {"drive_id": "a"}, _batch(run, 0) | {"drive_id": "a", "seq": 2}]
+    r = client.post("/api/v1/samples", json=bad)
+    assert r.status_code == 409
+    assert client.get("/api/v1/drives/a/estimate").status_code == 404  # seq 1 not applied
+
+
+def test_absurd_samples_leave_a_sane_state(client: TestClient) -> None:
+    _create(client)
+    body = {"seq": 0, "t0": T0, "dt": 0.001, "va": [1e5, -1e5] * 500, "ia": [-1e5, 1e5] * 500}
+    est = client.post("/api/v1/drives/m1/samples", json=body).json()["estimate"]
+    assert -200.0 < est["temperature_rise_k"] < 2000.0
+    assert abs(est["speed_rad_s"]) < 1e5
+    too_big = body | {"seq": 1, "t0": T0 + 10, "va": [2e5] * 1000}
+    r = client.post("/api/v1/drives/m1/samples", json=too_big)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "va", 0]

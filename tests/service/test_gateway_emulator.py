@@ -21,7 +21,7 @@ def test_demo_fleet_mixes_transports_and_duties() -> None:
 def test_batches_are_valid_and_continue_in_time() -> None:
     em = GatewayEmulator("http://unused", demo_fleet(1)[0], threading.Event())
     a, b = (SampleBatch.model_validate(em.next_batch()) for _ in range(2))
-    assert (a.seq, b.seq) == (0, 1)
+    assert b.seq - a.seq == 500  # seq counts samples of gateway time: survives restarts
     assert len(a.va) == len(a.ia) == 500
     assert b.t0 - a.t0 == 0.5
 

@@ -32,7 +32,9 @@ covers a coast-down, and the temperature goes midway between cooling and
 holding the losses, with that spread added to its variance. A sample whose
 current is non-finite or at/above ``clip_a`` is not trusted: the filter
 predicts through it without a correction. If the state or covariance would
-become non-finite the step is undone (last good state kept) and counted.
+become non-finite, or the state leaves what a motor can do (|ia| < 1e6 A,
+|omega| < 1e5 rad/s, -200 K < theta < 2000 K), the step is undone (last good state
+kept) and counted.
 
 The kernel also keeps ~1 s running means of ``ia_hat^2`` and ``omega`` in
 ``carry``: the heating-equivalent operating point for the thermal limits,
@@ -52,6 +54,12 @@ from numba import njit
 # Layout of the parameter vector (see ``parameter_vector``).
 RA0, LA, KE, KT, ALPHA, K0, KTF, KIR, HTH, JM, BF = range(11)
 N_PARAMS = 11
+
+#: A state beyond these is not a motor's: the step is undone like a non-finite one.
+MAX_CURRENT_A = 1e6
+MAX_SPEED_RAD_S = 1e5
+MIN_RISE_K = -200.0  # below ambient: a winding cannot be colder than about this
+MAX_RISE_K = 2000.0
 
 ZOH = 0
 TRAPEZOID = 1
@@ -285,7 +293,10 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
         q00, q01, q02, q03, q11 = n00, n01, n02, n03, n11
         q12, q13, q22, q23, q33 = n12, n13, n22, n23, n33
     total = x0 + x1 + x2 + x3 + q00 + q01 + q02 + q03 + q11 + q12 + q13 + q22 + q23 + q33
-    if not (math.isfinite(total) and q00 > 0.0 and q11 > 0.0 and q22 > 0.0 and q33 >= 0.0):
+    # Finite, positive variances, and a state a motor can be in (else: undone, counted).
+    sane = abs(x0) < MAX_CURRENT_A and abs(x1) < MAX_SPEED_RAD_S and MIN_RISE_K < x2 < MAX_RISE_K
+    if not (math.isfinite(total) and sane and q00 > 0.0 and q11 > 0.0 and q22 > 0.0
+            and q33 >= 0.0):  # fmt: skip
         return math.nan, False
     x[0] = x0
     x[1] = x1

@@ -13,7 +13,7 @@ from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack
 from dcmonitor.service.routes import alarms, drives, ingest, live, readings, stream
 from dcmonitor.service.settings import Settings
-from dcmonitor.service.store import SqliteStore
+from dcmonitor.service.store import SqliteStore, StoreError
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -54,6 +54,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Field, message and type only: an echoed input may be huge or NaN (not JSON).
         detail = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
         return JSONResponse({"detail": detail}, status_code=422)
+
+    @app.exception_handler(StoreError)
+    async def store_failed(_: Request, exc: StoreError) -> JSONResponse:
+        return JSONResponse({"detail": f"storage unavailable: {exc}"}, status_code=503)
 
     @app.exception_handler(InvalidSamplesError)
     async def invalid(_: Request, exc: InvalidSamplesError) -> JSONResponse:

@@ -12,6 +12,7 @@ import asyncio
 import logging
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +34,7 @@ from dcmonitor.service.store import AlarmUpdate, DriveRecord, HistoryRow, Store
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 log = logging.getLogger("dcmonitor.fleet")
+APPLIED_MEMORY = 4096
 
 
 class DriveNotFound(LookupError):
@@ -63,6 +65,27 @@ class DriveRuntime:
         default_factory=list
     )
     waveform_s: float = 0.2
+    #: Recently applied seqs: a retry of any of them is a duplicate.
+    applied: deque[int] = field(default_factory=lambda: deque(maxlen=APPLIED_MEMORY))
+
+    def is_duplicate(self, seq: int) -> bool:
+        if self.last_seq is None:
+            return False
+        if seq == self.last_seq or seq in self.applied:
+            return True
+        # After a restart only the last seq is known: older ones count as applied.
+        return seq < self.last_seq and not self.applied
+
+    def mark_applied(self, seq: int) -> None:
+        self.last_seq = seq
+        self.applied.append(seq)
+
+    def save(self) -> tuple[dict[str, Any], list[Any]]:
+        return self.estimator.snapshot(), list(self.recent)
+
+    def restore(self, saved: tuple[dict[str, Any], list[Any]]) -> None:
+        self.estimator.restore(saved[0], other_parameters=True)
+        self.recent = saved[1]
 
     @classmethod
     def build(cls, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
@@ -104,15 +127,13 @@ class DriveRuntime:
         """Filter a batch (validated whole first: a bad one changes nothing)."""
         n = len(batch.va)
         t = batch.t0 + batch.dt * np.arange(n)
-        last = self.estimator.last_time_s
-        if last is not None and t[0] <= last:
-            raise TimeWentBack(
-                f"t0: {batch.t0!r} s is not after the drive's last sample ({last!r} s)"
-            )
         va = np.asarray(batch.va, dtype=np.float64)
         ia = np.asarray(batch.ia, dtype=np.float64)
         before = self.estimator.snapshot()
         rows = self.estimator.process(t, va, ia, every_s=every_s)
+        current, speed = self.estimator.operating_point
+        if not (np.all(np.isfinite(self.estimator.state)) and math.isfinite(current)):
+            raise InvalidSamplesError("va, ia: the samples drive the estimate out of range")
         self._keep_recent(before, t, va, ia)
         history = [
             HistoryRow(float(r_t), float(temp), float(th), float(w), float(i), bool(obs))
@@ -132,14 +153,15 @@ class DriveRuntime:
         ):
             self.recent.pop(0)
 
-    def waveform(self) -> dict[str, Any]:
+    def waveform(self, recent: list[Any] | None = None) -> dict[str, Any]:
         """Last ``waveform_s`` of raw va, ia and the filter's ia_hat (replayed from a snapshot)."""
-        if not self.recent:
+        recent = self.recent if recent is None else recent
+        if not recent:
             return {"t": [], "va": [], "ia": [], "ia_hat": []}
-        snap = self.recent[0][0]
-        t = np.concatenate([r[1] for r in self.recent])
-        va = np.concatenate([r[2] for r in self.recent])
-        ia = np.concatenate([r[3] for r in self.recent])
+        snap = recent[0][0]
+        t = np.concatenate([r[1] for r in recent])
+        va = np.concatenate([r[2] for r in recent])
+        ia = np.concatenate([r[3] for r in recent])
         scratch = DriveEstimator(self.config.motor, self.config.estimator, self.config.ambient_c)
         scratch.restore(snap, other_parameters=True)
         ia_hat = scratch.process(t, va, ia).ia_hat_a
@@ -207,54 +229,106 @@ class Fleet:
         self._drives[drive_id] = self._build(drive_id, config)
         return rec
 
-    async def reconfigure(self, drive_id: str, config: DriveConfig) -> DriveRecord:
-        """New configuration; the thermal memory (state, covariance, time) carries over."""
+    async def _locked(self, drive_id: str) -> DriveRuntime:
+        """The drive's present runtime, its lock held (re-read after waiting: a PATCH may
+        have replaced it, a DELETE removed it). The caller releases ``rt.lock``."""
         rt = self.runtime(drive_id)
-        async with rt.lock:
-            stored = self._store.get_drive(drive_id)
+        await rt.lock.acquire()
+        cur = self._drives.get(drive_id)
+        if cur is None or cur.lock is not rt.lock:
+            rt.lock.release()
+            raise DriveNotFound(drive_id)
+        return cur
+
+    async def reconfigure(self, drive_id: str, patch: dict[str, Any]) -> DriveRecord:
+        """Merge ``patch`` into the configuration; the thermal memory carries over."""
+        rt = await self._locked(drive_id)
+        try:
+            config = DriveConfig.model_validate(rt.config.model_dump() | patch)
+            stored = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
             if stored is None:
                 raise DriveNotFound(drive_id)
             rec = DriveRecord(drive_id, config.model_dump(mode="json"), stored.created_at,
                               time.time())  # fmt: skip
             new = self._build(drive_id, config)
             new.alarm_state = rt.alarm_state
-            if config.estimator.states == rt.config.estimator.states:
-                new.estimator.restore(rt.estimator.snapshot(), other_parameters=True)
+            new.recent = rt.recent
+            new.applied = rt.applied
+            snap = rt.estimator.snapshot()
+            if config.estimator.states != rt.config.estimator.states:
+                # Another model order: keep time and temperature, restart the rest.
+                fresh = new.estimator.snapshot()
+                fresh["carry"] = snap["carry"]
+                fresh["x"][2] = snap["x"][2]
+                fresh["ambient_c"] = snap["ambient_c"]
+                snap = fresh
+            new.estimator.restore(snap, other_parameters=True)
             new.last_seq = rt.last_seq
             await anyio.to_thread.run_sync(self._store.update_drive, rec)
             new.lock = rt.lock
             self._drives[drive_id] = new
             return rec
+        finally:
+            rt.lock.release()
 
     async def delete(self, drive_id: str) -> None:
-        rt = self.runtime(drive_id)
-        async with rt.lock:
+        rt = await self._locked(drive_id)
+        try:
             await anyio.to_thread.run_sync(self._store.delete_drive, drive_id)
             self._drives.pop(drive_id, None)
+        finally:
+            rt.lock.release()
 
-    async def ingest(self, drive_id: str, batch: SampleBatch) -> IngestAck:
+    def check(self, drive_id: str, batch: SampleBatch, after_t: float | None = None) -> None:
+        """Refuse a batch before anything is applied (size, seq order, time order)."""
         rt = self.runtime(drive_id)
         if len(batch.va) > self._max_batch:
             raise InvalidSamplesError(
                 f"va: {len(batch.va)} samples exceed max_batch_samples ({self._max_batch})"
             )
-        async with rt.lock:
-            if rt.last_seq is not None and batch.seq <= rt.last_seq:
+        last = rt.estimator.last_time_s if after_t is None else after_t
+        if rt.is_duplicate(batch.seq):
+            return
+        if rt.last_seq is not None and batch.seq < rt.last_seq:
+            raise TimeWentBack(
+                f"seq: {batch.seq} is older than the last applied {rt.last_seq} "
+                "and was never applied"
+            )
+        if last is not None and batch.t0 <= last:
+            raise TimeWentBack(
+                f"t0: {batch.t0!r} s is not after the drive's last sample ({last!r} s)"
+            )
+
+    async def ingest(self, drive_id: str, batch: SampleBatch) -> IngestAck:
+        self.check(drive_id, batch)
+        rt = await self._locked(drive_id)
+        try:
+            if rt.is_duplicate(batch.seq):
                 return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=False,
                                  duplicate=True, estimate=rt.estimate())  # fmt: skip
-            rows, snap = await anyio.to_thread.run_sync(rt.apply, batch, self._every)
-            est = rt.estimate()
-            changes = [] if est is None else alarm_logic.evaluate(
-                est, rt.config.limits, rt.alarm_state)  # fmt: skip
-            updates = [AlarmUpdate(c.kind, c.level, c.value, c.threshold, est.t)
-                       for c in changes if est is not None]  # fmt: skip
-            await anyio.to_thread.run_sync(
-                self._store.commit_batch, drive_id, batch.seq, rows, snap, updates
-            )
-            rt.last_seq = batch.seq
+            self.check(drive_id, batch)  # again, under the lock
+            saved = rt.save()
+            try:
+                rows, snap = await anyio.to_thread.run_sync(rt.apply, batch, self._every)
+                alarm_state = dict(rt.alarm_state)
+                est = rt.estimate()
+                changes = [] if est is None else alarm_logic.evaluate(
+                    est, rt.config.limits, alarm_state)  # fmt: skip
+                updates = [AlarmUpdate(c.kind, c.level, c.value, c.threshold, est.t)
+                           for c in changes if est is not None]  # fmt: skip
+                await anyio.to_thread.run_sync(
+                    self._store.commit_batch, drive_id, batch.seq, rows, snap, updates
+                )
+            except BaseException:
+                rt.restore(saved)  # nothing of a failed batch remains
+                raise
+            rt.alarm_state = alarm_state
+            rt.mark_applied(batch.seq)
             est = rt.estimate()
             if est is not None:
                 self.live.publish(drive_id, {"type": "estimate", **est.model_dump()},
                                   force=bool(changes))  # fmt: skip
             return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=True, duplicate=False,
                              estimate=est)  # fmt: skip
+        finally:
+            rt.lock.release()

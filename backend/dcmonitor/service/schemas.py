@@ -65,11 +65,15 @@ class SampleBatch(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    seq: int = Field(ge=0, description="gateway sequence number, increasing per drive")
+    seq: int = Field(ge=0, lt=2**63, description="gateway sequence number, increasing per drive")
     t0: float = Field(gt=0, lt=1e11, description="time stamp of the first sample, epoch s")
     dt: float = Field(gt=1e-6, le=1.0, description="sample interval, s")
-    va: list[float] = Field(min_length=1, description="armature voltage, V")
-    ia: list[float] = Field(min_length=1, description="armature current, A")
+    va: list[Annotated[float, Field(ge=-1e5, le=1e5)]] = Field(
+        min_length=1, description="armature voltage, V (|va| <= 100 kV)"
+    )
+    ia: list[Annotated[float, Field(ge=-1e5, le=1e5)]] = Field(
+        min_length=1, description="armature current, A (|ia| <= 100 kA)"
+    )
 
     @model_validator(mode="after")
     def _same_length(self) -> SampleBatch:

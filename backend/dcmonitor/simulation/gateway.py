@@ -111,9 +111,10 @@ class GatewayEmulator:
         gw = self.gateway
         va = measure(va, gw.voltage_noise_v, gw.voltage_range_v, gw.adc_bits, self.rng)
         ia = measure(ia, gw.current_noise_a, gw.current_range_a, gw.adc_bits, self.rng)
+        # seq from the time stamp: it keeps increasing across restarts of the emulator.
+        self.seq = int(round((self.t_start + float(t[0])) * FS_HZ))
         batch = {"seq": self.seq, "t0": self.t_start + float(t[0]), "dt": 1.0 / FS_HZ,
                  "va": va.round(4).tolist(), "ia": ia.round(5).tolist()}  # fmt: skip
-        self.seq += 1
         return batch
 
     def _pace(self) -> None:

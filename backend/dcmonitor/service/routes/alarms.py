@@ -7,7 +7,7 @@ from dataclasses import asdict
 from typing import Annotated, Any
 
 import anyio.to_thread
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import APIRouter, HTTPException, Path, Query
 from pydantic import BaseModel, ConfigDict, Field
 
 from dcmonitor.service.deps import StoreDep
@@ -30,7 +30,9 @@ def list_alarms(
 
 
 @router.post("/{alarm_id}/ack")
-async def ack_alarm(alarm_id: int, body: Ack, store: StoreDep) -> dict[str, Any]:
+async def ack_alarm(
+    alarm_id: Annotated[int, Path(ge=1, lt=2**63)], body: Ack, store: StoreDep
+) -> dict[str, Any]:
     rec = await anyio.to_thread.run_sync(store.ack_alarm, alarm_id, body.by, time.time())
     if rec is None:
         raise HTTPException(404, f"alarm {alarm_id} not found")

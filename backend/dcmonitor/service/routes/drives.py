@@ -37,9 +37,7 @@ def get_drive(drive: DriveDep, store: StoreDep) -> Drive:
 
 @router.patch("/{drive_id}")
 async def patch_drive(body: DrivePatch, drive: DriveDep, fleet: FleetDep) -> Drive:
-    merged = drive.config.model_copy(update=body.model_dump(exclude_none=True))
-    config = DriveConfig.model_validate(merged.model_dump())
-    return _drive(await fleet.reconfigure(drive.drive_id, config))
+    return _drive(await fleet.reconfigure(drive.drive_id, body.model_dump(exclude_none=True)))
 
 
 @router.delete("/{drive_id}", status_code=status.HTTP_204_NO_CONTENT)

@@ -17,10 +17,11 @@ async def post_samples(body: SampleBatch, drive: DriveDep, fleet: FleetDep) -> I
 
 @router.post("/samples")
 async def post_many(body: list[DriveBatch], fleet: FleetDep) -> list[IngestAck]:
-    for b in body:  # every drive must exist before any batch is applied
-        fleet.runtime(b.drive_id)
-    acks = []
-    for b in body:
-        batch = SampleBatch.model_validate(b.model_dump(exclude={"drive_id"}))
-        acks.append(await fleet.ingest(b.drive_id, batch))
-    return acks
+    batches = [(b.drive_id, SampleBatch.model_validate(b.model_dump(exclude={"drive_id"})))
+               for b in body]  # fmt: skip
+    # Checked whole (drives, sizes, seq and time order within the list) before any is applied.
+    last_t: dict[str, float] = {}
+    for drive_id, batch in batches:
+        fleet.check(drive_id, batch, last_t.get(drive_id))
+        last_t[drive_id] = batch.t0 + batch.dt * (len(batch.va) - 1)
+    return [await fleet.ingest(drive_id, batch) for drive_id, batch in batches]

@@ -31,7 +31,7 @@ async def live(ws: WebSocket) -> None:
             if est is not None:
                 await ws.send_json({"type": "estimate", **est.model_dump()})
         # Wait for an update or for the browser to go away, whichever comes first.
-        closed = asyncio.ensure_future(ws.receive())
+        closed = asyncio.ensure_future(_until_disconnect(ws))
         try:
             while True:
                 nxt = asyncio.ensure_future(sub.queue.get())
@@ -50,3 +50,9 @@ async def live(ws: WebSocket) -> None:
         return
     finally:
         fleet.live.unsubscribe(sub)
+
+
+async def _until_disconnect(ws: WebSocket) -> None:
+    """Read (and ignore) what the browser sends until it disconnects."""
+    while (await ws.receive())["type"] != "websocket.disconnect":
+        pass

@@ -28,8 +28,9 @@ def get_estimate(drive: DriveDep) -> Estimate:
 @router.get("/waveform")
 async def get_waveform(drive: DriveDep) -> dict[str, Any]:
     """The last ~200 ms of raw ``va`` (V), ``ia`` (A) and the filter's ``ia_hat`` (A), ``t`` (s)."""
-    async with drive.lock:  # a consistent view between batches
-        wave = await anyio.to_thread.run_sync(drive.waveform)
+    async with drive.lock:  # a consistent view between batches, copied; replayed outside
+        recent = list(drive.recent)
+    wave = await anyio.to_thread.run_sync(drive.waveform, recent)
     return {"drive_id": drive.drive_id, **wave}
 
 

@@ -8,6 +8,7 @@ from pydantic import ValidationError
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.fleet import DriveNotFound, Fleet, TimeWentBack
 from dcmonitor.service.schemas import SampleBatch
+from dcmonitor.service.store import StoreError
 
 router = APIRouter(prefix="/api/v1", tags=["ingest"])
 
@@ -27,7 +28,13 @@ async def stream(ws: WebSocket, drive_id: str) -> None:
         return
     try:
         while True:
-            text = await ws.receive_text()
+            msg = await ws.receive()
+            if msg["type"] == "websocket.disconnect":
+                return
+            text = msg.get("text")
+            if text is None:
+                await ws.send_json({"error": "batches are JSON text frames", "status": 422})
+                continue
             try:
                 batch = SampleBatch.model_validate_json(text)
             except ValidationError as e:
@@ -41,6 +48,10 @@ async def stream(ws: WebSocket, drive_id: str) -> None:
                 continue
             except TimeWentBack as e:
                 await ws.send_json({"seq": batch.seq, "error": str(e), "status": 409})
+                continue
+            except StoreError as e:
+                await ws.send_json({"seq": batch.seq, "error": f"storage unavailable: {e}",
+                                    "status": 503})  # fmt: skip
                 continue
             except DriveNotFound as e:  # deleted while streaming
                 await ws.send_json({"seq": batch.seq, "error": str(e), "status": 404})

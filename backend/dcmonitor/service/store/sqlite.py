@@ -134,7 +134,11 @@ class SqliteStore:
                 "INSERT OR IGNORE INTO drives VALUES (?, ?, ?, ?)",
                 (record.id, json.dumps(record.config), record.created_at, record.updated_at),
             )
-            return cur.rowcount == 1
+            if cur.rowcount != 1:
+                return False
+            for table in ("history", "checkpoints", "alarms"):  # leftovers of a deleted drive
+                c.execute(f"DELETE FROM {table} WHERE drive_id = ?", (record.id,))
+            return True
 
         return self._write(fn)
 
