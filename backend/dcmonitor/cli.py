@@ -218,6 +218,11 @@ def cmd_demo(args: argparse.Namespace) -> None:
         stop.set()
 
 
+def _bind_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--host", help="bind address (default 127.0.0.1, or DCMONITOR_HOST)")
+    p.add_argument("--port", type=int, help="TCP port (default 8000, or DCMONITOR_PORT)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dcmonitor", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -296,8 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
         "environment (DCMONITOR_HOST, DCMONITOR_PORT, DCMONITOR_DATABASE_URL, "
         "DCMONITOR_HISTORY_RESOLUTION_S, ...) or a JSON file named by DCMONITOR_CONFIG_FILE.",
     )
-    sv.add_argument("--host", help="bind address (default 127.0.0.1)")
-    sv.add_argument("--port", type=int, help="TCP port (default 8000)")
+    _bind_args(sv)
     sv.set_defaults(func=cmd_serve)
 
     dm = sub.add_parser(
@@ -307,8 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
         "thyristor-fed drives (steady, erratic, overheating, stopped, ...) sending 1 kHz "
         "interval means in real time, half over HTTP batches, half over WebSocket.",
     )
-    dm.add_argument("--host", help="bind address (default 127.0.0.1)")
-    dm.add_argument("--port", type=int, help="TCP port (default 8000)")
+    _bind_args(dm)
     dm.add_argument("--drives", type=int, default=6, help="simulated drives (default 6)")
     dm.set_defaults(func=cmd_demo)
     return parser

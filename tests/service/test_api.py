@@ -21,12 +21,6 @@ def run() -> SyntheticRun:
     return synthetic_run(MotorParameters(), 30.0, noise_seed=4)
 
 
-def _batch(run: SyntheticRun, seq: int, n: int = 1000) -> dict[str, object]:
-    sl = slice(seq * n, (seq + 1) * n)
-    return {"seq": seq, "t0": T0 + run.t[sl][0], "dt": 0.001,
-            "va": run.va[sl].tolist(), "ia": run.ia[sl].tolist()}  # fmt: skip
-
-
 def _create(client: TestClient, drive_id: str = "m1") -> None:
     r = client.post("/api/v1/drives", json={"id": drive_id, "name": "mill 1"})
     assert r.status_code == 201, r.text
@@ -62,7 +56,7 @@ def test_invalid_motor_names_the_field(client: TestClient) -> None:
 def test_patch_keeps_the_thermal_memory(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
     for seq in range(3):
-        client.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+        client.post("/api/v1/drives/m1/samples", json=run.batch(seq))
     before = client.get("/api/v1/drives/m1/estimate").json()
     r = client.patch("/api/v1/drives/m1", json={"name": "mill one", "ambient_c": 20.0})
     assert r.status_code == 200
@@ -74,7 +68,7 @@ def test_patch_keeps_the_thermal_memory(client: TestClient, run: SyntheticRun) -
 def test_ingest_converges_on_the_speed(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
     for seq in range(30):
-        r = client.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+        r = client.post("/api/v1/drives/m1/samples", json=run.batch(seq))
         assert r.status_code == 200, r.text
         assert r.json()["accepted"] is True
     est = client.get("/api/v1/drives/m1/estimate").json()
@@ -88,9 +82,9 @@ def test_ingest_converges_on_the_speed(client: TestClient, run: SyntheticRun) ->
 
 def test_duplicate_seq_is_not_applied_twice(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
-    first = client.post("/api/v1/drives/m1/samples", json=_batch(run, 0)).json()
-    second = client.post("/api/v1/drives/m1/samples", json=_batch(run, 1)).json()
-    again = client.post("/api/v1/drives/m1/samples", json=_batch(run, 1)).json()
+    first = client.post("/api/v1/drives/m1/samples", json=run.batch(0)).json()
+    second = client.post("/api/v1/drives/m1/samples", json=run.batch(1)).json()
+    again = client.post("/api/v1/drives/m1/samples", json=run.batch(1)).json()
     assert (first["accepted"], second["accepted"], again["accepted"]) == (True, True, False)
     assert again["duplicate"] is True
     assert again["estimate"] == second["estimate"]
@@ -100,8 +94,8 @@ def test_duplicate_seq_is_not_applied_twice(client: TestClient, run: SyntheticRu
 
 def test_batch_back_in_time_is_refused(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
-    client.post("/api/v1/drives/m1/samples", json=_batch(run, 1))
-    old = _batch(run, 0) | {"seq": 2}
+    client.post("/api/v1/drives/m1/samples", json=run.batch(1))
+    old = run.batch(0) | {"seq": 2}
     r = client.post("/api/v1/drives/m1/samples", json=old)
     assert r.status_code == 409
     assert r.json()["detail"].startswith("t0: ")
@@ -120,9 +114,9 @@ def test_bad_batch_is_refused_and_changes_nothing(
     client: TestClient, run: SyntheticRun, change: dict[str, object], loc: list[str]
 ) -> None:
     _create(client)
-    client.post("/api/v1/drives/m1/samples", json=_batch(run, 0))
+    client.post("/api/v1/drives/m1/samples", json=run.batch(0))
     before = client.get("/api/v1/drives/m1/estimate").json()
-    r = client.post("/api/v1/drives/m1/samples", json=_batch(run, 1) | change)
+    r = client.post("/api/v1/drives/m1/samples", json=run.batch(1) | change)
     assert r.status_code == 422
     assert r.json()["detail"][0]["loc"][: len(loc)] == loc
     assert client.get("/api/v1/drives/m1/estimate").json() == before
@@ -130,7 +124,7 @@ def test_bad_batch_is_refused_and_changes_nothing(
 
 def test_nan_sample_is_refused(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
-    body = json.dumps(_batch(run, 0)).replace('"va": [', '"va": [NaN, ', 1)
+    body = json.dumps(run.batch(0)).replace('"va": [', '"va": [NaN, ', 1)
     body = body.replace('"ia": [', '"ia": [0.0, ', 1)
     r = client.post("/api/v1/drives/m1/samples", content=body,
                     headers={"content-type": "application/json"})  # fmt: skip
@@ -139,7 +133,7 @@ def test_nan_sample_is_refused(client: TestClient, run: SyntheticRun) -> None:
 
 
 def test_unknown_drive_is_404(client: TestClient, run: SyntheticRun) -> None:
-    r = client.post("/api/v1/drives/nope/samples", json=_batch(run, 0))
+    r = client.post("/api/v1/drives/nope/samples", json=run.batch(0))
     assert r.status_code == 404
     assert r.json() == {"detail": "drive 'nope' not found"}
 
@@ -149,19 +143,19 @@ def test_multi_drive_batches_are_all_or_nothing_on_unknown_drives(
 ) -> None:
     _create(client, "a")
     _create(client, "b")
-    batches = [_batch(run, 0) | {"drive_id": "a"}, _batch(run, 0) | {"drive_id": "b"}]
+    batches = [run.batch(0) | {"drive_id": "a"}, run.batch(0) | {"drive_id": "b"}]
     acks = client.post("/api/v1/samples", json=batches).json()
     assert [(a["drive_id"], a["accepted"]) for a in acks] == [("a", True), ("b", True)]
-    bad = [_batch(run, 1) | {"drive_id": "a"}, _batch(run, 1) | {"drive_id": "zz"}]
+    bad = [run.batch(1) | {"drive_id": "a"}, run.batch(1) | {"drive_id": "zz"}]
     assert client.post("/api/v1/samples", json=bad).status_code == 404
-    again = client.post("/api/v1/drives/a/samples", json=_batch(run, 1)).json()
+    again = client.post("/api/v1/drives/a/samples", json=run.batch(1)).json()
     assert again["accepted"] is True  # seq 1 of drive a was not applied by the refused request
 
 
 def test_history_downsampling_keeps_min_and_max(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
     for seq in range(30):
-        client.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+        client.post("/api/v1/drives/m1/samples", json=run.batch(seq))
     params = {"start": T0, "end": T0 + 30.0, "max_points": 5}
     h = client.get("/api/v1/drives/m1/history", params=params).json()
     full = client.get("/api/v1/drives/m1/history",
@@ -177,7 +171,7 @@ def test_history_downsampling_keeps_min_and_max(client: TestClient, run: Synthet
 
 def test_history_as_csv_and_iso_times(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
-    client.post("/api/v1/drives/m1/samples", json=_batch(run, 0))
+    client.post("/api/v1/drives/m1/samples", json=run.batch(0))
     r = client.get("/api/v1/drives/m1/history", params={
         "start": "2023-11-14T22:13:20+00:00", "end": T0 + 10, "format": "csv"})  # fmt: skip
     assert r.headers["content-type"].startswith("text/csv")
@@ -193,13 +187,13 @@ def test_restart_resumes_drives_state_and_seq(db_url: str, run: SyntheticRun) ->
     with TestClient(create_app(Settings(database_url=db_url))) as c:
         _create(c)
         for seq in range(5):
-            c.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+            c.post("/api/v1/drives/m1/samples", json=run.batch(seq))
         before = c.get("/api/v1/drives/m1/estimate").json()
     with TestClient(create_app(Settings(database_url=db_url))) as c:
         assert c.get("/api/v1/drives/m1/estimate").json() == before
-        dup = c.post("/api/v1/drives/m1/samples", json=_batch(run, 4)).json()
+        dup = c.post("/api/v1/drives/m1/samples", json=run.batch(4)).json()
         assert dup["duplicate"] is True
-        nxt = c.post("/api/v1/drives/m1/samples", json=_batch(run, 5)).json()
+        nxt = c.post("/api/v1/drives/m1/samples", json=run.batch(5)).json()
         assert nxt["accepted"] is True
 
 
@@ -208,22 +202,22 @@ def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(db_url: str, run: Synt
 
     with TestClient(create_app(Settings(database_url=db_url))) as c:
         _create(c)
-        c.post("/api/v1/drives/m1/samples", json=_batch(run, 0))
+        c.post("/api/v1/drives/m1/samples", json=run.batch(0))
     conn = sqlite3.connect(db_url.removeprefix("sqlite:///"))
     conn.execute("UPDATE checkpoints SET snapshot = '{\"version\": 99}'")
     conn.commit()
     conn.close()
     with TestClient(create_app(Settings(database_url=db_url))) as c:  # the service starts
-        r = c.post("/api/v1/drives/m1/samples", json=_batch(run, 1))
+        r = c.post("/api/v1/drives/m1/samples", json=run.batch(1))
         assert r.status_code == 200
         assert r.json()["estimate"]["temperature_rise_k"] > 50.0  # from the 80 K warning rise
-        assert c.post("/api/v1/drives/m1/samples", json=_batch(run, 1)).json()["duplicate"]
+        assert c.post("/api/v1/drives/m1/samples", json=run.batch(1)).json()["duplicate"]
 
 
 def test_oversized_batch_is_refused(db_url: str, run: SyntheticRun) -> None:
     with TestClient(create_app(Settings(database_url=db_url, max_batch_samples=500))) as c:
         _create(c)
-        r = c.post("/api/v1/drives/m1/samples", json=_batch(run, 0))
+        r = c.post("/api/v1/drives/m1/samples", json=run.batch(0))
         assert r.status_code == 422
         assert r.json() == {"detail": "va: 1000 samples exceed max_batch_samples (500)"}
         assert c.get("/api/v1/drives/m1/estimate").status_code == 404  # nothing applied
@@ -231,18 +225,18 @@ def test_oversized_batch_is_refused(db_url: str, run: SyntheticRun) -> None:
 
 def test_older_seq_never_applied_is_a_conflict(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
-    client.post("/api/v1/drives/m1/samples", json=_batch(run, 2))
-    r = client.post("/api/v1/drives/m1/samples", json=_batch(run, 1))
+    client.post("/api/v1/drives/m1/samples", json=run.batch(2))
+    r = client.post("/api/v1/drives/m1/samples", json=run.batch(1))
     assert r.status_code == 409
     assert r.json() == {"detail": "seq: 1 is older than the last applied 2 and was never applied"}
-    assert client.post("/api/v1/drives/m1/samples", json=_batch(run, 2)).json()["duplicate"]
+    assert client.post("/api/v1/drives/m1/samples", json=run.batch(2)).json()["duplicate"]
 
 
 def test_multi_drive_list_is_checked_whole_before_any_is_applied(
     client: TestClient, run: SyntheticRun
 ) -> None:
     _create(client, "a")
-    bad = [_batch(run, 1) | {"drive_id": "a"}, _batch(run, 0) | {"drive_id": "a", "seq": 2}]
+    bad = [run.batch(1) | {"drive_id": "a"}, run.batch(0) | {"drive_id": "a", "seq": 2}]
     r = client.post("/api/v1/samples", json=bad)
     assert r.status_code == 409
     assert client.get("/api/v1/drives/a/estimate").status_code == 404  # seq 1 not applied

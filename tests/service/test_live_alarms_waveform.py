@@ -22,18 +22,12 @@ def run() -> SyntheticRun:
     return synthetic_run(MotorParameters(), 10.0, noise_seed=5)
 
 
-def _batch(run: SyntheticRun, seq: int, n: int = 1000) -> dict[str, object]:
-    sl = slice(seq * n, (seq + 1) * n)
-    return {"seq": seq, "t0": T0 + run.t[sl][0], "dt": 0.001,
-            "va": run.va[sl].tolist(), "ia": run.ia[sl].tolist()}  # fmt: skip
-
-
 def test_waveform_is_the_last_200_ms_with_the_filtered_current(
     client: TestClient, run: SyntheticRun
 ) -> None:
     client.post("/api/v1/drives", json={"id": "m1"})
     for seq in range(3):
-        client.post("/api/v1/drives/m1/samples", json=_batch(run, seq, n=150))
+        client.post("/api/v1/drives/m1/samples", json=run.batch(seq, n=150))
     w = client.get("/api/v1/drives/m1/waveform").json()
     assert len(w["t"]) == 200  # spans the last two batches of 150 samples
     np.testing.assert_allclose(w["t"][-1], T0 + run.t[449])
@@ -46,7 +40,7 @@ def test_alarm_raised_listed_and_acknowledged(client: TestClient, run: Synthetic
     limits = {"warning_rise_k": 0.05, "trip_rise_k": 100.0}  # warms past 0.05 K in seconds
     client.post("/api/v1/drives", json={"id": "m1", "limits": limits})
     for seq in range(10):
-        client.post("/api/v1/drives/m1/samples", json=_batch(run, seq))
+        client.post("/api/v1/drives/m1/samples", json=run.batch(seq))
     est = client.get("/api/v1/drives/m1/estimate").json()
     assert est["alarm"] == "warning"
     active = client.get("/api/v1/alarms", params={"active": True}).json()
@@ -71,7 +65,7 @@ def test_live_pushes_subscribed_drives_only(live_server: str, run: SyntheticRun)
             ready.wait(5)
             for seq in range(4):
                 for d in ("a", "b"):
-                    httpx.post(f"{live_server}/api/v1/drives/{d}/samples", json=_batch(run, seq))
+                    httpx.post(f"{live_server}/api/v1/drives/{d}/samples", json=run.batch(seq))
 
         th = threading.Thread(target=post)
         th.start()

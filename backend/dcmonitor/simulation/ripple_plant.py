@@ -73,6 +73,13 @@ class SyntheticRun:
     ia: NDArray[np.float64]
     truth: NDArray[np.float64]  # (N, 3) true [ia (A), omega (rad/s), theta (K)]
 
+    def batch(self, seq: int, n: int = 1000, t0_s: float = 1_700_000_000.0) -> dict[str, object]:
+        """Samples ``seq*n .. (seq+1)*n`` as an API v1 batch, the run shifted to ``t0_s`` (s)."""
+        sl = slice(seq * n, (seq + 1) * n)
+        dt = float(self.t[1] - self.t[0])
+        return {"seq": seq, "t0": t0_s + float(self.t[sl][0]), "dt": dt,
+                "va": self.va[sl].tolist(), "ia": self.ia[sl].tolist()}  # fmt: skip
+
 
 def synthetic_run(
     motor: MotorParameters,
