@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dcmonitor.simulation.runner import run_scenario, scenario
-from dcmonitor.simulation.scenarios import SCENARIOS, _erratic
+from dcmonitor.simulation.scenarios import SCENARIOS, erratic_schedule
 
 
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
@@ -23,10 +23,10 @@ def test_hot_start_begins_hot() -> None:
     assert sim.truth_column("theta_w")[0] == pytest.approx(45.0, abs=0.5)
 
 
-def test_erratic_schedule_is_fixed_by_its_seed() -> None:
-    assert _erratic(11, 3600.0) == _erratic(11, 3600.0)
-    assert _erratic(11, 3600.0) != _erratic(12, 3600.0)
-    stops = [s for s in _erratic(11, 7200.0) if not s.enabled]
+def testerratic_schedule_schedule_is_fixed_by_its_seed() -> None:
+    assert erratic_schedule(11, 3600.0) == erratic_schedule(11, 3600.0)
+    assert erratic_schedule(11, 3600.0) != erratic_schedule(12, 3600.0)
+    stops = [s for s in erratic_schedule(11, 7200.0) if not s.enabled]
     assert len(stops) >= 3
 
 

@@ -355,8 +355,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
     p0 = p04
     counters = np.zeros(N_COUNTERS, dtype=np.int64)
     cf = _coefficients(p)
-    cn = mode == CRANK_NICOLSON
-    implicit = 1.0 if cn else 0.0
+    implicit = 1.0 if mode == CRANK_NICOLSON else 0.0
     h_last = math.nan
     rd = math.nan
     ew = math.nan

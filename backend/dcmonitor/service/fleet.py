@@ -123,13 +123,17 @@ class DriveRuntime:
             alarm=alarm_logic.worst(self.alarm_state),
         )
 
-    def apply(self, batch: SampleBatch, every_s: float) -> tuple[list[HistoryRow], dict[str, Any]]:
-        """Filter a batch (validated whole first: a bad one changes nothing)."""
+    def apply(
+        self, batch: SampleBatch, every_s: float, before: dict[str, Any]
+    ) -> tuple[list[HistoryRow], dict[str, Any]]:
+        """Filter a batch (validated whole first: a bad one changes nothing).
+
+        ``before`` is the estimator's snapshot before the batch (kept for the waveform).
+        """
         n = len(batch.va)
         t = batch.t0 + batch.dt * np.arange(n)
         va = np.asarray(batch.va, dtype=np.float64)
         ia = np.asarray(batch.ia, dtype=np.float64)
-        before = self.estimator.snapshot()
         rows = self.estimator.process(t, va, ia, every_s=every_s)
         current, speed = self.estimator.operating_point
         if not (np.all(np.isfinite(self.estimator.state)) and math.isfinite(current)):
@@ -309,7 +313,7 @@ class Fleet:
             self.check(drive_id, batch)  # again, under the lock
             saved = rt.save()
             try:
-                rows, snap = await anyio.to_thread.run_sync(rt.apply, batch, self._every)
+                rows, snap = await anyio.to_thread.run_sync(rt.apply, batch, self._every, saved[0])
                 alarm_state = dict(rt.alarm_state)
                 est = rt.estimate()
                 changes = [] if est is None else alarm_logic.evaluate(
@@ -324,8 +328,8 @@ class Fleet:
                 raise
             rt.alarm_state = alarm_state
             rt.mark_applied(batch.seq)
-            est = rt.estimate()
-            if est is not None:
+            if est is not None:  # the estimate once more, with the committed alarm level
+                est = est.model_copy(update={"alarm": alarm_logic.worst(alarm_state)})
                 self.live.publish(drive_id, {"type": "estimate", **est.model_dump()},
                                   force=bool(changes))  # fmt: skip
             return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=True, duplicate=False,

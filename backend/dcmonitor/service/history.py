@@ -1,4 +1,4 @@
-"""History downsampling: at most ``max_points`` buckets, each with mean, min and max."""
+"""History as CSV, and the numpy reference of the store's SQL bucketing (used by its tests)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ FIELDS = ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
 
 
 def downsample(rows: list[HistoryRow], start: float, end: float, max_points: int) -> dict[str, Any]:
-    """Columns per bucket: ``t`` (bucket end, epoch s), ``<field>_mean|_min|_max``, ``n``.
+    """Columns per bucket: ``t`` (last row's time, epoch s), ``<field>_mean|_min|_max``, ``n``.
 
     Buckets split ``[start, end]`` evenly; empty buckets are left out, so gaps
     stay gaps. ``observable_fraction`` tells how much of a bucket was observed.
@@ -29,7 +29,7 @@ def downsample(rows: list[HistoryRow], start: float, end: float, max_points: int
         if width > 0
         else (np.zeros(t.size, np.int64))
     )
-    buckets, first = np.unique(idx, return_index=True)
+    _, first = np.unique(idx, return_index=True)
     bounds = np.append(first, t.size)
     out: dict[str, Any] = {"t": [float(t[b - 1]) for b in bounds[1:]],
                            "n": np.diff(bounds).tolist()}  # fmt: skip
@@ -40,7 +40,6 @@ def downsample(rows: list[HistoryRow], start: float, end: float, max_points: int
         out[f"{f}_max"] = np.maximum.reduceat(v, first).tolist()
     obs = np.array([r.observable for r in rows], dtype=np.float64)
     out["observable_fraction"] = (np.add.reduceat(obs, first) / np.diff(bounds)).tolist()
-    del buckets
     return out
 
 

@@ -23,7 +23,7 @@ from websockets.sync.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.plant import Converter, PlantParameters
-from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S, _erratic
+from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S, erratic_schedule
 from dcmonitor.simulation.schedule import Segment
 from dcmonitor.simulation.simulator import PlantStream, measure
 
@@ -44,7 +44,7 @@ def demo_fleet(n: int = 6) -> list[DemoDrive]:
     """``n`` drives (6 kinds, repeated): steady, erratic, overheating, stopped, light, torque."""
     kinds = [
         ("mill", [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)], 0.15),
-        ("extruder", _erratic(7, 24 * 3600.0), 0.0),
+        ("extruder", erratic_schedule(7, 24 * 3600.0), 0.0),
         ("hoist", [Segment(0.0, speed_ref_rad_s=15.0, load_nm=11.0)], 0.0),  # overheats
         ("pump", [Segment(0.0, enabled=False)], 0.0),  # stopped
         ("fan", [Segment(0.0, speed_ref_rad_s=100.0, load_nm_s_per_rad=0.01)], 0.0),

@@ -40,7 +40,7 @@ class Scenario:
     cold_start: bool = False
 
 
-def _erratic(seed: int, duration_s: float) -> list[Segment]:
+def erratic_schedule(seed: int, duration_s: float) -> list[Segment]:
     """Random speed and load steps with stops: a crane, a mixer, a test bench."""
     rng = np.random.default_rng(seed)
     segs: list[Segment] = []
@@ -98,7 +98,7 @@ SCENARIOS: dict[str, Scenario] = {
         "erratic duty: random speed (20-100 rad/s) and load steps every 20-240 s, stops, "
         "no choke (discontinuous conduction)",
         120 * MIN,
-        _erratic(11, 120 * MIN),
+        erratic_schedule(11, 120 * MIN),
     ),
     "low-speed-high-current": Scenario(
         "15 rad/s against 9 N*m (about 10 A, little fan cooling), no choke",
