@@ -15,20 +15,13 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
-from contextlib import ExitStack
 from pathlib import Path
 
 import httpx2 as httpx
 import numpy as np
-from websockets.sync.client import connect
 
-from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.service.store import HistoryRow, SqliteStore
-from dcmonitor.simulation.ripple_plant import synthetic_run
-
-BATCH = 1000  # samples per batch: 1 s at 1 kHz
 
 
 def _free_port() -> int:
@@ -68,68 +61,16 @@ class Server:
         self.proc.wait(timeout=30)
 
 
-def _payloads() -> tuple[str, str]:
-    run = synthetic_run(MotorParameters(), 1.0, noise_seed=1)
-    return json.dumps(run.va.round(4).tolist()), json.dumps(run.ia.round(5).tolist())
-
-
-def _body(seq: int, t0: float, va: str, ia: str) -> str:
-    return f'{{"seq":{seq},"t0":{t0:.6f},"dt":0.001,"va":{va},"ia":{ia}}}'
-
-
 def load(server: Server, drives: list[str], transport: str, seconds: float,
-         threads: int) -> tuple[float, float, int]:  # fmt: skip
-    """(samples/s, p99 latency ms, batches) over ``seconds`` with ``threads`` clients."""
-    va, ia = _payloads()
-    latencies: list[float] = []
-    done = [0]
-    lock = threading.Lock()
-    stop_at = time.monotonic() + seconds
-    t_base = 1_700_000_000.0
-
-    def worker(mine: list[str]) -> None:
-        seqs = dict.fromkeys(mine, 0)
-        lat: list[float] = []
-        if transport == "http":
-            with httpx.Client(base_url=server.url, timeout=30) as c:
-                while time.monotonic() < stop_at:
-                    for d in mine:
-                        s = seqs[d]
-                        t0 = time.perf_counter()
-                        r = c.post(f"/api/v1/drives/{d}/samples",
-                                   content=_body(s, t_base + s + 0.001, va, ia),
-                                   headers={"content-type": "application/json"})  # fmt: skip
-                        lat.append(time.perf_counter() - t0)
-                        assert r.status_code == 200, r.text
-                        seqs[d] = s + 1
-        else:
-            ws_url = server.url.replace("http://", "ws://")
-            with ExitStack() as stack:
-                conns = {d: stack.enter_context(connect(f"{ws_url}/api/v1/drives/{d}/stream",
-                                                        max_size=None))
-                         for d in mine}  # fmt: skip
-                while time.monotonic() < stop_at:
-                    for d, ws in conns.items():
-                        s = seqs[d]
-                        t0 = time.perf_counter()
-                        ws.send(_body(s, t_base + s + 0.001, va, ia))
-                        ack = json.loads(ws.recv())
-                        lat.append(time.perf_counter() - t0)
-                        assert ack.get("accepted"), ack
-                        seqs[d] = s + 1
-        with lock:
-            latencies.extend(lat)
-            done[0] += sum(seqs.values())
-
-    groups = [drives[k::threads] for k in range(threads)]
-    t0 = time.perf_counter()
-    ths = [threading.Thread(target=worker, args=(g,)) for g in groups]
-    for th in ths:
-        th.start()
-    for th in ths:
-        th.join()
-    wall = time.perf_counter() - t0
-    return done[0] * BATCH / wall, 1000.0 * float(np.percentile(latencies, 99)), done[0]
+         conns: int) -> dict[str, float]:  # fmt: skip
+    """Run the load generator in its own process (its own GIL and core share)."""
+    out = subprocess.run(
+        [sys.executable, "-m", "benchmarks.loadgen", server.url, transport, ",".join(drives),
+         str(seconds), str(conns)],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
 
 
 def history_query_ms(tmp: Path) -> float:
@@ -180,25 +121,24 @@ def main(n_drives: int = 200, seconds: float = 15.0) -> None:
                     assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
             per_drive_kb = (_rss_mb(server.proc.pid) - base) * 1024.0 / n_drives
             rows = []
-            for transport, threads in (("http", 8), ("ws", 8)):
-                rate, p99, batches = load(server, drives, transport, seconds, threads)
-                rows.append((transport, rate, p99, batches))
-                drives = [f"{d}" for d in drives]
-                # WebSocket continues each drive's seq after HTTP: start from new drives.
-                if transport == "http":
-                    drives = [f"w{k:04d}" for k in range(n_drives)]
-                    with httpx.Client(base_url=server.url) as c:
-                        for d in drives:
-                            c.post("/api/v1/drives", json={"id": d})
+            for transport, conns in (("http", 16), ("gateway", 4), ("ws", 16)):
+                drives = [f"{transport}{k:04d}" for k in range(n_drives)]
+                with httpx.Client(base_url=server.url) as c:
+                    for d in drives:
+                        assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
+                rows.append((transport, load(server, drives, transport, seconds, conns)))
         finally:
             server.stop()
         hist = history_query_ms(tmp)
-    print(f"{'ingest, ' + str(n_drives) + ' drives':55s} {'samples/s':>14s} {'p99 ack ms':>11s}")
-    for transport, rate, p99, _ in rows:
-        print(f"  {transport:53s} {rate:14,.0f} {p99:11.1f}")
+    labels = {"http": "HTTP, one drive per request", "gateway": "HTTP, 10 drives per request "
+              "(a gateway)", "ws": "WebSocket, one connection per drive"}  # fmt: skip
+    print(f"{'ingest, ' + str(n_drives) + ' drives x 1 s batches':55s} {'samples/s':>14s}"
+          f" {'p99 ack ms':>11s}")  # fmt: skip
+    for transport, r in rows:
+        print(f"  {labels[transport]:53s} {r['samples_per_s']:14,.0f} {r['p99_ms']:11.1f}")
     print(
-        f"  (goal: 1,000,000 samples/s; 1000 drives at 1 kHz; {n_drives} drives at "
-        f"{rows[0][1] / n_drives:,.0f} Hz each over HTTP)"
+        "  (goal: 1,000,000 samples/s, i.e. 1000 drives at 1 kHz; load generator on the "
+        "same 2 cores)"
     )
     print(
         f"{'history: 24 h at 1 s to 1000 points (median of 20)':55s} {hist:12.1f} ms  (goal < 50)"

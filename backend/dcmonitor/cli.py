@@ -11,7 +11,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TextIO, TypeVar
+from typing import TYPE_CHECKING, Any, TextIO, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
@@ -25,6 +25,9 @@ from dcmonitor.samples_csv import Samples, SamplesCsvError, read_samples_csv
 from dcmonitor.simulation.runner import run_scenario
 from dcmonitor.simulation.scenarios import SCENARIOS
 from dcmonitor.simulation.simulator import TRUTH_COLUMNS, TRUTH_UNITS
+
+if TYPE_CHECKING:
+    from dcmonitor.service.settings import Settings
 
 EXIT_BAD_INPUT = 2
 
@@ -180,6 +183,12 @@ def cmd_simulate(args: argparse.Namespace) -> None:
     print(f"wrote {sim.t.size} samples to {out / 'samples.csv'} and truth to {out / 'truth.csv'}")
 
 
+def uvicorn_options(settings: Settings) -> dict[str, Any]:
+    """uvloop and httptools (the C event loop and HTTP parser): ingest is request-bound."""
+    return {"host": settings.host, "port": settings.port, "loop": "uvloop", "http": "httptools",
+            "access_log": settings.access_log}  # fmt: skip
+
+
 def cmd_serve(args: argparse.Namespace) -> None:
     import uvicorn
 
@@ -192,7 +201,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
         settings.sqlite_path()
     except (ValidationError, ValueError) as e:
         raise CliError(str(e)) from e
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    uvicorn.run(create_app(settings), **uvicorn_options(settings), log_level="info")
 
 
 def cmd_demo(args: argparse.Namespace) -> None:
@@ -212,8 +221,7 @@ def cmd_demo(args: argparse.Namespace) -> None:
     print(f"dcmonitor: {args.drives} simulated drives streaming to {url}  "
           f"(API docs: {url}/docs; Ctrl-C stops)", flush=True)  # fmt: skip
     try:
-        uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
-                    log_level="warning")  # fmt: skip
+        uvicorn.run(create_app(settings), **uvicorn_options(settings), log_level="warning")
     finally:
         stop.set()
 

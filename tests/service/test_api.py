@@ -169,6 +169,18 @@ def test_history_downsampling_keeps_min_and_max(client: TestClient, run: Synthet
                                                    h["speed_rad_s_max"], strict=True))  # fmt: skip
 
 
+def test_unknown_query_parameter_is_refused_by_name(client: TestClient, run: SyntheticRun) -> None:
+    _create(client)
+    client.post("/api/v1/drives/m1/samples", json=run.batch(0))
+    r = client.get("/api/v1/drives/m1/history", params={"max_point": 5})  # sic
+    assert r.status_code == 422
+    (err,) = r.json()["detail"]
+    assert err["loc"] == ["query", "max_point"]
+    assert "max_points" in err["msg"]  # the ones it takes are named
+    assert client.get("/api/v1/drives", params={"limit": 1}).status_code == 422
+    assert client.get("/api/v1/drives/m1/history", params={"max_points": 5}).status_code == 200
+
+
 def test_history_as_csv_and_iso_times(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
     client.post("/api/v1/drives/m1/samples", json=run.batch(0))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sqlite3
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 from dcmonitor.service.store import DriveRecord, HistoryRow, SqliteStore
 
@@ -61,17 +62,78 @@ def test_sql_buckets_agree_with_the_numpy_reference(tmp_path: Path) -> None:
     from dcmonitor.service.history import downsample
 
     rng = np.random.default_rng(3)
-    t = np.sort(rng.uniform(0.0, 1000.0, 700))
-    rows = [HistoryRow(float(x), float(20 + v), float(v), float(w), float(i), bool(o))
-            for x, v, w, i, o in zip(t, rng.normal(40, 5, t.size), rng.normal(80, 3, t.size),
-                                     rng.uniform(0, 9, t.size), rng.random(t.size) > 0.2,
-                                     strict=True)]  # fmt: skip
+    rows = _random_rows(rng, np.sort(rng.uniform(0.0, 1000.0, 700)))
     store = SqliteStore(tmp_path / "db.sqlite")
     store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
     store.commit_batch("a", 1, rows, {})
-    got = store.history_buckets("a", 0.0, 1000.0, 37)
-    want = downsample(rows, 0.0, 1000.0, 37)
+    _assert_columns_equal(store.history_buckets("a", 0.0, 1000.0, 37),
+                          downsample(rows, 0.0, 1000.0, 37))  # fmt: skip
+    store.close()
+
+
+def _random_rows(rng: Any, t: Any) -> list[HistoryRow]:
+    n = t.size
+    return [HistoryRow(float(x), float(20 + v), float(v), float(w), float(i), bool(o))
+            for x, v, w, i, o in zip(t, rng.normal(40, 5, n), rng.normal(80, 3, n),
+                                     rng.uniform(0, 9, n), rng.random(n) > 0.2,
+                                     strict=True)]  # fmt: skip
+
+
+def _assert_columns_equal(got: dict[str, Any], want: dict[str, Any]) -> None:
+    import numpy as np
+
     assert got.keys() == want.keys()
+    assert len(got["t"]) == len(want["t"]) > 0
     for key in want:
         np.testing.assert_allclose(got[key], want[key], rtol=1e-12, err_msg=key)
+
+
+def test_wide_buckets_come_from_the_rollup_and_agree_with_the_reference(tmp_path: Path) -> None:
+    """Batches that straddle rollup blocks, a replaced row, odd query edges: still exact."""
+    import numpy as np
+
+    from dcmonitor.service.history import downsample
+    from dcmonitor.service.store.sqlite import ROLLUP_MIN_BUCKET_S, ROLLUP_S
+
+    rng = np.random.default_rng(4)
+    t = 1.7e9 + np.cumsum(rng.uniform(0.5, 1.5, 20_000))  # irregular, about 1 s apart
+    rows = _random_rows(rng, t)
+    store = SqliteStore(tmp_path / "db.sqlite")
+    store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+    for seq, k in enumerate(range(0, len(rows), 37)):  # 37 rows: never block-aligned
+        store.commit_batch("a", seq, rows[k : k + 37], {})
+    rows[500] = HistoryRow(rows[500].t, 999.0, 979.0, -5.0, 99.0, False)  # a new maximum
+    store.commit_batch("a", 10_000, [rows[500]], {})
+    start, end = float(t[10]) + 3.3, float(t[-10]) - 1.7
+    for max_points in (7, 100, int((end - start) / ROLLUP_MIN_BUCKET_S)):
+        assert (end - start) / max_points >= ROLLUP_MIN_BUCKET_S
+        got = store.history_buckets("a", start, end, max_points)
+        _assert_columns_equal(got, downsample(rows, start, end, max_points, block_s=ROLLUP_S))
+        assert max(got["temperature_c_max"]) == 999.0
+    # Narrow buckets are read from the rows themselves, edges exact.
+    got = store.history_buckets("a", start, start + 3600.0, 1000)
+    _assert_columns_equal(got, downsample(rows, start, start + 3600.0, 1000))
+    store.close()
+
+
+def test_an_older_file_gets_its_rollup_built_on_open(tmp_path: Path) -> None:
+    import numpy as np
+
+    from dcmonitor.service.history import downsample
+    from dcmonitor.service.store.sqlite import ROLLUP_S
+
+    rng = np.random.default_rng(5)
+    rows = _random_rows(rng, 1.7e9 + np.arange(5000.0))
+    store = SqliteStore(tmp_path / "db.sqlite")
+    store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+    store.commit_batch("a", 1, rows, {})
+    store.close()
+    conn = sqlite3.connect(tmp_path / "db.sqlite")  # as a file from before the rollup
+    conn.execute("DROP TABLE history_rollup")
+    conn.execute("PRAGMA user_version = 0")
+    conn.commit()
+    conn.close()
+    store = SqliteStore(tmp_path / "db.sqlite")
+    got = store.history_buckets("a", rows[0].t, rows[-1].t, 50)
+    _assert_columns_equal(got, downsample(rows, rows[0].t, rows[-1].t, 50, block_s=ROLLUP_S))
     store.close()

@@ -27,7 +27,8 @@ from dcmonitor.physics.checks import positive as _positive
 from dcmonitor.physics.parameters import MotorParameters
 
 _SHORT_HORIZONS_S = (60.0, 600.0)
-_BISECTION_REL_TOL = 1e-12
+_REL_TOL = 1e-12
+_MAX_ITERATIONS = 400  # the bracket also shrinks by bisection when regula falsi stalls
 _MAX_DOUBLINGS = 500  # 2**500 A: its square (the copper loss) is still a finite float
 _EXP_OVERFLOW = 700.0  # math.expm1 raises OverflowError just above 709.78
 
@@ -177,8 +178,8 @@ def short_time_current_limit_a(
 ) -> float:
     """Largest constant current that keeps the rise at ``horizon_s`` within ``theta_max_k``.
 
-    ``theta(horizon)`` increases with the current, so the limit is found by
-    bisection (relative tolerance 1e-12) after bracketing by doubling.
+    ``theta(horizon)`` increases with the current, so the limit is found in a bracket
+    (doubling) by Illinois regula falsi to a relative width of 1e-12.
 
     Parameters
     ----------
@@ -216,14 +217,31 @@ def short_time_current_limit_a(
         if end_rise(hi) > theta_max:
             break
         lo, hi = hi, 2.0 * hi
-    while hi - lo > _BISECTION_REL_TOL * hi:
-        mid = 0.5 * (lo + hi)
-        if mid <= lo or mid >= hi:
-            break  # float resolution reached
-        if end_rise(mid) > theta_max:
-            hi = mid
+    # Illinois regula falsi on the bracket: superlinear (about 10 evaluations instead of
+    # bisection's 40), and ``lo`` stays on the safe side of the limit throughout.
+    f_lo, f_hi = end_rise(lo) - theta_max, end_rise(hi) - theta_max
+    side = 0
+    for _ in range(_MAX_ITERATIONS):
+        if hi - lo <= _REL_TOL * hi:
+            break
+        mid = math.nan
+        if math.isfinite(f_hi) and f_hi != f_lo:
+            mid = hi - f_hi * (hi - lo) / (f_hi - f_lo)
+        if not lo < mid < hi:  # also NaN: bisect
+            mid = 0.5 * (lo + hi)
+            if mid <= lo or mid >= hi:
+                break  # float resolution reached
+        f_mid = end_rise(mid) - theta_max
+        if f_mid > 0.0:
+            hi, f_hi = mid, f_mid
+            if side == 1:
+                f_lo *= 0.5
+            side = 1
         else:
-            lo = mid
+            lo, f_lo = mid, f_mid
+            if side == -1:
+                f_hi *= 0.5
+            side = -1
     return lo
 
 

@@ -5,11 +5,12 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
+from dcmonitor.service.deps import refuse_unknown_query
 from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack
 from dcmonitor.service.routes import alarms, drives, ingest, live, readings, stream
 from dcmonitor.service.settings import Settings
@@ -31,7 +32,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             store.close()
 
-    app = FastAPI(title="dcmonitor", version="1", lifespan=lifespan)
+    app = FastAPI(title="dcmonitor", version="1", lifespan=lifespan,
+                  dependencies=[Depends(refuse_unknown_query)])  # fmt: skip
     routers = (drives, ingest, readings, stream, alarms, live)
     for module in routers:
         router = module.router

@@ -303,6 +303,25 @@ class Fleet:
                 f"t0: {batch.t0!r} s is not after the drive's last sample ({last!r} s)"
             )
 
+    def _process(
+        self, rt: DriveRuntime, batch: SampleBatch, before: dict[str, Any]
+    ) -> tuple[Estimate | None, dict[str, str], list[alarm_logic.AlarmChange]]:
+        """Filter, evaluate alarms and commit one batch: one worker-thread hop per batch.
+
+        Runs with the drive's lock held; the alarm state is returned, not applied, so
+        that a failed commit leaves the runtime as it was (the caller restores the rest).
+        """
+        rows, snap = rt.apply(batch, self._every, before)
+        alarm_state = dict(rt.alarm_state)
+        est = rt.estimate()
+        changes = [] if est is None else alarm_logic.evaluate(est, rt.config.limits, alarm_state)
+        updates = [AlarmUpdate(c.kind, c.level, c.value, c.threshold, est.t)
+                   for c in changes if est is not None]  # fmt: skip
+        self._store.commit_batch(rt.drive_id, batch.seq, rows, snap, updates)
+        if est is not None:  # with the alarm level just committed
+            est = est.model_copy(update={"alarm": alarm_logic.worst(alarm_state)})
+        return est, alarm_state, changes
+
     async def ingest(self, drive_id: str, batch: SampleBatch) -> IngestAck:
         self.check(drive_id, batch)
         rt = await self._locked(drive_id)
@@ -313,23 +332,15 @@ class Fleet:
             self.check(drive_id, batch)  # again, under the lock
             saved = rt.save()
             try:
-                rows, snap = await anyio.to_thread.run_sync(rt.apply, batch, self._every, saved[0])
-                alarm_state = dict(rt.alarm_state)
-                est = rt.estimate()
-                changes = [] if est is None else alarm_logic.evaluate(
-                    est, rt.config.limits, alarm_state)  # fmt: skip
-                updates = [AlarmUpdate(c.kind, c.level, c.value, c.threshold, est.t)
-                           for c in changes if est is not None]  # fmt: skip
-                await anyio.to_thread.run_sync(
-                    self._store.commit_batch, drive_id, batch.seq, rows, snap, updates
+                est, alarm_state, changes = await anyio.to_thread.run_sync(
+                    self._process, rt, batch, saved[0]
                 )
             except BaseException:
                 rt.restore(saved)  # nothing of a failed batch remains
                 raise
             rt.alarm_state = alarm_state
             rt.mark_applied(batch.seq)
-            if est is not None:  # the estimate once more, with the committed alarm level
-                est = est.model_copy(update={"alarm": alarm_logic.worst(alarm_state)})
+            if est is not None:
                 self.live.publish(drive_id, {"type": "estimate", **est.model_dump()},
                                   force=bool(changes))  # fmt: skip
             return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=True, duplicate=False,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from typing import Any
 
 import numpy as np
@@ -13,19 +14,30 @@ from dcmonitor.service.store import HistoryRow
 FIELDS = ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
 
 
-def downsample(rows: list[HistoryRow], start: float, end: float, max_points: int) -> dict[str, Any]:
+def downsample(
+    rows: list[HistoryRow], start: float, end: float, max_points: int,
+    block_s: float | None = None,
+) -> dict[str, Any]:  # fmt: skip
     """Columns per bucket: ``t`` (last row's time, epoch s), ``<field>_mean|_min|_max``, ``n``.
 
     Buckets split ``[start, end]`` evenly; empty buckets are left out, so gaps
     stay gaps. ``observable_fraction`` tells how much of a bucket was observed.
+    With ``block_s`` (s), as read from the store's rollup: rows go whole blocks
+    ``[b*block_s, (b+1)*block_s)`` at a time, each to the bucket holding its start.
     """
+    if block_s is not None:
+        lo, hi = math.floor(start / block_s), math.floor(end / block_s)
+        rows = [r for r in rows if lo <= math.floor(r.t / block_s) <= hi]
+    else:
+        rows = [r for r in rows if start <= r.t <= end]
     if not rows:
         empty: dict[str, Any] = {f"{f}_{s}": [] for f in FIELDS for s in ("mean", "min", "max")}
         return {"t": [], "n": [], **empty, "observable_fraction": []}
     t = np.array([r.t for r in rows])
+    at = t if block_s is None else np.maximum(np.floor(t / block_s) * block_s, start)
     width = (end - start) / max_points
     idx = (
-        np.minimum(((t - start) / width).astype(np.int64), max_points - 1)
+        np.minimum(((at - start) / width).astype(np.int64), max_points - 1)
         if width > 0
         else (np.zeros(t.size, np.int64))
     )

@@ -1,27 +1,58 @@
-"""Sample ingest over HTTP: one drive's batch, or batches of several drives."""
+"""Sample ingest over HTTP: one drive's batch, or batches of several drives.
+
+The bodies are validated straight from the raw JSON bytes by pydantic-core
+(one pass, no intermediate Python objects for the thousands of floats in a
+batch); errors are the same 422 as for any other body, located under ``body``.
+"""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Any, TypeVar
+
+from fastapi import APIRouter, Request
+from fastapi.exceptions import RequestValidationError
+from pydantic import TypeAdapter, ValidationError
 
 from dcmonitor.service.deps import DriveDep, FleetDep
 from dcmonitor.service.schemas import DriveBatch, IngestAck, SampleBatch
 
 router = APIRouter(prefix="/api/v1", tags=["ingest"])
+T = TypeVar("T")
+_ONE = TypeAdapter(SampleBatch)
+_MANY = TypeAdapter(list[DriveBatch])
 
 
-@router.post("/drives/{drive_id}/samples")
-async def post_samples(body: SampleBatch, drive: DriveDep, fleet: FleetDep) -> IngestAck:
-    return await fleet.ingest(drive.drive_id, body)
+def _json_body(schema: dict[str, Any]) -> dict[str, Any]:
+    """``openapi_extra`` declaring a required JSON request body of ``schema``."""
+    return {"requestBody": {"required": True, "content": {"application/json": {"schema": schema}}}}
 
 
-@router.post("/samples")
-async def post_many(body: list[DriveBatch], fleet: FleetDep) -> list[IngestAck]:
-    batches = [(b.drive_id, SampleBatch.model_validate(b.model_dump(exclude={"drive_id"})))
-               for b in body]  # fmt: skip
+async def _parse(request: Request, adapter: TypeAdapter[T]) -> T:
+    body = await request.body()
+    try:
+        return adapter.validate_json(body)
+    except ValidationError as e:
+        raise RequestValidationError(
+            [{"loc": ("body", *x["loc"]), "msg": x["msg"], "type": x["type"]} for x in e.errors()]
+        ) from None
+
+
+@router.post("/drives/{drive_id}/samples",
+             openapi_extra=_json_body(SampleBatch.model_json_schema()))  # fmt: skip
+async def post_samples(request: Request, drive: DriveDep, fleet: FleetDep) -> IngestAck:
+    """One batch of the drive's interval means; the answer carries its latest estimate."""
+    batch = await _parse(request, _ONE)
+    return await fleet.ingest(drive.drive_id, batch)
+
+
+@router.post("/samples", openapi_extra=_json_body(
+    {"type": "array", "items": DriveBatch.model_json_schema()}))  # fmt: skip
+async def post_many(request: Request, fleet: FleetDep) -> list[IngestAck]:
+    """Batches of several drives (a gateway serving many), applied in list order."""
+    batches = await _parse(request, _MANY)
     # Checked whole (drives, sizes, seq and time order within the list) before any is applied.
     last_t: dict[str, float] = {}
-    for drive_id, batch in batches:
-        fleet.check(drive_id, batch, last_t.get(drive_id))
-        last_t[drive_id] = batch.t0 + batch.dt * (len(batch.va) - 1)
-    return [await fleet.ingest(drive_id, batch) for drive_id, batch in batches]
+    for b in batches:
+        fleet.check(b.drive_id, b, last_t.get(b.drive_id))
+        last_t[b.drive_id] = b.t0 + b.dt * (len(b.va) - 1)
+    return [await fleet.ingest(b.drive_id, b) for b in batches]

@@ -8,6 +8,7 @@ data is on disk. Writes that arrive together share one commit.
 from __future__ import annotations
 
 import json
+import math
 import queue
 import sqlite3
 import threading
@@ -43,12 +44,33 @@ CREATE TABLE IF NOT EXISTS alarms (
     cleared_at REAL, acked_by TEXT, acked_at REAL
 );
 CREATE INDEX IF NOT EXISTS alarms_active ON alarms (cleared_at, drive_id);
+CREATE TABLE IF NOT EXISTS history_rollup (
+    drive_id TEXT NOT NULL, b INTEGER NOT NULL, t_last REAL NOT NULL, n INTEGER NOT NULL,
+    temperature_c_sum REAL, temperature_c_min REAL, temperature_c_max REAL,
+    rise_k_sum REAL, rise_k_min REAL, rise_k_max REAL,
+    speed_rad_s_sum REAL, speed_rad_s_min REAL, speed_rad_s_max REAL,
+    current_rms_a_sum REAL, current_rms_a_min REAL, current_rms_a_max REAL,
+    observable_sum INTEGER NOT NULL,
+    PRIMARY KEY (drive_id, b)
+) WITHOUT ROWID;
 """
 _ALARM_COLS = (
     "id, drive_id, kind, level, value, threshold, raised_at, cleared_at, acked_by, acked_at"
 )
 _MAX_GROUP = 256  # writes per commit at most
 HISTORY_FIELDS = ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
+_TABLES = ("history", "history_rollup", "checkpoints", "alarms")  # rows keyed by drive_id
+#: Block of the history rollup, s: block b holds the rows with ``b*ROLLUP_S <= t < (b+1)*ROLLUP_S``.
+ROLLUP_S = 10.0
+#: Buckets at least this wide (s) are served from the rollup, their edges rounded to its blocks.
+ROLLUP_MIN_BUCKET_S = 4 * ROLLUP_S
+_BLOCK = f"CAST(t / {ROLLUP_S!r} AS INTEGER)"  # t > 0 (epoch s): truncation is floor
+_ROLLUP_FROM_HISTORY = (
+    f"INSERT OR REPLACE INTO history_rollup SELECT drive_id, {_BLOCK} AS b, MAX(t), COUNT(*), "
+    + ", ".join(f"SUM({f}), MIN({f}), MAX({f})" for f in HISTORY_FIELDS)
+    + ", SUM(observable) FROM history WHERE drive_id = ? AND t >= ? AND t < ?"
+    " GROUP BY drive_id, b"
+)
 
 
 def _connect(path: Path) -> sqlite3.Connection:
@@ -65,6 +87,7 @@ class SqliteStore:
         self._path = path
         self._writer = _connect(path)
         self._writer.executescript(_SCHEMA)
+        _migrate(self._writer)
         self._local = threading.local()
         self._queue: queue.Queue[tuple[Callable[[sqlite3.Connection], Any], Future[Any]] | None]
         self._queue = queue.Queue()
@@ -136,7 +159,7 @@ class SqliteStore:
             )
             if cur.rowcount != 1:
                 return False
-            for table in ("history", "checkpoints", "alarms"):  # leftovers of a deleted drive
+            for table in _TABLES:  # leftovers of a deleted drive
                 c.execute(f"DELETE FROM {table} WHERE drive_id = ?", (record.id,))
             return True
 
@@ -160,9 +183,8 @@ class SqliteStore:
 
     def delete_drive(self, drive_id: str) -> bool:
         def fn(c: sqlite3.Connection) -> bool:
-            c.execute("DELETE FROM history WHERE drive_id = ?", (drive_id,))
-            c.execute("DELETE FROM checkpoints WHERE drive_id = ?", (drive_id,))
-            c.execute("DELETE FROM alarms WHERE drive_id = ?", (drive_id,))
+            for table in _TABLES:
+                c.execute(f"DELETE FROM {table} WHERE drive_id = ?", (drive_id,))
             return c.execute("DELETE FROM drives WHERE id = ?", (drive_id,)).rowcount == 1
 
         return self._write(fn)
@@ -185,6 +207,10 @@ class SqliteStore:
 
         def fn(c: sqlite3.Connection) -> None:
             c.executemany("INSERT OR REPLACE INTO history VALUES (?, ?, ?, ?, ?, ?, ?)", data)
+            if rows:  # the rollup blocks this batch touched, recomputed whole (exact on replace)
+                lo = math.floor(rows[0].t / ROLLUP_S) * ROLLUP_S
+                hi = (math.floor(rows[-1].t / ROLLUP_S) + 1) * ROLLUP_S
+                c.execute(_ROLLUP_FROM_HISTORY, (drive_id, lo, hi))
             c.execute("INSERT OR REPLACE INTO checkpoints VALUES (?, ?, ?)", (drive_id, seq, snap))
             for a in alarms or ():
                 _apply_alarm(c, drive_id, a)
@@ -226,19 +252,34 @@ class SqliteStore:
     def history_buckets(
         self, drive_id: str, start: float, end: float, max_points: int
     ) -> dict[str, list[Any]]:
-        """Rows in ``[start, end]`` aggregated in SQL into at most ``max_points`` buckets."""
+        """Rows in ``[start, end]`` aggregated in SQL into at most ``max_points`` buckets.
+
+        Buckets of ``ROLLUP_MIN_BUCKET_S`` or wider come from the 10 s rollup: a block
+        counts whole in the bucket holding its start (or the first, if it starts before
+        ``start``), so the outer edges widen by less than one block.
+        """
         width = (end - start) / max_points
-        aggs = ", ".join(f"AVG({f}), MIN({f}), MAX({f})" for f in HISTORY_FIELDS)
-        rows = (
-            self._reader()
-            .execute(
-                f"SELECT MIN(CAST((t - ?) / ? AS INTEGER), ?) AS b, MAX(t), COUNT(*), {aggs},"
-                " AVG(observable) FROM history WHERE drive_id = ? AND t >= ? AND t <= ?"
-                " GROUP BY b ORDER BY b",
-                (start, width, max_points - 1, drive_id, start, end),
+        if width >= ROLLUP_MIN_BUCKET_S:
+            edge = f"MAX(b * {ROLLUP_S!r}, ?)"
+            aggs = ", ".join(f"SUM({f}_sum) / SUM(n), MIN({f}_min), MAX({f}_max)"
+                             for f in HISTORY_FIELDS)  # fmt: skip
+            sql = (
+                f"SELECT MIN(CAST(({edge} - ?) / ? AS INTEGER), ?) AS k, MAX(t_last), SUM(n),"
+                f" {aggs}, CAST(SUM(observable_sum) AS REAL) / SUM(n) FROM history_rollup"
+                " WHERE drive_id = ? AND b >= ? AND b <= ? GROUP BY k ORDER BY k"
             )
-            .fetchall()
-        )
+            args: tuple[Any, ...] = (start, start, width, max_points - 1, drive_id,
+                                     math.floor(start / ROLLUP_S),
+                                     math.floor(end / ROLLUP_S))  # fmt: skip
+        else:
+            aggs = ", ".join(f"AVG({f}), MIN({f}), MAX({f})" for f in HISTORY_FIELDS)
+            sql = (
+                f"SELECT MIN(CAST((t - ?) / ? AS INTEGER), ?) AS k, MAX(t), COUNT(*), {aggs},"
+                " AVG(observable) FROM history WHERE drive_id = ? AND t >= ? AND t <= ?"
+                " GROUP BY k ORDER BY k"
+            )
+            args = (start, width, max_points - 1, drive_id, start, end)
+        rows = self._reader().execute(sql, args).fetchall()
         out: dict[str, list[Any]] = {"t": [r[1] for r in rows], "n": [r[2] for r in rows]}
         for k, f in enumerate(HISTORY_FIELDS):
             for j, stat in enumerate(("mean", "min", "max")):
@@ -257,6 +298,18 @@ class SqliteStore:
             .fetchall()
         )
         return [HistoryRow(r[0], r[1], r[2], r[3], r[4], bool(r[5])) for r in rows]
+
+
+def _migrate(c: sqlite3.Connection) -> None:
+    """Bring an older file's schema up to date (``PRAGMA user_version``)."""
+    (version,) = c.execute("PRAGMA user_version").fetchone()
+    if version < 1:  # 1: the history rollup, filled from the history already stored
+        c.execute("BEGIN IMMEDIATE")
+        c.execute("DELETE FROM history_rollup")
+        for (drive_id,) in c.execute("SELECT DISTINCT drive_id FROM history").fetchall():
+            c.execute(_ROLLUP_FROM_HISTORY, (drive_id, 0.0, float("inf")))
+        c.execute("PRAGMA user_version = 1")
+        c.execute("COMMIT")
 
 
 def _apply_alarm(c: sqlite3.Connection, drive_id: str, a: AlarmUpdate) -> None:
