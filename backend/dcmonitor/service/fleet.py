@@ -340,7 +340,7 @@ class Fleet:
                 raise
             rt.alarm_state = alarm_state
             rt.mark_applied(batch.seq)
-            if est is not None:
+            if est is not None and self.live.wants(drive_id):
                 self.live.publish(drive_id, {"type": "estimate", **est.model_dump()},
                                   force=bool(changes))  # fmt: skip
             return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=True, duplicate=False,

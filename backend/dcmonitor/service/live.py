@@ -39,6 +39,10 @@ class LiveHub:
     def unsubscribe(self, sub: Subscriber) -> None:
         self._subs.discard(sub)
 
+    def wants(self, drive_id: str) -> bool:
+        """Whether anyone subscribes to ``drive_id`` (build no message for nobody)."""
+        return any(s.drives is None or drive_id in s.drives for s in self._subs)
+
     def publish(self, drive_id: str, message: dict[str, Any], force: bool = False) -> None:
         now = time.monotonic()
         if not force and now - self._last.get(drive_id, -1e9) < self._min:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any, TypeVar
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
 
@@ -20,6 +20,7 @@ router = APIRouter(prefix="/api/v1", tags=["ingest"])
 T = TypeVar("T")
 _ONE = TypeAdapter(SampleBatch)
 _MANY = TypeAdapter(list[DriveBatch])
+_ACKS = TypeAdapter(list[IngestAck])
 
 
 def _json_body(schema: dict[str, Any]) -> dict[str, Any]:
@@ -37,17 +38,19 @@ async def _parse(request: Request, adapter: TypeAdapter[T]) -> T:
         ) from None
 
 
-@router.post("/drives/{drive_id}/samples",
+@router.post("/drives/{drive_id}/samples", response_model=IngestAck,
              openapi_extra=_json_body(SampleBatch.model_json_schema()))  # fmt: skip
-async def post_samples(request: Request, drive: DriveDep, fleet: FleetDep) -> IngestAck:
+async def post_samples(request: Request, drive: DriveDep, fleet: FleetDep) -> Response:
     """One batch of the drive's interval means; the answer carries its latest estimate."""
     batch = await _parse(request, _ONE)
-    return await fleet.ingest(drive.drive_id, batch)
+    ack = await fleet.ingest(drive.drive_id, batch)
+    # Serialised once by pydantic-core (FastAPI would validate the model again first).
+    return Response(ack.model_dump_json(), media_type="application/json")
 
 
-@router.post("/samples", openapi_extra=_json_body(
+@router.post("/samples", response_model=list[IngestAck], openapi_extra=_json_body(
     {"type": "array", "items": DriveBatch.model_json_schema()}))  # fmt: skip
-async def post_many(request: Request, fleet: FleetDep) -> list[IngestAck]:
+async def post_many(request: Request, fleet: FleetDep) -> Response:
     """Batches of several drives (a gateway serving many), applied in list order."""
     batches = await _parse(request, _MANY)
     # Checked whole (drives, sizes, seq and time order within the list) before any is applied.
@@ -55,4 +58,5 @@ async def post_many(request: Request, fleet: FleetDep) -> list[IngestAck]:
     for b in batches:
         fleet.check(b.drive_id, b, last_t.get(b.drive_id))
         last_t[b.drive_id] = b.t0 + b.dt * (len(b.va) - 1)
-    return [await fleet.ingest(b.drive_id, b) for b in batches]
+    acks = [await fleet.ingest(b.drive_id, b) for b in batches]
+    return Response(_ACKS.dump_json(acks), media_type="application/json")
