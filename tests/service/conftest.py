@@ -2,20 +2,15 @@
 
 from __future__ import annotations
 
-import os
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx2 as httpx
 import pytest
 from fastapi.testclient import TestClient
 
 from dcmonitor.service.app import create_app
 from dcmonitor.service.settings import Settings
+from serving import ServeProcess
 
 
 @pytest.fixture
@@ -29,33 +24,11 @@ def client(db_url: str) -> Iterator[TestClient]:
         yield c
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def live_server(tmp_path: Path) -> Iterator[str]:
     """`dcmonitor serve` as a real process on a free port; yields its base URL."""
-    port = _free_port()
-    env = os.environ | {"DCMONITOR_PORT": str(port),
-                        "DCMONITOR_DATABASE_URL": f"sqlite:///{tmp_path / 'live.db'}"}  # fmt: skip
-    exe = Path(sys.executable).parent / "dcmonitor"
-    proc = subprocess.Popen([str(exe), "serve"], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)  # fmt: skip
-    base = f"http://127.0.0.1:{port}"
+    server = ServeProcess(tmp_path / "live.db").start()
     try:
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                httpx.get(f"{base}/api/v1/drives", timeout=1)
-                break
-            except httpx.TransportError:
-                assert proc.poll() is None, "server exited"
-                assert time.monotonic() < deadline, "server did not start"
-                time.sleep(0.2)
-        yield base
+        yield server.url
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        server.stop()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import threading
+import time
+from typing import Any
 
 import httpx2 as httpx
 import numpy as np
@@ -70,9 +72,32 @@ def test_live_pushes_subscribed_drives_only(live_server: str, run: SyntheticRun)
         th = threading.Thread(target=post)
         th.start()
         ready.set()
-        for _ in range(3):
-            got.append(json.loads(ws.recv(timeout=20)))
         th.join()
+        last_t = httpx.get(f"{live_server}/api/v1/drives/a/estimate").json()["t"]
+        while not got or got[-1]["t"] < last_t:
+            msg = json.loads(ws.recv(timeout=20))
+            assert msg["type"] == "estimates"
+            got.extend(msg["estimates"])
     assert {m["drive_id"] for m in got} == {"a"}
-    assert all(m["type"] == "estimate" for m in got)
-    assert [m["t"] for m in got] == sorted(m["t"] for m in got)
+    times = [m["t"] for m in got]
+    assert times == sorted(times) and len(set(times)) == len(times)
+
+
+def test_live_coalesces_a_burst_into_few_messages(live_server: str, run: SyntheticRun) -> None:
+    """20 batches of one drive posted at once reach a browser as a couple of messages
+    (one per live interval) holding the newest estimate, not as 20 messages."""
+    httpx.post(f"{live_server}/api/v1/drives", json={"id": "a"})
+    ws_url = live_server.replace("http://", "ws://") + "/api/v1/live"
+    with connect(ws_url) as ws:
+        first = json.loads(ws.recv(timeout=20))
+        assert first == {"type": "estimates", "estimates": [], "alarms_changed": True}
+        t0 = time.monotonic()
+        url = f"{live_server}/api/v1/drives/a/samples"
+        acks = [httpx.post(url, json=run.batch(seq, n=500)).json() for seq in range(20)]
+        burst_s = time.monotonic() - t0
+        messages: list[dict[str, Any]] = []
+        while not messages or messages[-1]["estimates"][-1]["t"] < acks[-1]["estimate"]["t"]:
+            messages.append(json.loads(ws.recv(timeout=20)))
+    assert all(len(m["estimates"]) == 1 for m in messages)
+    assert messages[-1]["estimates"][0] == acks[-1]["estimate"]
+    assert len(messages) <= 2 + burst_s / 0.5  # the default live interval, s

@@ -12,7 +12,7 @@ from fastapi.responses import JSONResponse
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.deps import refuse_unknown_query
 from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack
-from dcmonitor.service.routes import alarms, drives, ingest, live, readings, stream
+from dcmonitor.service.routes import alarms, dashboard, drives, ingest, live, readings, stream
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import SqliteStore, StoreError
 
@@ -38,6 +38,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in routers:
         router = module.router
         app.include_router(router)
+    dashboard.mount(app, settings.frontend_dir)
 
     @app.exception_handler(DriveNotFound)
     async def not_found(_: Request, exc: DriveNotFound) -> JSONResponse:

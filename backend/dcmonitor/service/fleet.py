@@ -113,7 +113,9 @@ class DriveRuntime:
             temperature_rise_k=rise,
             current_a=float(x[0]),
             current_rms_a=current_rms,
-            observable=abs(float(x[0])) >= self.config.estimator.observable_current_a,
+            # Over the last ~1 s, not at the last sample: in discontinuous conduction the
+            # current is zero between pulses while the drive is loaded.
+            observable=current_rms >= self.config.estimator.observable_current_a,
             limits=Limits(
                 continuous_current_a=lim.continuous_current_a,
                 short_time_current_60s_a=lim.short_time_current_60s_a,
@@ -341,8 +343,7 @@ class Fleet:
             rt.alarm_state = alarm_state
             rt.mark_applied(batch.seq)
             if est is not None and self.live.wants(drive_id):
-                self.live.publish(drive_id, {"type": "estimate", **est.model_dump()},
-                                  force=bool(changes))  # fmt: skip
+                self.live.publish(drive_id, est.model_dump(), alarms_changed=bool(changes))
             return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=True, duplicate=False,
                              estimate=est)  # fmt: skip
         finally:

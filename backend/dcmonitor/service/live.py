@@ -1,35 +1,43 @@
-"""In-process live bus: estimate updates fanned out to browser subscribers.
+"""In-process live bus: the latest estimate of each drive, coalesced per browser.
 
-Publishing never waits: each subscriber has a bounded queue, and one that
-falls behind (queue full) is dropped — a slow browser never stalls ingest.
-Every acknowledged batch publishes its drive's estimate (gateways send 2-10
-batches/s); ``min_interval_s`` can thin that, at the cost of skipped updates.
+Publishing never waits and never queues without bound. Each subscriber holds
+the newest estimate per drive that it has not been sent yet. Its sender
+(``routes/live.py``) takes them all at most every ``interval_s``, in one
+message. A busy fleet (hundreds of drives, each batch publishing) thus costs a
+browser one message per tick, and a slow browser gets coarser updates rather
+than a growing backlog. One whose send stalls beyond a timeout is dropped.
 """
 
 from __future__ import annotations
 
 import asyncio
-import time
 from dataclasses import dataclass, field
 from typing import Any
-
-QUEUE_SIZE = 256
 
 
 @dataclass(eq=False)
 class Subscriber:
     drives: frozenset[str] | None  # None: the whole fleet
-    queue: asyncio.Queue[dict[str, Any] | None] = field(
-        default_factory=lambda: asyncio.Queue(QUEUE_SIZE)
-    )
-    dropped: bool = False
+    pending: dict[str, dict[str, Any]] = field(default_factory=dict)  # drive id -> estimate
+    alarms_changed: bool = False
+    ready: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def wants(self, drive_id: str) -> bool:
+        return self.drives is None or drive_id in self.drives
+
+    def take(self) -> dict[str, Any]:
+        """The message for the browser: every pending estimate, in drive id order."""
+        msg = {"type": "estimates", "estimates": [self.pending[k] for k in sorted(self.pending)],
+               "alarms_changed": self.alarms_changed}  # fmt: skip
+        self.pending = {}
+        self.alarms_changed = False
+        self.ready.clear()
+        return msg
 
 
 class LiveHub:
-    def __init__(self, min_interval_s: float = 0.0) -> None:
+    def __init__(self) -> None:
         self._subs: set[Subscriber] = set()
-        self._last: dict[str, float] = {}
-        self._min = min_interval_s
 
     def subscribe(self, drives: frozenset[str] | None) -> Subscriber:
         sub = Subscriber(drives)
@@ -41,24 +49,17 @@ class LiveHub:
 
     def wants(self, drive_id: str) -> bool:
         """Whether anyone subscribes to ``drive_id`` (build no message for nobody)."""
-        return any(s.drives is None or drive_id in s.drives for s in self._subs)
+        return any(s.wants(drive_id) for s in self._subs)
 
-    def publish(self, drive_id: str, message: dict[str, Any], force: bool = False) -> None:
-        now = time.monotonic()
-        if not force and now - self._last.get(drive_id, -1e9) < self._min:
-            return
-        self._last[drive_id] = now
-        for sub in list(self._subs):
-            if sub.drives is not None and drive_id not in sub.drives:
-                continue
-            try:
-                sub.queue.put_nowait(message)
-            except asyncio.QueueFull:  # a slow browser: drop it, never wait
-                sub.dropped = True
-                self._subs.discard(sub)
-                while not sub.queue.empty():
-                    sub.queue.get_nowait()
-                sub.queue.put_nowait(None)
+    def publish(
+        self, drive_id: str, estimate: dict[str, Any], alarms_changed: bool = False
+    ) -> None:
+        """Replace the drive's pending estimate for every subscriber to it; never blocks."""
+        for sub in self._subs:
+            if sub.wants(drive_id):
+                sub.pending[drive_id] = estimate
+                sub.alarms_changed |= alarms_changed
+                sub.ready.set()
 
     @property
     def subscribers(self) -> int:

@@ -27,6 +27,12 @@ class Settings(BaseSettings):
     history_resolution_s: float = Field(1.0, gt=0, le=3600, description="history row spacing, s")
     waveform_buffer_s: float = Field(0.2, gt=0, le=10, description="raw waveform kept, s")
     max_batch_samples: int = Field(100_000, gt=0, description="longest accepted batch, samples")
+    live_interval_s: float = Field(
+        0.5, gt=0, le=10, description="live push: at most one message per browser per this, s"
+    )
+    frontend_dir: Path | None = Field(
+        None, description="the dashboard's files (default: frontend/ of the source tree)"
+    )
     access_log: bool = Field(False, description="log every request (costs ingest throughput)")
     config_file: Path | None = Field(None, description="optional JSON file with these settings")
 

@@ -1,8 +1,16 @@
-"""Live push to browsers: ``WS /api/v1/live?drives=a,b`` (all drives without the parameter)."""
+"""Live push to browsers: ``WS /api/v1/live?drives=a,b`` (all drives without the parameter).
+
+Each message is ``{"type": "estimates", "estimates": [...], "alarms_changed": bool}``:
+the newest estimate of every drive that changed since the last message, at most
+one message per ``live_interval_s``. The first message holds every subscribed
+drive's present estimate, so a page is complete before the next update.
+``{"type": "heartbeat"}`` comes when there has been nothing to send for 5 s.
+"""
 
 from __future__ import annotations
 
 import asyncio
+from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
@@ -10,46 +18,69 @@ from dcmonitor.service.fleet import Fleet
 
 router = APIRouter(prefix="/api/v1", tags=["live"])
 
-#: Close code for a subscriber that fell behind and was dropped.
+#: Close code for a subscriber whose send stalled (it fell behind) and was dropped.
 CLOSE_TOO_SLOW = 4008
+#: A send that has not completed after this long drops the subscriber, s.
+SEND_TIMEOUT_S = 10.0
+#: With nothing to send for this long, a ``{"type": "heartbeat"}`` tells the browser
+#: the connection is alive (a quiet fleet is not a lost connection), s.
+HEARTBEAT_S = 5.0
 
 
 @router.websocket("/live")
 async def live(ws: WebSocket) -> None:
     fleet: Fleet = ws.app.state.fleet
+    interval_s: float = ws.app.state.settings.live_interval_s
     param = ws.query_params.get("drives")
     drives = frozenset(d for d in param.split(",") if d) if param else None
     await ws.accept()
     sub = fleet.live.subscribe(drives)
+    closed = asyncio.ensure_future(_until_disconnect(ws))
     try:
-        # The present state first, so a page is complete before the next update.
+        first: list[dict[str, Any]] = []
         for drive_id in sorted(drives) if drives is not None else fleet.ids():
             try:
                 est = fleet.runtime(drive_id).estimate()
             except LookupError:
                 continue
             if est is not None:
-                await ws.send_json({"type": "estimate", **est.model_dump()})
-        # Wait for an update or for the browser to go away, whichever comes first.
-        closed = asyncio.ensure_future(_until_disconnect(ws))
-        try:
-            while True:
-                nxt = asyncio.ensure_future(sub.queue.get())
-                done, _ = await asyncio.wait({nxt, closed}, return_when=asyncio.FIRST_COMPLETED)
-                if closed in done:
-                    nxt.cancel()
+                first.append(est.model_dump())
+        sub.pending = {}  # the snapshot supersedes anything published meanwhile
+        if not await _send(ws, {"type": "estimates", "estimates": first, "alarms_changed": True}):
+            return
+        while True:
+            ready = asyncio.ensure_future(sub.ready.wait())
+            done, _ = await asyncio.wait({ready, closed}, timeout=HEARTBEAT_S,
+                                         return_when=asyncio.FIRST_COMPLETED)  # fmt: skip
+            if closed in done:
+                ready.cancel()
+                return
+            if ready not in done:
+                ready.cancel()
+                if not await _send(ws, {"type": "heartbeat"}):
                     return
-                msg = nxt.result()
-                if msg is None:
-                    await ws.close(code=CLOSE_TOO_SLOW)
-                    return
-                await ws.send_json(msg)
-        finally:
-            closed.cancel()
+                continue
+            if not await _send(ws, sub.take()):
+                return
+            # Coalesce: whatever arrives during the interval goes out in one message.
+            await asyncio.wait({closed}, timeout=interval_s)
+            if closed.done():
+                return
     except WebSocketDisconnect:
         return
     finally:
+        closed.cancel()
         fleet.live.unsubscribe(sub)
+
+
+async def _send(ws: WebSocket, msg: dict[str, Any]) -> bool:
+    """Send, or drop a browser that takes longer than ``SEND_TIMEOUT_S`` (False)."""
+    try:
+        await asyncio.wait_for(ws.send_json(msg), timeout=SEND_TIMEOUT_S)
+    except TimeoutError:
+        await ws.close(code=CLOSE_TOO_SLOW)
+        return False
+    return True
 
 
 async def _until_disconnect(ws: WebSocket) -> None:

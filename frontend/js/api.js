@@ -1,0 +1,139 @@
+// The one module that talks to the dcmonitor API (REST v1 and the live WebSocket).
+// No DOM here: views get plain data and callbacks.
+
+const BASE = "/api/v1";
+
+/** An API answer that was not 2xx; `fields` lists "loc: message" of a 422. */
+export class ApiError extends Error {
+  constructor(status, detail) {
+    const fields = Array.isArray(detail)
+      ? detail.map((d) => `${(d.loc || []).filter((p) => p !== "body").join(".")}: ${d.msg}`)
+      : [];
+    super(fields.length ? fields.join("; ") : String(detail ?? `HTTP ${status}`));
+    this.status = status;
+    this.fields = fields;
+  }
+}
+
+async function request(method, path, body) {
+  const init = { method, headers: {} };
+  if (body !== undefined) {
+    init.headers["content-type"] = "application/json";
+    init.body = JSON.stringify(body);
+  }
+  const resp = await fetch(BASE + path, init);
+  const text = await resp.text();
+  const data = text ? JSON.parse(text) : null;
+  if (!resp.ok) throw new ApiError(resp.status, data && data.detail);
+  return data;
+}
+
+const enc = encodeURIComponent;
+
+export const listDrives = () => request("GET", "/drives");
+export const getDrive = (id) => request("GET", `/drives/${enc(id)}`);
+export const patchDrive = (id, patch) => request("PATCH", `/drives/${enc(id)}`, patch);
+export const getWaveform = (id) => request("GET", `/drives/${enc(id)}/waveform`);
+
+/** The present estimate, or null while the drive has no samples (404 from the API). */
+export async function getEstimate(id) {
+  try {
+    return await request("GET", `/drives/${enc(id)}/estimate`);
+  } catch (e) {
+    if (e instanceof ApiError && e.status === 404) return null;
+    throw e;
+  }
+}
+
+/** Downsampled history of [startS, endS] (epoch s), at most `maxPoints` buckets. */
+export function getHistory(id, startS, endS, maxPoints) {
+  const q = new URLSearchParams({ start: String(startS), end: String(endS),
+                                  max_points: String(Math.round(maxPoints)) });
+  return request("GET", `/drives/${enc(id)}/history?${q}`);
+}
+
+/** Alarms; `active` true/false/undefined, `driveId` optional. */
+export function listAlarms({ active, driveId } = {}) {
+  const q = new URLSearchParams();
+  if (active !== undefined) q.set("active", String(active));
+  if (driveId !== undefined) q.set("drive_id", driveId);
+  const qs = q.toString();
+  return request("GET", `/alarms${qs ? "?" + qs : ""}`);
+}
+
+export const ackAlarm = (alarmId, by) => request("POST", `/alarms/${alarmId}/ack`, { by });
+
+/**
+ * The live push, reconnecting with backoff. Callbacks:
+ *   onEstimates(list), onAlarmsChanged(), onStatus("connecting"|"live"|"reconnecting", info)
+ * A connection that has been silent (not even a heartbeat) for `staleS` is treated as lost.
+ */
+export class LiveConnection {
+  constructor({ drives = null, onEstimates, onAlarmsChanged = () => {}, onStatus = () => {},
+                staleS = 15 }) {
+    this.drives = drives;
+    this.onEstimates = onEstimates;
+    this.onAlarmsChanged = onAlarmsChanged;
+    this.onStatus = onStatus;
+    this.staleMs = staleS * 1000;
+    this.backoffMs = 500;
+    this.closed = false;
+    this.ws = null;
+    this.lastMessage = 0;
+    this.watchdog = setInterval(() => this._checkStale(), 1000);
+    this._open("connecting");
+  }
+
+  _url() {
+    const proto = location.protocol === "https:" ? "wss:" : "ws:";
+    const q = this.drives ? `?drives=${this.drives.map(enc).join(",")}` : "";
+    return `${proto}//${location.host}${BASE}/live${q}`;
+  }
+
+  _open(status) {
+    this.onStatus(status, {});
+    const ws = new WebSocket(this._url());
+    this.ws = ws;
+    this.lastMessage = Date.now();
+    ws.onopen = () => {
+      this.backoffMs = 500;
+      this.onStatus("live", {});
+    };
+    ws.onmessage = (ev) => {
+      this.lastMessage = Date.now();
+      const msg = JSON.parse(ev.data);
+      if (msg.type !== "estimates") return; // heartbeat
+      if (msg.estimates.length) this.onEstimates(msg.estimates);
+      if (msg.alarms_changed) this.onAlarmsChanged();
+    };
+    ws.onclose = () => {
+      if (this.ws !== ws || this.closed) return;
+      const delay = this.backoffMs;
+      this.backoffMs = Math.min(this.backoffMs * 2, 5000);
+      this.onStatus("reconnecting", { inMs: delay });
+      this.retry = setTimeout(() => this._open("reconnecting"), delay);
+    };
+  }
+
+  _checkStale() {
+    if (this.closed || !this.ws || this.ws.readyState !== WebSocket.OPEN) return;
+    if (Date.now() - this.lastMessage > this.staleMs) this.ws.close(); // onclose reconnects
+  }
+
+  close() {
+    this.closed = true;
+    clearInterval(this.watchdog);
+    clearTimeout(this.retry);
+    if (this.ws) this.ws.close();
+  }
+}
+
+let schemas = null;
+/** The API's component schemas (field descriptions carry the units), fetched once. */
+export async function getSchemas() {
+  if (!schemas) {
+    const resp = await fetch("/openapi.json");
+    schemas = resp.ok ? (await resp.json()).components.schemas : {};
+  }
+  return schemas;
+}

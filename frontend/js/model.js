@@ -1,0 +1,56 @@
+// What the dashboard derives from a drive's configuration and estimate. Pure: no DOM, no API.
+
+export const RPM_PER_RAD_S = 60 / (2 * Math.PI);
+/** An estimate older than this is "no data": the gateway or the drive went quiet, s. */
+export const STALE_S = 15;
+/** Below this speed (rad/s) with no current the drive counts as stopped. */
+export const STOPPED_SPEED_RAD_S = 1;
+
+/** Absolute warning and trip temperatures of a drive, degC. */
+export function thresholdsC(drive) {
+  return {
+    warningC: drive.ambient_c + drive.limits.warning_rise_k,
+    tripC: drive.ambient_c + drive.limits.trip_rise_k,
+  };
+}
+
+/** "running" | "stopped" | "no data", at wall-clock time `nowS` (epoch s). */
+export function driveState(drive, est, nowS) {
+  if (!est || nowS - est.t > STALE_S) return "no data";
+  const idle = Math.abs(est.current_a) < drive.estimator.observable_current_a;
+  return idle && Math.abs(est.speed_rad_s) < STOPPED_SPEED_RAD_S ? "stopped" : "running";
+}
+
+/** Thermal headroom: how far (K) the temperature is below trip; +Infinity without an estimate. */
+export function headroomK(drive, est) {
+  return est ? drive.limits.trip_rise_k - est.temperature_rise_k : Infinity;
+}
+
+/** Fraction (0..1, clipped) of `value` on a 0..`full` bar. */
+export function fraction(value, full) {
+  if (!(full > 0) || !Number.isFinite(value)) return 0;
+  return Math.min(1, Math.max(0, value / full));
+}
+
+/**
+ * The fleet rows in display order: filtered ("alarm": only drives with an active
+ * alarm or a non-ok level) and sorted ("headroom": least thermal headroom first,
+ * "name": by name).
+ */
+export function fleetRows(drives, estimates, activeAlarms, { sort = "headroom", filter = "all" }) {
+  const alarmsByDrive = new Map();
+  for (const a of activeAlarms) {
+    if (!alarmsByDrive.has(a.drive_id)) alarmsByDrive.set(a.drive_id, []);
+    alarmsByDrive.get(a.drive_id).push(a);
+  }
+  let rows = drives.map((d) => {
+    const est = estimates.get(d.id) || null;
+    return { drive: d, est, alarms: alarmsByDrive.get(d.id) || [], headroom: headroomK(d, est) };
+  });
+  if (filter === "alarm") {
+    rows = rows.filter((r) => r.alarms.length > 0 || (r.est && r.est.alarm !== "ok"));
+  }
+  const byName = (a, b) => (a.drive.name || a.drive.id).localeCompare(b.drive.name || b.drive.id);
+  rows.sort(sort === "name" ? byName : (a, b) => a.headroom - b.headroom || byName(a, b));
+  return rows;
+}

@@ -1,0 +1,169 @@
+// plotly.js charts of a drive (window.Plotly, served locally from the plotly package).
+// Live charts grow with Plotly.extendTraces in batches, in a bounded window.
+
+import { RPM_PER_RAD_S } from "../model.js";
+import { localIso } from "../format.js";
+
+const Plotly = window.Plotly;
+const CONFIG = { responsive: true, displaylogo: false };
+const MARGIN = { l: 60, r: 60, t: 30, b: 40 };
+/** Live points kept per trace: 30 min at 2 updates/s. */
+export const LIVE_WINDOW_POINTS = 3600;
+
+function baseLayout(title, yTitle, extra = {}) {
+  return {
+    title: { text: title, font: { size: 14 } },
+    margin: MARGIN,
+    height: 260,
+    xaxis: { type: "date" },
+    yaxis: { title: { text: yTitle } },
+    legend: { orientation: "h", y: -0.25 },
+    ...extra,
+  };
+}
+
+function hline(y, color, label) {
+  return {
+    shape: { type: "line", xref: "paper", x0: 0, x1: 1, y0: y, y1: y,
+             line: { color, width: 1.5, dash: "dash" } },
+    annotation: { xref: "paper", x: 1, y, xanchor: "right", yanchor: "bottom", text: label,
+                  showarrow: false, font: { color, size: 11 } },
+  };
+}
+
+/** Temperature (observed / model only) against warning and trip, speed, and current with limits. */
+export class LiveCharts {
+  constructor(tempEl, speedEl, currentEl) {
+    this.els = [tempEl, speedEl, currentEl];
+    this.queue = [];
+    const line = (name, color, extra = {}) => ({ x: [], y: [], name, type: "scatter",
+                                                  mode: "lines", line: { color }, ...extra });
+    Plotly.newPlot(tempEl, [
+      line("armature, observed (°C)", "#1f5fa8", { connectgaps: false }),
+      line("model prediction only, no current (°C)", "#888",
+           { line: { color: "#888", dash: "dot" }, connectgaps: false }),
+    ], baseLayout("Armature temperature", "°C"), CONFIG);
+    Plotly.newPlot(speedEl, [
+      line("speed (rad/s)", "#2a7d2a"),
+      line("rpm", "rgba(0,0,0,0)", { yaxis: "y2", hoverinfo: "skip", showlegend: false,
+                                     line: { width: 0 } }),
+    ], baseLayout("Speed", "rad/s", {
+      yaxis2: { title: { text: "rpm" }, overlaying: "y", side: "right", showgrid: false },
+    }), CONFIG);
+    Plotly.newPlot(currentEl, [
+      line("continuous limit (A)", "#2a7d2a"),
+      line("600 s limit (A)", "#e0a030", { fill: "tonexty", fillcolor: "rgba(224,160,48,0.15)" }),
+      line("60 s limit (A)", "#c0392b", { fill: "tonexty", fillcolor: "rgba(192,57,43,0.12)" }),
+      line("RMS current (A)", "#222"),
+    ], baseLayout("Armature current and thermal current limits", "A"), CONFIG);
+  }
+
+  setThresholds(warningC, tripC) {
+    const w = hline(warningC, "#e0a030", `warning ${warningC.toFixed(0)} °C`);
+    const t = hline(tripC, "#c0392b", `trip ${tripC.toFixed(0)} °C`);
+    Plotly.relayout(this.els[0], { shapes: [w.shape, t.shape], annotations: [w.annotation, t.annotation] });
+  }
+
+  /** Queue estimates; `flush()` draws them all with one extendTraces per chart. */
+  push(estimates) {
+    this.queue.push(...estimates);
+  }
+
+  /** Fill from history rows (mean per bucket), before live points arrive. */
+  pushHistory(h) {
+    for (let k = 0; k < h.t.length; k++) {
+      this.queue.push({ t: h.t[k], temperature_c: h.temperature_c_mean[k],
+                        observable: h.observable_fraction[k] >= 0.5,
+                        speed_rad_s: h.speed_rad_s_mean[k], current_rms_a: h.current_rms_a_mean[k],
+                        limits: null });
+    }
+  }
+
+  flush() {
+    if (!this.queue.length) return 0;
+    const q = this.queue.sort((a, b) => a.t - b.t);
+    this.queue = [];
+    const x = q.map((e) => localIso(e.t));
+    const obs = q.map((e) => (e.observable ? e.temperature_c : null));
+    const model = q.map((e) => (e.observable ? null : e.temperature_c));
+    const n = LIVE_WINDOW_POINTS;
+    Plotly.extendTraces(this.els[0], { x: [x, x], y: [obs, model] }, [0, 1], n);
+    const w = q.map((e) => e.speed_rad_s);
+    Plotly.extendTraces(this.els[1], { x: [x, x], y: [w, w.map((v) => v * RPM_PER_RAD_S)] },
+                        [0, 1], n);
+    const lim = (key) => q.map((e) => (e.limits ? e.limits[key] : null));
+    Plotly.extendTraces(this.els[2], {
+      x: [x, x, x, x],
+      y: [lim("continuous_current_a"), lim("short_time_current_600s_a"),
+          lim("short_time_current_60s_a"), q.map((e) => e.current_rms_a)],
+    }, [0, 1, 2, 3], n);
+    return q.length;
+  }
+
+  /** Points drawn on the temperature chart (tests read this). */
+  pointCount() {
+    return this.els[0].data[0].x.length;
+  }
+
+  destroy() {
+    this.els.forEach((e) => Plotly.purge(e));
+  }
+}
+
+/** Measured va, ia and the filter's ia_hat over the last ~200 ms (the paper's Fig. 4). */
+export function drawWaveform(el, w) {
+  const tEnd = w.t.length ? w.t[w.t.length - 1] : 0;
+  const ms = w.t.map((t) => (t - tEnd) * 1000);
+  Plotly.react(el, [
+    { x: ms, y: w.ia, name: "ia measured (A)", type: "scatter", mode: "lines",
+      line: { color: "#999", width: 1 } },
+    { x: ms, y: w.ia_hat, name: "ia estimated (A)", type: "scatter", mode: "lines",
+      line: { color: "#c0392b", width: 1.5 } },
+    { x: ms, y: w.va, name: "va measured (V)", type: "scatter", mode: "lines", yaxis: "y2",
+      line: { color: "#1f5fa8", width: 1 } },
+  ], {
+    title: { text: "Waveform: last cycles", font: { size: 14 } },
+    margin: MARGIN, height: 260, legend: { orientation: "h", y: -0.3 },
+    xaxis: { title: { text: "ms before the latest sample" } },
+    yaxis: { title: { text: "A" } },
+    yaxis2: { title: { text: "V" }, overlaying: "y", side: "right", showgrid: false },
+  }, CONFIG);
+}
+
+export const HISTORY_QUANTITIES = {
+  temperature_c: { label: "armature temperature", unit: "°C" },
+  speed_rad_s: { label: "speed", unit: "rad/s" },
+  current_rms_a: { label: "RMS current", unit: "A" },
+};
+
+/** Downsampled history: the mean with a min-max band, of one quantity. */
+export function drawHistory(el, h, quantity, range) {
+  const q = HISTORY_QUANTITIES[quantity];
+  const x = h.t.map(localIso);
+  Plotly.react(el, [
+    { x, y: h[`${quantity}_min`], name: "min", type: "scatter", mode: "lines",
+      line: { width: 0 }, showlegend: false, hoverinfo: "skip" },
+    { x, y: h[`${quantity}_max`], name: `min–max (${q.unit})`, type: "scatter", mode: "lines",
+      line: { width: 0 }, fill: "tonexty", fillcolor: "rgba(31,95,168,0.2)" },
+    { x, y: h[`${quantity}_mean`], name: `mean (${q.unit})`, type: "scatter", mode: "lines",
+      line: { color: "#1f5fa8" } },
+  ], {
+    title: { text: `History: ${q.label} (${h.t.length} buckets)`, font: { size: 14 } },
+    margin: MARGIN, height: 300, legend: { orientation: "h", y: -0.25 },
+    xaxis: { type: "date", range: range.map(localIso) },
+    yaxis: { title: { text: q.unit } },
+  }, CONFIG);
+}
+
+/** Call `fn(startS, endS)` when the user zooms or pans the x axis, `fn(null)` on autoscale. */
+export function onXRange(el, fn, axisToEpoch) {
+  if (typeof el.on !== "function") Plotly.newPlot(el, [], { margin: MARGIN, height: 300 }, CONFIG);
+  el.on("plotly_relayout", (ev) => {
+    if (ev["xaxis.autorange"]) fn(null, null);
+    else if (ev["xaxis.range[0]"] !== undefined) {
+      fn(axisToEpoch(ev["xaxis.range[0]"]), axisToEpoch(ev["xaxis.range[1]"]));
+    } else if (Array.isArray(ev["xaxis.range"])) {
+      fn(axisToEpoch(ev["xaxis.range"][0]), axisToEpoch(ev["xaxis.range"][1]));
+    }
+  });
+}

@@ -1,0 +1,216 @@
+// A drive's page: live summary and charts, waveform, history, alarms, configuration.
+
+import { LiveConnection, getDrive, getEstimate, getHistory, getWaveform } from "../api.js";
+import * as fmt from "../format.js";
+import { RPM_PER_RAD_S, driveState, thresholdsC } from "../model.js";
+import { AlarmsView } from "./alarms.js";
+import { HISTORY_QUANTITIES, LiveCharts, drawHistory, drawWaveform, onXRange } from "./charts.js";
+import { ConfigView } from "./config.js";
+import { clear, el, setClass, setText } from "./dom.js";
+
+/** Live charts start with this much history, s. */
+const PREFILL_S = 600;
+/** The most buckets ever asked for: a few per horizontal pixel at most. */
+const MAX_HISTORY_POINTS = 2000;
+const RANGES = { "1 h": 3600, "8 h": 8 * 3600, "24 h": 24 * 3600 };
+
+export class DrivePage {
+  constructor(shell, driveId) {
+    this.shell = shell;
+    this.driveId = driveId;
+    this.timers = [];
+    this.live = null;
+    this.charts = null;
+    this.est = null;
+    shell.setTitle(driveId);
+    clear(shell.root);
+    this.message = el("p", { class: "message" });
+    shell.root.append(el("p", {}, el("a", { href: "#/" }, "← fleet")), this.message);
+    this._load();
+  }
+
+  async _load() {
+    try {
+      this.drive = await getDrive(this.driveId);
+    } catch (e) {
+      setText(this.message, `drive '${this.driveId}': ${e.message}`);
+      this.message.className = "message error";
+      return;
+    }
+    this._build();
+    this.charts = new LiveCharts(this.tempChart, this.speedChart, this.currentChart);
+    this._thresholds();
+    const now = Date.now() / 1000;
+    try {
+      this.charts.pushHistory(await getHistory(this.driveId, now - PREFILL_S, now, PREFILL_S));
+      this.charts.flush();
+    } catch (e) {
+      setText(this.message, `history could not be loaded: ${e.message}`);
+    }
+    const est = await getEstimate(this.driveId).catch(() => null);
+    if (est) this._summary(est);
+    this.live = new LiveConnection({
+      drives: [this.driveId],
+      onEstimates: (list) => {
+        this.charts.push(list);
+        this._summary(list[list.length - 1]);
+      },
+      onAlarmsChanged: () => this.alarms.refresh(),
+      onStatus: (s, info) => this.shell.setStatus(s, info),
+    });
+    this.timers.push(setInterval(() => this.charts.flush(), 1000)); // batches of points
+    this.timers.push(setInterval(() => this._waveform(), 2000));
+    this.timers.push(setInterval(() => this._summary(this.est), 5000)); // staleness
+    this._waveform();
+    this.alarms.refresh();
+    this._history(RANGES["1 h"]);
+  }
+
+  destroy() {
+    if (this.live) this.live.close();
+    this.timers.forEach(clearInterval);
+    if (this.charts) this.charts.destroy();
+  }
+
+  _build() {
+    const d = this.drive;
+    this.shell.setTitle(d.name || d.id);
+    this.title = el("h1", {}, d.name || d.id);
+    this.state = el("span", { class: "state" });
+    this.alarmBadge = el("span", { class: "badge" });
+    const card = (label, id) => {
+      const value = el("div", { class: "value", id });
+      const sub = el("div", { class: "sub" });
+      return { node: el("div", { class: "card" }, el("div", { class: "label" }, label), value, sub),
+               value, sub };
+    };
+    this.cards = {
+      temp: card("armature temperature", "card-temperature"),
+      speed: card("speed", "card-speed"),
+      current: card("RMS current", "card-current"),
+      cont: card("continuous limit at this speed", "card-continuous"),
+      short: card("short-time limits", "card-short"),
+      ttl: card("time to trip at this current", "card-ttl"),
+    };
+    this.tempChart = el("div", { class: "chart", id: "chart-temperature" });
+    this.speedChart = el("div", { class: "chart", id: "chart-speed" });
+    this.currentChart = el("div", { class: "chart", id: "chart-current" });
+    this.waveChart = el("div", { class: "chart", id: "chart-waveform" });
+    this.historyChart = el("div", { class: "chart", id: "chart-history" });
+    this.quantity = el("select", { id: "history-quantity", onchange: () => this._history(this.range) },
+      ...Object.entries(HISTORY_QUANTITIES).map(([k, q]) => el("option", { value: k }, `${q.label} (${q.unit})`)));
+    const now = Date.now() / 1000;
+    this.from = el("input", { type: "datetime-local", id: "history-from", value: fmt.epochToDatetimeLocal(now - 3600) });
+    this.to = el("input", { type: "datetime-local", id: "history-to", value: fmt.epochToDatetimeLocal(now) });
+    const rangeButtons = Object.entries(RANGES).map(([label, s]) =>
+      el("button", { type: "button", class: "range", dataset: { range: label },
+                     onclick: () => this._history(s) }, label));
+    const custom = el("button", { type: "button", class: "range", dataset: { range: "custom" },
+                                  onclick: () => this._customRange() }, "custom");
+    this.historyInfo = el("span", { class: "sub", id: "history-info" });
+    const alarmBox = el("div", {});
+    const configBox = el("div", {});
+    this.shell.root.append(
+      el("header", { class: "drive-head" }, this.title, el("span", { class: "id" }, d.id), this.state,
+         this.alarmBadge),
+      el("section", { class: "cards" }, ...Object.values(this.cards).map((c) => c.node)),
+      el("section", { class: "charts" }, this.tempChart, this.speedChart, this.currentChart, this.waveChart),
+      el("section", { class: "history" }, el("h2", {}, "History"),
+         el("div", { class: "toolbar" }, ...rangeButtons, el("label", {}, "from ", this.from),
+            el("label", {}, "to ", this.to), custom, this.quantity, this.historyInfo),
+         this.historyChart),
+      el("section", {}, el("h2", {}, "Alarms"), alarmBox),
+      el("section", {}, el("h2", {}, "Configuration"), configBox));
+    this.alarms = new AlarmsView(alarmBox, d.id);
+    this.config = new ConfigView(configBox, d, (saved) => {
+      this.drive = saved;
+      this.title.textContent = saved.name || saved.id;
+      this._thresholds();
+    });
+    onXRange(this.historyChart, (a, b) => {
+      if (a === null) this._history(this.range);
+      else this._historyBetween(a, b, false);
+    }, fmt.axisToEpoch);
+  }
+
+  _thresholds() {
+    const { warningC, tripC } = thresholdsC(this.drive);
+    this.charts.setThresholds(warningC, tripC);
+  }
+
+  _summary(est) {
+    this.est = est;
+    const state = driveState(this.drive, est, Date.now() / 1000);
+    setText(this.state, state);
+    setClass(this.state, `state state-${state.replace(" ", "-")}`);
+    const level = est ? est.alarm : "ok";
+    setText(this.alarmBadge, level === "ok" ? "no alarm" : `alarm: ${level}`);
+    setClass(this.alarmBadge, `badge level-${level}`);
+    this.alarmBadge.id = "drive-alarm";
+    this.alarmBadge.dataset.level = level;
+    if (!est) return;
+    const c = this.cards;
+    const { tripC } = thresholdsC(this.drive);
+    setText(c.temp.value, fmt.degC(est.temperature_c));
+    setText(c.temp.sub, `rise ${fmt.kelvin(est.temperature_rise_k)}, trip at ${fmt.degC(tripC)}` +
+      (est.observable ? "" : " · model prediction only (no current)"));
+    setClass(c.temp.node, `card${est.observable ? "" : " model-only"} level-${level}`);
+    setText(c.speed.value, fmt.radS(est.speed_rad_s));
+    setText(c.speed.sub, fmt.rpm(est.speed_rad_s * RPM_PER_RAD_S));
+    setText(c.current.value, fmt.amps(est.current_rms_a));
+    setText(c.current.sub, `filtered ${fmt.amps(est.current_a)}`);
+    setText(c.cont.value, fmt.amps(est.limits.continuous_current_a));
+    setText(c.short.value, `${fmt.amps(est.limits.short_time_current_60s_a)} for 60 s`);
+    setText(c.short.sub, `${fmt.amps(est.limits.short_time_current_600s_a)} for 600 s`);
+    setText(c.ttl.value, fmt.duration(est.limits.time_to_limit_s));
+    setText(c.ttl.sub, `estimate at ${fmt.localTime(est.t)}`);
+  }
+
+  async _waveform() {
+    if (document.hidden) return;
+    try {
+      drawWaveform(this.waveChart, await getWaveform(this.driveId));
+    } catch (e) {
+      setText(this.message, `waveform could not be loaded: ${e.message}`);
+    }
+  }
+
+  _history(spanS) {
+    this.range = spanS;
+    const now = Date.now() / 1000;
+    this._historyBetween(now - spanS, now, true);
+  }
+
+  _customRange() {
+    const a = fmt.datetimeLocalToEpoch(this.from.value);
+    const b = fmt.datetimeLocalToEpoch(this.to.value);
+    if (!(a < b)) {
+      setText(this.historyInfo, "from must be before to");
+      return;
+    }
+    this._historyBetween(a, b, true);
+  }
+
+  async _historyBetween(startS, endS, setInputs) {
+    const points = Math.min(MAX_HISTORY_POINTS, Math.max(50, this.historyChart.clientWidth || 800));
+    const seq = (this.historySeq = (this.historySeq || 0) + 1);
+    let h;
+    try {
+      h = await getHistory(this.driveId, startS, endS, points);
+    } catch (e) {
+      setText(this.historyInfo, `history could not be loaded: ${e.message}`);
+      return;
+    }
+    if (seq !== this.historySeq) return; // a newer query superseded this one
+    if (setInputs) {
+      this.from.value = fmt.epochToDatetimeLocal(startS);
+      this.to.value = fmt.epochToDatetimeLocal(endS);
+    }
+    drawHistory(this.historyChart, h, this.quantity.value, [startS, endS]);
+    const rows = h.n.reduce((s, n) => s + n, 0);
+    setText(this.historyInfo, `${h.t.length} buckets of ${rows} rows, ` +
+      `${fmt.localTime(startS)} – ${fmt.localTime(endS)}`);
+    this.historyChart.dataset.buckets = String(h.t.length);
+    this.historyChart.dataset.maxPoints = String(points);
+  }
+}

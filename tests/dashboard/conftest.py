@@ -1,0 +1,52 @@
+"""Browser tests: Debian's Chromium driven by Playwright against `dcmonitor serve`,
+fed by emulated gateways streaming simulated thyristor drives in real time."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+from browser_fleet import CHROMIUM, CHROMIUM_ARGS, Fleet, start_fleet
+from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
+    f = start_fleet(tmp_path_factory.mktemp("fleet") / "dashboard.db", 6)
+    try:
+        yield f
+    finally:
+        f.stop.set()
+        f.server.stop()
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[Browser]:
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@pytest.fixture
+def page(browser: Browser) -> Iterator[Page]:
+    """A fresh page; an uncaught script error or a logged error fails the test, except the
+    browser's own reports of a refused connection (the server restart test makes those)."""
+    context = browser.new_context(viewport={"width": 1400, "height": 900})
+    pg = context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    network = ("net::ERR_CONNECTION_REFUSED", "WebSocket connection to")
+
+    def console(m: ConsoleMessage) -> None:
+        if m.type == "error" and not any(x in m.text for x in network):
+            errors.append(m.text)
+
+    pg.on("console", console)
+    try:
+        yield pg
+    finally:
+        context.close()
+    assert errors == []

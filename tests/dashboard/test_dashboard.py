@@ -1,0 +1,198 @@
+"""The dashboard in real headless Chromium against a running service fed by the simulator."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx2 as httpx
+import pytest
+from browser_fleet import HOT_DRIVE, Fleet, screenshot, start_fleet
+from playwright.sync_api import Page, expect
+
+TIMEOUT_MS = 30_000
+
+
+def _row(page: Page, drive_id: str) -> Any:
+    return page.locator(f'#fleet tbody tr[data-drive-id="{drive_id}"]')
+
+
+def test_fleet_page_lists_the_drives_and_updates_live(page: Page, fleet: Fleet) -> None:
+    page.goto(fleet.url + "/")
+    rows = page.locator("#fleet tbody tr")
+    expect(rows).to_have_count(len(fleet.drives), timeout=TIMEOUT_MS)
+    ids = set(rows.evaluate_all("rs => rs.map(r => r.dataset.driveId)"))
+    assert ids == {d.id for d in fleet.drives}
+    expect(page.locator("#connection")).to_have_attribute("data-state", "live")
+    # A running and a stopped drive, told apart from their estimates.
+    expect(_row(page, "mill-1").locator(".state")).to_have_text("running", timeout=TIMEOUT_MS)
+    expect(_row(page, "pump-4").locator(".state")).to_have_text("stopped", timeout=TIMEOUT_MS)
+    # Names are text, with units on every figure.
+    assert _row(page, "mill-1").locator("td.name a").text_content() == "mill 1"
+    temp = _row(page, "mill-1").locator("td.temp .value")
+    expect(temp).to_have_text(_re(r"^-?\d+\.\d °C$"), timeout=TIMEOUT_MS)
+    first = page.evaluate("window.__dcmonitorFleetStats.lastT")
+    page.wait_for_function(f"window.__dcmonitorFleetStats.lastT > {first} + 1",
+                           timeout=TIMEOUT_MS)  # fmt: skip
+    # Least headroom first: the hoist's trip is 60 K above ambient, the others' 105 K.
+    page.wait_for_function(
+        "document.querySelector('#fleet tbody tr').dataset.driveId === 'hoist-3'",
+        timeout=TIMEOUT_MS,
+    )
+    screenshot(page, "fleet")
+
+
+def test_drive_charts_gain_points_and_show_the_waveform(page: Page, fleet: Fleet) -> None:
+    page.goto(fleet.url + "/#/drive/mill-1")
+    expect(page.locator("h1")).to_have_text("mill 1", timeout=TIMEOUT_MS)
+    count = "document.getElementById('chart-temperature').data[0].x.length"
+    page.wait_for_function(f"{count} > 0", timeout=TIMEOUT_MS)
+    before = page.evaluate(count)
+    page.wait_for_function(f"{count} >= {before} + 3", timeout=TIMEOUT_MS)
+    speed = page.evaluate("document.getElementById('chart-speed').data[0].y.slice(-1)[0]")
+    assert 60.0 < speed < 110.0  # rad/s: the mill runs at 86 rad/s
+    limits = page.evaluate(
+        "document.getElementById('chart-current').data.map(t => t.y.slice(-1)[0])"
+    )
+    cont, s600, s60, rms = limits
+    assert 0 < cont <= s600 <= s60 and rms > 0  # A: the bands are ordered
+    page.wait_for_function(
+        "(document.getElementById('chart-waveform').data || []).length === 3"
+        " && document.getElementById('chart-waveform').data[1].y.length >= 100",
+        timeout=TIMEOUT_MS,
+    )
+    wave = page.evaluate(
+        "document.getElementById('chart-waveform').data.map(t => [t.name, t.y.length])"
+    )
+    assert [w[0] for w in wave] == ["ia measured (A)", "ia estimated (A)", "va measured (V)"]
+    expect(page.locator("#card-speed")).to_have_text(_re(r"rad/s$"))
+    screenshot(page, "drive")
+
+
+def test_overheating_drive_warns_on_both_pages_and_is_acknowledged(
+    page: Page, fleet: Fleet
+) -> None:
+    page.goto(fleet.url + "/")
+    row = _row(page, HOT_DRIVE)
+    expect(row.locator(".badge", has_text="temperature warning")).to_be_visible(timeout=60_000)
+    assert row.get_attribute("data-alarm") in ("warning", "trip")
+    page.locator("#filter").select_option("alarm")
+    shown = page.locator("#fleet tbody tr").evaluate_all(
+        "rs => rs.map(r => [r.dataset.driveId, r.dataset.alarm,"
+        " r.querySelectorAll('.badge').length])"
+    )
+    assert HOT_DRIVE in [s[0] for s in shown]
+    assert all(level != "ok" or badges > 0 for _, level, badges in shown)
+
+    page.goto(fleet.url + f"/#/drive/{HOT_DRIVE}")
+    expect(page.locator("#drive-alarm")).to_have_attribute(
+        "data-level", _re("warning|trip"), timeout=TIMEOUT_MS
+    )
+    alarm_row = page.locator("#alarm-list tbody tr", has_text="temperature warning").first
+    expect(alarm_row).to_be_visible(timeout=TIMEOUT_MS)
+    page.locator("#ack-by").fill("shift lead")
+    alarm_row.locator("button.ack").click()
+    expect(page.locator("#alarm-list td.acked-by", has_text="shift lead").first).to_be_visible(
+        timeout=TIMEOUT_MS
+    )
+    alarms = httpx.get(f"{fleet.url}/api/v1/alarms", params={"drive_id": HOT_DRIVE}).json()
+    temp = [a for a in alarms if a["kind"] == "temperature"]
+    assert temp and temp[0]["acked_by"] == "shift lead" and temp[0]["acked_at"] > 0
+    page.goto(fleet.url + "/")
+    expect(_row(page, HOT_DRIVE).locator(".badge.acked", has_text="temperature")).to_be_visible(
+        timeout=TIMEOUT_MS
+    )
+
+
+def test_history_picker_loads_downsampled_data_and_zoom_requeries(page: Page, fleet: Fleet) -> None:
+    page.goto(fleet.url + "/#/drive/mill-1")
+    chart = page.locator("#chart-history")
+    expect(chart).to_have_attribute("data-buckets", _re(r"^[1-9]\d*$"), timeout=TIMEOUT_MS)
+    with page.expect_response(lambda r: "/history?" in r.url) as info:
+        page.locator('button[data-range="8 h"]').click()
+    query = httpx.URL(info.value.url).params
+    assert float(query["end"]) - float(query["start"]) == pytest.approx(8 * 3600, abs=5)
+    assert int(query["max_points"]) <= 2000  # never more than a few thousand to the browser
+    body = info.value.json()
+    assert 0 < len(body["t"]) <= int(query["max_points"])
+    data = page.evaluate(
+        "(() => { const d = document.getElementById('chart-history').data;"
+        " return [d[0].y, d[2].y, d[1].y]; })()"
+    )
+    lo, mean, hi = data
+    assert len(mean) == len(body["t"])
+    assert all(a <= m <= b for a, m, b in zip(lo, mean, hi, strict=True))
+    # Zooming into the last 20 s asks the server again, for that span only.
+    with page.expect_response(lambda r: "/history?" in r.url) as zoom:
+        page.evaluate("""async () => {
+          const f = await import('/js/format.js');
+          const now = Date.now() / 1000;
+          const range = [f.localIso(now - 20), f.localIso(now)];
+          Plotly.relayout('chart-history', {'xaxis.range': range});
+        }""")
+    zq = httpx.URL(zoom.value.url).params
+    assert float(zq["end"]) - float(zq["start"]) == pytest.approx(20.0, abs=2.0)
+    assert abs(float(zq["end"]) - time.time()) < 10
+
+
+def test_browser_modules_derive_state_headroom_and_units(page: Page, fleet: Fleet) -> None:
+    """The pure modules, run in the browser that runs them for real."""
+    page.goto(fleet.url + "/")
+    got = page.evaluate("""async () => {
+      const m = await import('/js/model.js');
+      const f = await import('/js/format.js');
+      const drive = (id, trip) => ({ id, name: id, ambient_c: 20,
+        limits: { warning_rise_k: 50, trip_rise_k: trip },
+        estimator: { observable_current_a: 0.1 } });
+      const est = (rise, current, speed, t) => ({ temperature_rise_k: rise, current_a: current,
+        speed_rad_s: speed, t, alarm: rise > 50 ? 'warning' : 'ok' });
+      const drives = [drive('a', 105), drive('b', 60), drive('c', 105)];
+      const ests = new Map([['a', est(30, 5, 80, 1000)], ['b', est(20, 0, 0, 1000)],
+                            ['c', est(70, 9, 50, 1000)]]);
+      const order = m.fleetRows(drives, ests, [], {}).map(r => r.drive.id);
+      const alarmed = m.fleetRows(drives, ests, [], { filter: 'alarm' }).map(r => r.drive.id);
+      const t = 1765540800.25;
+      return { order, alarmed,
+        states: [m.driveState(drives[0], ests.get('a'), 1005),
+                 m.driveState(drives[1], ests.get('b'), 1005),
+                 m.driveState(drives[0], ests.get('a'), 1100),
+                 m.driveState(drives[0], null, 1000)],
+        roundTrip: f.axisToEpoch(f.localIso(t)) - t,
+        units: [f.degC(61.04), f.duration(75), f.duration(600), f.duration(null), f.amps(NaN)] };
+    }""")
+    assert got["order"] == ["c", "b", "a"]  # headroom 35 K, 40 K, 75 K
+    assert got["alarmed"] == ["c"]
+    assert got["states"] == ["running", "stopped", "no data", "no data"]
+    assert abs(got["roundTrip"]) < 1e-3
+    assert got["units"] == ["61.0 °C", "75 s", "10 min", "∞", "— A"]
+
+
+def test_live_updates_resume_after_a_server_restart(page: Page, tmp_path: Path) -> None:
+    f = start_fleet(tmp_path / "restart.db", 2)
+    try:
+        page.goto(f.url + "/")
+        expect(page.locator("#fleet tbody tr")).to_have_count(2, timeout=TIMEOUT_MS)
+        page.wait_for_function("window.__dcmonitorFleetStats.lastT > 0", timeout=TIMEOUT_MS)
+        f.server.stop()
+        expect(page.locator("#connection")).to_have_attribute(
+            "data-state", "reconnecting", timeout=TIMEOUT_MS
+        )
+        expect(page.locator("#connection")).to_contain_text("connection lost")
+        screenshot(page, "fleet-reconnecting")
+        restarted = time.time()
+        f.server.start()
+        expect(page.locator("#connection")).to_have_attribute("data-state", "live",
+                                                              timeout=TIMEOUT_MS)  # fmt: skip
+        # Estimates computed after the restart arrive (the gateways retried, too).
+        page.wait_for_function(f"window.__dcmonitorFleetStats.lastT > {restarted}",
+                               timeout=TIMEOUT_MS)  # fmt: skip
+    finally:
+        f.stop.set()
+        f.server.stop()
+
+
+def _re(pattern: str) -> Any:
+    import re
+
+    return re.compile(pattern)
