@@ -31,15 +31,19 @@ BATCH = 1000  # samples per batch: 1 s at 1 kHz
 T_BASE = 1_700_000_000.0
 
 
-def payload() -> tuple[bytes, bytes]:
-    """Pre-encoded ``va`` and ``ia`` arrays (V, A) of one 1 s batch of a simulated drive."""
-    run = synthetic_run(MotorParameters(), 1.0, noise_seed=1)
-    return (json.dumps(run.va.round(4).tolist()).encode(),
-            json.dumps(run.ia.round(5).tolist()).encode())  # fmt: skip
+def payload(n: int = BATCH) -> tuple[bytes, bytes]:
+    """Pre-encoded ``va`` and ``ia`` arrays (V, A): ``n`` samples at 1 kHz of a drive
+    in steady state (the last ``n`` of a run of ``n`` ms plus 2 s from rest)."""
+    run = synthetic_run(MotorParameters(), n / 1000.0 + 2.0, noise_seed=1)
+    return (json.dumps(run.va[-n:].round(4).tolist()).encode(),
+            json.dumps(run.ia[-n:].round(5).tolist()).encode())  # fmt: skip
 
 
-def batch(seq: int, va: bytes, ia: bytes, drive: str | None = None) -> bytes:
-    head = f'{{"seq":{seq},"t0":{T_BASE + seq + 0.001:.6f},"dt":0.001,'
+def batch(seq: int, va: bytes, ia: bytes, drive: str | None = None,
+          t0: float | None = None) -> bytes:  # fmt: skip
+    """A batch body; by default batch ``seq`` is second ``seq`` after ``T_BASE``."""
+    t0 = T_BASE + seq + 0.001 if t0 is None else t0
+    head = f'{{"seq":{seq},"t0":{t0:.6f},"dt":0.001,'
     if drive is not None:
         head += f'"drive_id":"{drive}",'
     return head.encode() + b'"va":' + va + b',"ia":' + ia + b"}"

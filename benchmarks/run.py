@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import platform
 
-from benchmarks import ingest, kernel, replay
+from benchmarks import dashboard, ingest, kernel, replay
 
 
 def main() -> None:
@@ -17,6 +17,8 @@ def main() -> None:
     replay.main()
     print("\n== service ingest and history ==")
     ingest.main()
+    print("\n== dashboard ==")
+    dashboard.main()
 
 
 if __name__ == "__main__":

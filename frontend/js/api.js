@@ -45,10 +45,14 @@ export async function getEstimate(id) {
   }
 }
 
-/** Downsampled history of [startS, endS] (epoch s), at most `maxPoints` buckets. */
-export function getHistory(id, startS, endS, maxPoints) {
+/**
+ * Downsampled history of [startS, endS] (epoch s), at most `maxPoints` buckets;
+ * `limits`: with each bucket's thermal current limits (A).
+ */
+export function getHistory(id, startS, endS, maxPoints, { limits = false } = {}) {
   const q = new URLSearchParams({ start: String(startS), end: String(endS),
                                   max_points: String(Math.round(maxPoints)) });
+  if (limits) q.set("limits", "true");
   return request("GET", `/drives/${enc(id)}/history?${q}`);
 }
 
@@ -65,12 +69,14 @@ export const ackAlarm = (alarmId, by) => request("POST", `/alarms/${alarmId}/ack
 
 /**
  * The live push, reconnecting with backoff. Callbacks:
- *   onEstimates(list), onAlarmsChanged(), onStatus("connecting"|"live"|"reconnecting", info)
+ *   onEstimates(list), onAlarmsChanged(), onStatus("connecting"|"live"|"reconnecting", info),
+ *   onTiming(ms): the time one message took, parse and callbacks included (performance.now())
  * A connection that has been silent (not even a heartbeat) for `staleS` is treated as lost.
  */
 export class LiveConnection {
   constructor({ drives = null, onEstimates, onAlarmsChanged = () => {}, onStatus = () => {},
-                staleS = 15 }) {
+                onTiming = () => {}, staleS = 15 }) {
+    this.onTiming = onTiming;
     this.drives = drives;
     this.onEstimates = onEstimates;
     this.onAlarmsChanged = onAlarmsChanged;
@@ -100,11 +106,13 @@ export class LiveConnection {
       this.onStatus("live", {});
     };
     ws.onmessage = (ev) => {
+      const t0 = performance.now();
       this.lastMessage = Date.now();
       const msg = JSON.parse(ev.data);
       if (msg.type !== "estimates") return; // heartbeat
       if (msg.estimates.length) this.onEstimates(msg.estimates);
       if (msg.alarms_changed) this.onAlarmsChanged();
+      this.onTiming(performance.now() - t0);
     };
     ws.onclose = () => {
       if (this.ws !== ws || this.closed) return;

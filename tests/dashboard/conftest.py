@@ -33,12 +33,14 @@ def browser() -> Iterator[Browser]:
 @pytest.fixture
 def page(browser: Browser) -> Iterator[Page]:
     """A fresh page; an uncaught script error or a logged error fails the test, except the
-    browser's own reports of a refused connection (the server restart test makes those)."""
+    browser's own reports of a refused connection (the server restart test makes those) and
+    of a 422, which the page shows to the user (the configuration test makes one)."""
     context = browser.new_context(viewport={"width": 1400, "height": 900})
     pg = context.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
-    network = ("net::ERR_CONNECTION_REFUSED", "WebSocket connection to")
+    network = ("net::ERR_CONNECTION_REFUSED", "WebSocket connection to",
+               "the server responded with a status of 422")  # fmt: skip
 
     def console(m: ConsoleMessage) -> None:
         if m.type == "error" and not any(x in m.text for x in network):

@@ -196,3 +196,32 @@ def _re(pattern: str) -> Any:
     import re
 
     return re.compile(pattern)
+
+
+def test_configuration_is_edited_in_place_and_refusals_name_the_field(
+    page: Page, fleet: Fleet
+) -> None:
+    page.goto(fleet.url + "/#/drive/conveyor-6")
+    warning = page.locator('input[name="limits.warning_rise_k"]')
+    expect(warning).to_have_value("80", timeout=TIMEOUT_MS)
+    expect(warning).to_be_disabled()
+    page.get_by_role("button", name="Edit").click()
+    warning.fill("120")  # above trip (105 K): the API refuses it
+    page.get_by_role("button", name="Save").click()
+    message = page.locator("form.config .message")
+    expect(message).to_contain_text("not saved", timeout=TIMEOUT_MS)
+    expect(message).to_contain_text("trip_rise_k")
+    drive = httpx.get(f"{fleet.url}/api/v1/drives/conveyor-6").json()
+    assert drive["limits"]["warning_rise_k"] == 80.0  # nothing changed
+    warning.fill("75")
+    page.locator('input[name="ambient_c"]').fill("25")
+    page.get_by_role("button", name="Save").click()
+    expect(message).to_contain_text("saved", timeout=TIMEOUT_MS)
+    drive = httpx.get(f"{fleet.url}/api/v1/drives/conveyor-6").json()
+    assert drive["limits"] == {"warning_rise_k": 75.0, "trip_rise_k": 105.0}
+    assert drive["ambient_c"] == 25.0
+    # The warning line of the temperature chart moved with it: 25 degC + 75 K.
+    page.wait_for_function(
+        "document.getElementById('chart-temperature').layout.shapes[0].y0 === 100",
+        timeout=TIMEOUT_MS,
+    )

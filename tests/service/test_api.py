@@ -169,6 +169,28 @@ def test_history_downsampling_keeps_min_and_max(client: TestClient, run: Synthet
                                                    h["speed_rad_s_max"], strict=True))  # fmt: skip
 
 
+def test_history_can_carry_the_thermal_limits_of_each_bucket(
+    client: TestClient, run: SyntheticRun
+) -> None:
+    from dcmonitor.physics import thermal
+
+    _create(client)
+    for seq in range(6):
+        client.post("/api/v1/drives/m1/samples", json=run.batch(seq))
+    params = {"start": T0, "end": T0 + 6.0, "max_points": 3}
+    plain = client.get("/api/v1/drives/m1/history", params=params).json()
+    h = client.get("/api/v1/drives/m1/history", params=params | {"limits": "true"}).json()
+    assert "continuous_current_a" not in plain and len(h["t"]) == 3
+    p = MotorParameters().at_ambient(20.0)
+    for k in range(3):
+        want = thermal.thermal_limits(p, h["current_rms_a_mean"][k], h["speed_rad_s_mean"][k],
+                                      h["rise_k_mean"][k], 105.0)  # fmt: skip
+        assert h["continuous_current_a"][k] == pytest.approx(want.continuous_current_a)
+        assert h["short_time_current_600s_a"][k] == pytest.approx(want.short_time_current_600s_a)
+        assert h["short_time_current_60s_a"][k] == pytest.approx(want.short_time_current_60s_a)
+        assert h["continuous_current_a"][k] < h["short_time_current_600s_a"][k]
+
+
 def test_unknown_query_parameter_is_refused_by_name(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
     client.post("/api/v1/drives/m1/samples", json=run.batch(0))

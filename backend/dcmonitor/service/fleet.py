@@ -141,11 +141,14 @@ class DriveRuntime:
         if not (np.all(np.isfinite(self.estimator.state)) and math.isfinite(current)):
             raise InvalidSamplesError("va, ia: the samples drive the estimate out of range")
         self._keep_recent(before, t, va, ia)
+        # Observed: the interval's RMS current reached the threshold, as for the estimate
+        # (in discontinuous conduction most samples of a loaded drive have no current).
+        obs_a = self.config.estimator.observable_current_a
         history = [
-            HistoryRow(float(r_t), float(temp), float(th), float(w), float(i), bool(obs))
-            for r_t, temp, th, w, i, obs in zip(
+            HistoryRow(float(r_t), float(temp), float(th), float(w), float(i), bool(i >= obs_a))
+            for r_t, temp, th, w, i in zip(
                 rows.t_s, rows.temperature_c, rows.theta_k, rows.omega_mean_rad_s,
-                rows.ia_rms_a, rows.observable, strict=True,
+                rows.ia_rms_a, strict=True,
             )
         ]  # fmt: skip
         return history, self.estimator.snapshot()

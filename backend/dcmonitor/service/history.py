@@ -1,4 +1,5 @@
-"""History as CSV, and the numpy reference of the store's SQL bucketing (used by its tests)."""
+"""History as CSV, thermal limits per bucket, and the numpy reference of the store's SQL
+bucketing (used by its tests)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from dcmonitor.physics import thermal
+from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.service.store import HistoryRow
 
 FIELDS = ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
@@ -53,6 +56,28 @@ def downsample(
     obs = np.array([r.observable for r in rows], dtype=np.float64)
     out["observable_fraction"] = (np.add.reduceat(obs, first) / np.diff(bounds)).tolist()
     return out
+
+
+LIMIT_FIELDS = ("continuous_current_a", "short_time_current_60s_a", "short_time_current_600s_a")
+
+
+def with_limits(
+    columns: dict[str, Any], motor: MotorParameters, ambient_c: float, trip_rise_k: float
+) -> dict[str, Any]:
+    """``columns`` plus each bucket's thermal current limits (A), at its mean speed and rise.
+
+    The same functions as the live estimate's limits (model.md §7), so a chart can show
+    the limits over a span it loads from history rather than only from the moment it opened.
+    """
+    p = motor.at_ambient(ambient_c)
+    out: dict[str, list[float]] = {f: [] for f in LIMIT_FIELDS}
+    for w, rise, i in zip(columns["speed_rad_s_mean"], columns["rise_k_mean"],
+                          columns["current_rms_a_mean"], strict=True):  # fmt: skip
+        lim = thermal.thermal_limits(p, i, w, rise, trip_rise_k)
+        out["continuous_current_a"].append(lim.continuous_current_a)
+        out["short_time_current_60s_a"].append(lim.short_time_current_60s_a)
+        out["short_time_current_600s_a"].append(lim.short_time_current_600s_a)
+    return columns | out
 
 
 def to_csv(columns: dict[str, Any]) -> str:

@@ -69,13 +69,18 @@ export class LiveCharts {
     this.queue.push(...estimates);
   }
 
-  /** Fill from history rows (mean per bucket), before live points arrive. */
+  /** Fill from history buckets (means, and limits if asked for), before live points arrive. */
   pushHistory(h) {
     for (let k = 0; k < h.t.length; k++) {
+      const limits = h.continuous_current_a ? {
+        continuous_current_a: h.continuous_current_a[k],
+        short_time_current_60s_a: h.short_time_current_60s_a[k],
+        short_time_current_600s_a: h.short_time_current_600s_a[k],
+      } : null;
       this.queue.push({ t: h.t[k], temperature_c: h.temperature_c_mean[k],
                         observable: h.observable_fraction[k] >= 0.5,
                         speed_rad_s: h.speed_rad_s_mean[k], current_rms_a: h.current_rms_a_mean[k],
-                        limits: null });
+                        limits });
     }
   }
 

@@ -42,7 +42,8 @@ export class DrivePage {
     this._thresholds();
     const now = Date.now() / 1000;
     try {
-      this.charts.pushHistory(await getHistory(this.driveId, now - PREFILL_S, now, PREFILL_S));
+      this.charts.pushHistory(await getHistory(this.driveId, now - PREFILL_S, now, PREFILL_S,
+                                               { limits: true }));
       this.charts.flush();
     } catch (e) {
       setText(this.message, `history could not be loaded: ${e.message}`);

@@ -17,7 +17,10 @@ export class FleetPage {
     this.rows = new Map(); // drive id -> row view
     this.options = { sort: "headroom", filter: "all" };
     this.renderPending = false;
-    this.stats = { renders: 0, renderMs: 0, lastT: 0 }; // lastT: newest estimate, epoch s
+    // The update loop's own cost (ms, performance.now()), read by the tests and `make bench`;
+    // lastT: the newest estimate's time, epoch s.
+    this.stats = { renders: 0, renderMs: 0, maxRenderMs: 0, updateMs: 0, messages: 0,
+                   estimates: 0, lastT: 0 };
     window.__dcmonitorFleetStats = this.stats; // read by the browser tests and the benchmark
 
     shell.setTitle("fleet");
@@ -42,6 +45,7 @@ export class FleetPage {
       onEstimates: (list) => this._estimates(list),
       onAlarmsChanged: () => this._refreshAlarms(),
       onStatus: (s, info) => shell.setStatus(s, info),
+      onTiming: (ms) => { this.stats.updateMs += ms; },
     });
     // Staleness ("no data") needs a render even when nothing arrives; new drives appear.
     this.timers = [setInterval(() => this._scheduleRender(), 5000),
@@ -78,6 +82,8 @@ export class FleetPage {
   }
 
   _estimates(list) {
+    this.stats.messages += 1;
+    this.stats.estimates += list.length;
     let unknown = false;
     for (const est of list) {
       this.estimates.set(est.drive_id, est);
@@ -128,6 +134,8 @@ export class FleetPage {
     performance.measure("fleet-render", { start: t0, end: t1 });
     this.stats.renders += 1;
     this.stats.renderMs += t1 - t0;
+    this.stats.updateMs += t1 - t0;
+    this.stats.maxRenderMs = Math.max(this.stats.maxRenderMs, t1 - t0);
   }
 }
 

@@ -11,7 +11,7 @@ import anyio.to_thread
 from fastapi import APIRouter, HTTPException, Query, Response
 
 from dcmonitor.service.deps import DriveDep, StoreDep
-from dcmonitor.service.history import to_csv
+from dcmonitor.service.history import to_csv, with_limits
 from dcmonitor.service.schemas import Estimate
 
 router = APIRouter(prefix="/api/v1/drives/{drive_id}", tags=["readings"])
@@ -60,6 +60,12 @@ async def get_history(
     end: Annotated[str | None, Query(description="epoch s or ISO 8601; default now")] = None,
     max_points: Annotated[int, Query(ge=1, le=10_000)] = 1000,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
+    limits: Annotated[
+        bool,
+        Query(
+            description="add each bucket's thermal current limits (A) at its mean speed and rise"
+        ),
+    ] = False,
 ) -> dict[str, Any] | Response:
     t_end = _epoch("end", end, time.time())
     t_start = _epoch("start", start, t_end - 3600.0)
@@ -68,6 +74,11 @@ async def get_history(
     cols = await anyio.to_thread.run_sync(
         store.history_buckets, drive.drive_id, t_start, t_end, max_points
     )
+    if limits:
+        cfg = drive.config
+        cols = await anyio.to_thread.run_sync(
+            with_limits, cols, cfg.motor, drive.estimator.ambient_c, cfg.limits.trip_rise_k
+        )
     if format == "csv":
         return Response(to_csv(cols), media_type="text/csv")
     return {"drive_id": drive.drive_id, "start": t_start, "end": t_end, **cols}
