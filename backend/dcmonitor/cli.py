@@ -218,7 +218,7 @@ def cmd_demo(args: argparse.Namespace) -> None:
     url = f"http://{settings.host}:{settings.port}"
     stop = threading.Event()
     run_fleet(url, args.drives, stop)
-    print(f"dcmonitor: {args.drives} simulated drives streaming to {url}  "
+    print(f"dcmonitor: {args.drives} simulated drives streaming; dashboard at {url}/  "
           f"(API docs: {url}/docs; Ctrl-C stops)", flush=True)  # fmt: skip
     try:
         uvicorn.run(create_app(settings), **uvicorn_options(settings), log_level="warning")
