@@ -1,4 +1,5 @@
-"""`dcmonitor serve` as a real process: started, stopped, restarted on the same port and file."""
+"""The service under test: `dcmonitor serve` as a real process (started, stopped, restarted
+on the same port and file), or the app in a TestClient; tokens for either."""
 
 from __future__ import annotations
 
@@ -10,6 +11,11 @@ import time
 from pathlib import Path
 
 import httpx2 as httpx
+from fastapi.testclient import TestClient
+
+from dcmonitor.service.app import create_app
+from dcmonitor.service.auth import new_token
+from dcmonitor.service.settings import Settings
 
 
 def free_port() -> int:
@@ -25,6 +31,21 @@ class ServeProcess:
         self.env = os.environ | {"DCMONITOR_PORT": str(self.port),
                                  "DCMONITOR_DATABASE_URL": f"sqlite:///{db}"} | env  # fmt: skip
         self.proc: subprocess.Popen[bytes] | None = None
+        self.admin_token = self.token("admin")
+        self.headers = {"authorization": f"Bearer {self.admin_token}"}
+        self.http = httpx.Client(base_url=self.url, headers=self.headers, timeout=30)
+
+    @property
+    def ws_url(self) -> str:
+        return self.url.replace("http://", "ws://", 1)
+
+    def token(self, role: str, *drives: str) -> str:
+        """A new token, made by `dcmonitor token create` against the server's database."""
+        args = [str(Path(sys.executable).parent / "dcmonitor"), "token", "create", "--role", role]
+        for d in drives:
+            args += ["--drive", d]
+        out = subprocess.run(args, env=self.env, check=True, capture_output=True, text=True)
+        return out.stdout.strip().splitlines()[-1]
 
     def start(self, timeout_s: float = 30.0) -> ServeProcess:
         exe = Path(sys.executable).parent / "dcmonitor"
@@ -45,3 +66,26 @@ class ServeProcess:
             self.proc.terminate()
             self.proc.wait(timeout=15)
         self.proc = None
+
+    def close(self) -> None:
+        """Stop for good: the server and the client's connections."""
+        self.stop()
+        self.http.close()
+
+
+def make_token(client: TestClient, role: str, *drives: str) -> str:
+    """A new token of ``role`` in the app's store."""
+    token, rec = new_token(role, drives)
+    client.app.state.store.create_token(rec)  # type: ignore[attr-defined]
+    return token
+
+
+def authorized(client: TestClient, role: str = "admin", *drives: str) -> TestClient:
+    """``client`` with a new token of ``role`` on every request."""
+    client.headers["authorization"] = f"Bearer {make_token(client, role, *drives)}"
+    return client
+
+
+def api_client(db_url: str, **settings: object) -> TestClient:
+    """A TestClient of a fresh app on ``db_url`` (enter it with ``with``)."""
+    return TestClient(create_app(Settings(database_url=db_url, **settings)))  # type: ignore[arg-type]

@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from collections.abc import Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO, TypeVar
 
@@ -186,7 +188,8 @@ def cmd_simulate(args: argparse.Namespace) -> None:
 def uvicorn_options(settings: Settings) -> dict[str, Any]:
     """uvloop and httptools (the C event loop and HTTP parser): ingest is request-bound."""
     return {"host": settings.host, "port": settings.port, "loop": "uvloop", "http": "httptools",
-            "access_log": settings.access_log}  # fmt: skip
+            "access_log": settings.access_log,
+            "ws_max_size": settings.ws_max_message_bytes}  # fmt: skip
 
 
 def cmd_serve(args: argparse.Namespace) -> None:
@@ -210,20 +213,84 @@ def cmd_demo(args: argparse.Namespace) -> None:
     import uvicorn
 
     from dcmonitor.service.app import create_app
+    from dcmonitor.service.auth import new_token
     from dcmonitor.service.settings import Settings
-    from dcmonitor.simulation.gateway import run_fleet
+    from dcmonitor.service.store import SqliteStore
+    from dcmonitor.simulation.gateway import demo_fleet, run_fleet
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     settings = Settings(**overrides)
     url = f"http://{settings.host}:{settings.port}"
+    # Fresh tokens each run (the last run's demo tokens are revoked): an admin token for
+    # the person at the dashboard, and one gateway token per emulated drive.
+    store = SqliteStore(settings.sqlite_path())
+    now = time.time()
+    for old in store.list_tokens():
+        if old.label.startswith("demo") and old.revoked_at is None:
+            store.revoke_token(old.id, now)
+    admin, rec = new_token("admin", label="demo admin")
+    store.create_token(rec)
+    gateways: dict[str, str] = {}
+    for drive in demo_fleet(args.drives):
+        gateways[drive.id], rec = new_token("gateway", (drive.id,), label="demo gateway")
+        store.create_token(rec)
+        cp = store.checkpoint(drive.id)
+        if cp is not None and cp[0] > LEGACY_DEMO_SEQ:  # numbered by samples, not batches
+            store.delete_drive(drive.id)
+            print(f"dcmonitor: re-created {drive.id} (its batches were numbered by an older "
+                  "version)", flush=True)  # fmt: skip
+    store.close()
     stop = threading.Event()
-    run_fleet(url, args.drives, stop)
+    run_fleet(url, args.drives, stop, admin_token=admin, gateway_tokens=gateways)
     print(f"dcmonitor: {args.drives} simulated drives streaming; dashboard at {url}/  "
           f"(API docs: {url}/docs; Ctrl-C stops)", flush=True)  # fmt: skip
+    print(f"dcmonitor: admin token for the dashboard and the API (this run only):\n{admin}",
+          flush=True)  # fmt: skip
     try:
         uvicorn.run(create_app(settings), **uvicorn_options(settings), log_level="warning")
     finally:
         stop.set()
+
+
+#: Before batch numbering, the demo's seq counted samples (epoch ms, about 1.7e12).
+LEGACY_DEMO_SEQ = 10**11
+
+
+def cmd_token(args: argparse.Namespace) -> None:
+    from dcmonitor.service.auth import new_token
+    from dcmonitor.service.settings import Settings
+    from dcmonitor.service.store import SqliteStore
+
+    try:
+        store = SqliteStore(Settings().sqlite_path())
+    except (ValidationError, ValueError) as e:
+        raise CliError(str(e)) from e
+    try:
+        if args.token_command == "create":
+            try:
+                token, rec = new_token(args.role, tuple(args.drive), args.label)
+            except ValueError as e:
+                raise CliError(str(e)) from e
+            store.create_token(rec)
+            bound = f" for drives {', '.join(rec.drives)}" if rec.drives else ""
+            print(f"created {rec.role} token {rec.id}{bound}; it is shown only now:", flush=True)
+            print(token)
+        elif args.token_command == "list":
+            print("id        role     created (UTC)        revoked (UTC)        drives  label")
+            for r in store.list_tokens():
+                print(f"{r.id:9s} {r.role:8s} {_utc(r.created_at):20s} "
+                      f"{_utc(r.revoked_at) if r.revoked_at else '-':20s} "
+                      f"{','.join(r.drives) or '-'}  {r.label}")  # fmt: skip
+        elif not store.revoke_token(args.token_id, time.time()):
+            raise CliError(f"token_id: no valid token {args.token_id!r}")
+        else:
+            print(f"revoked token {args.token_id}")
+    finally:
+        store.close()
+
+
+def _utc(t: float) -> str:
+    return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M:%S")
 
 
 def _bind_args(p: argparse.ArgumentParser) -> None:
@@ -311,6 +378,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _bind_args(sv)
     sv.set_defaults(func=cmd_serve)
+
+    tk = sub.add_parser(
+        "token",
+        help="create, list or revoke API tokens in the configured database",
+        description="Bearer tokens for the API, stored hashed in the database that "
+        "DCMONITOR_DATABASE_URL names. Roles: admin (configure drives), gateway (write "
+        "samples of its --drive drives), viewer (read, acknowledge alarms).",
+    )
+    tks = tk.add_subparsers(dest="token_command", required=True)
+    tc = tks.add_parser("create", help="a new token, printed once as the last line of stdout")
+    tc.add_argument("--role", required=True, choices=["admin", "gateway", "viewer"])
+    tc.add_argument("--drive", action="append", default=[], metavar="ID",
+                    help="a drive a gateway token may write (repeat for several)")  # fmt: skip
+    tc.add_argument("--label", default="", help="a note shown by list (who or what it is for)")
+    tks.add_parser("list", help="all tokens, valid and revoked (never their text)")
+    tr = tks.add_parser("revoke", help="revoke a token by its id (takes effect within 1 s)")
+    tr.add_argument("token_id")
+    tk.set_defaults(func=cmd_token)
 
     dm = sub.add_parser(
         "demo",

@@ -2,6 +2,24 @@
 // No DOM here: views get plain data and callbacks.
 
 const BASE = "/api/v1";
+const TOKEN_KEY = "dcmonitor.token";
+const unauthorizedHandlers = [];
+
+/** The bearer token of this browser session (sessionStorage: gone when the tab closes). */
+export const session = {
+  token: () => sessionStorage.getItem(TOKEN_KEY),
+  signIn: (token) => sessionStorage.setItem(TOKEN_KEY, token.trim()),
+  signOut: () => sessionStorage.removeItem(TOKEN_KEY),
+};
+
+/** Call `fn` when the API refuses the session's token (401), e.g. after it was revoked. */
+export function onUnauthorized(fn) {
+  unauthorizedHandlers.push(fn);
+}
+
+function unauthorized() {
+  for (const fn of unauthorizedHandlers) fn();
+}
 
 /** An API answer that was not 2xx; `fields` lists "loc: message" of a 422. */
 export class ApiError extends Error {
@@ -15,8 +33,10 @@ export class ApiError extends Error {
   }
 }
 
-async function request(method, path, body) {
+async function request(method, path, body, { quiet401 = false } = {}) {
   const init = { method, headers: {} };
+  const token = session.token();
+  if (token) init.headers.authorization = `Bearer ${token}`;
   if (body !== undefined) {
     init.headers["content-type"] = "application/json";
     init.body = JSON.stringify(body);
@@ -24,9 +44,15 @@ async function request(method, path, body) {
   const resp = await fetch(BASE + path, init);
   const text = await resp.text();
   const data = text ? JSON.parse(text) : null;
-  if (!resp.ok) throw new ApiError(resp.status, data && data.detail);
+  if (!resp.ok) {
+    if (resp.status === 401 && !quiet401) unauthorized();
+    throw new ApiError(resp.status, data && data.detail);
+  }
   return data;
 }
+
+/** `{token_id, role, drives}` of the session's token; 401 without a valid one. */
+export const whoami = () => request("GET", "/whoami", undefined, { quiet401: true });
 
 const enc = encodeURIComponent;
 
@@ -69,7 +95,7 @@ export const ackAlarm = (alarmId, by) => request("POST", `/alarms/${alarmId}/ack
 
 /**
  * The live push, reconnecting with backoff. Callbacks:
- *   onEstimates(list), onAlarmsChanged(), onStatus("connecting"|"live"|"reconnecting", info),
+ *   onEstimates(list, serverTimeS), onAlarmsChanged(), onStatus("connecting"|"live"|"reconnecting", info),
  *   onTiming(ms): the time one message took, parse and callbacks included (performance.now())
  * A connection that has been silent (not even a heartbeat) for `staleS` is treated as lost.
  */
@@ -92,8 +118,12 @@ export class LiveConnection {
 
   _url() {
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    const q = this.drives ? `?drives=${this.drives.map(enc).join(",")}` : "";
-    return `${proto}//${location.host}${BASE}/live${q}`;
+    const q = new URLSearchParams();
+    if (this.drives) q.set("drives", this.drives.join(","));
+    const token = session.token(); // browsers cannot set headers on a WebSocket
+    if (token) q.set("access_token", token);
+    const qs = q.toString();
+    return `${proto}//${location.host}${BASE}/live${qs ? "?" + qs : ""}`;
   }
 
   _open(status) {
@@ -110,12 +140,17 @@ export class LiveConnection {
       this.lastMessage = Date.now();
       const msg = JSON.parse(ev.data);
       if (msg.type !== "estimates") return; // heartbeat
-      if (msg.estimates.length) this.onEstimates(msg.estimates);
+      if (msg.estimates.length) this.onEstimates(msg.estimates, msg.server_time);
       if (msg.alarms_changed) this.onAlarmsChanged();
       this.onTiming(performance.now() - t0);
     };
-    ws.onclose = () => {
+    ws.onclose = (ev) => {
       if (this.ws !== ws || this.closed) return;
+      if (ev.code === 4401) { // the token is no longer valid: reconnecting will not help
+        this.close();
+        unauthorized();
+        return;
+      }
       const delay = this.backoffMs;
       this.backoffMs = Math.min(this.backoffMs * 2, 5000);
       this.onStatus("reconnecting", { inMs: delay });

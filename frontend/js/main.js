@@ -1,17 +1,39 @@
-// Entry point: routes "#/" to the fleet page and "#/drive/<id>" to a drive's page.
+// Entry point: checks the session's token, then routes "#/" to the fleet page and
+// "#/drive/<id>" to a drive's page; without a valid token it shows the sign-in form.
 
+import { onUnauthorized, session, whoami } from "./api.js";
 import { DrivePage } from "./views/drive.js";
 import { FleetPage } from "./views/fleet.js";
+import { LoginPage } from "./views/login.js";
 import { Shell } from "./views/shell.js";
 
 const shell = new Shell(document);
 let page = null;
+let generation = 0; // a route() started later wins over one still waiting for whoami
 
-function route() {
+async function route() {
+  const mine = ++generation;
   if (page) page.destroy();
+  page = null;
+  let me;
+  try {
+    me = await whoami();
+  } catch (e) {
+    if (mine !== generation) return;
+    const reason = e.status === 401
+      ? (session.token() ? `not signed in: ${e.message}` : "")
+      : `the service did not answer: ${e.message}`;
+    if (e.status === 401) session.signOut();
+    shell.setUser(null);
+    page = new LoginPage(shell, reason, route);
+    return;
+  }
+  if (mine !== generation) return;
+  shell.setUser(me, () => { session.signOut(); route(); });
   const m = /^#\/drive\/(.+)$/.exec(location.hash);
-  page = m ? new DrivePage(shell, decodeURIComponent(m[1])) : new FleetPage(shell);
+  page = m ? new DrivePage(shell, decodeURIComponent(m[1]), me) : new FleetPage(shell, me);
 }
 
+onUnauthorized(() => route());
 window.addEventListener("hashchange", route);
 route();

@@ -14,10 +14,31 @@ export function thresholdsC(drive) {
   };
 }
 
-/** "running" | "stopped" | "no data", at wall-clock time `nowS` (epoch s). */
+/**
+ * An estimate's age on the service's clock, not the browser's (which may be off): the age
+ * when it arrived (the message's `server_time` - `t`) plus the time since, by the browser.
+ */
+export class EstimateAge {
+  constructor(est, serverTimeS, receivedMs = Date.now()) {
+    this.t = est.t;
+    this.atReceipt = serverTimeS === undefined ? 0 : serverTimeS - est.t;
+    this.receivedMs = receivedMs;
+  }
+
+  /** The estimate's time (epoch s) plus its present age: "now" on the service's clock. */
+  now(nowMs = Date.now()) {
+    return this.t + this.atReceipt + (nowMs - this.receivedMs) / 1000;
+  }
+}
+
+/**
+ * "running" | "stopped" | "no data" at `nowS` (epoch s on the service's clock, see
+ * EstimateAge). Stopped: no current over the last second (RMS: in discontinuous
+ * conduction a loaded drive has none between pulses) and no speed.
+ */
 export function driveState(drive, est, nowS) {
   if (!est || nowS - est.t > STALE_S) return "no data";
-  const idle = Math.abs(est.current_a) < drive.estimator.observable_current_a;
+  const idle = est.current_rms_a < drive.estimator.observable_current_a;
   return idle && Math.abs(est.speed_rad_s) < STOPPED_SPEED_RAD_S ? "stopped" : "running";
 }
 

@@ -7,7 +7,6 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-import httpx2 as httpx
 from playwright.sync_api import Page
 
 from dcmonitor.simulation.gateway import DEMO_MOTOR, DemoDrive, GatewayEmulator, demo_fleet
@@ -37,13 +36,14 @@ def start_fleet(db: Path, n: int) -> Fleet:
     drives = demo_fleet(n)
     if any(d.id == HOT_DRIVE for d in drives):
         limits = {"warning_rise_k": HOT_WARNING_RISE_K, "trip_rise_k": HOT_TRIP_RISE_K}
-        r = httpx.post(f"{server.url}/api/v1/drives", json={
+        r = server.http.post("/api/v1/drives", json={
             "id": HOT_DRIVE, "name": "hoist 3", "motor": DEMO_MOTOR.model_dump(),
             "estimator": {"current_clip_a": 24.9}, "limits": limits})  # fmt: skip
         assert r.status_code == 201, r.text
     stop = threading.Event()
     for k, d in enumerate(drives):
-        em = GatewayEmulator(server.url, d, stop, seed=k + 1)
+        em = GatewayEmulator(server.url, d, stop, seed=k + 1, token=server.token("gateway", d.id),
+                             admin_token=server.admin_token)  # fmt: skip
         threading.Thread(target=em.run, name=f"gw-{d.id}", daemon=True).start()
     return Fleet(server, drives, stop)
 

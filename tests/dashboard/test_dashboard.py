@@ -96,7 +96,7 @@ def test_overheating_drive_warns_on_both_pages_and_is_acknowledged(
     expect(page.locator("#alarm-list td.acked-by", has_text="shift lead").first).to_be_visible(
         timeout=TIMEOUT_MS
     )
-    alarms = httpx.get(f"{fleet.url}/api/v1/alarms", params={"drive_id": HOT_DRIVE}).json()
+    alarms = fleet.server.http.get("/api/v1/alarms", params={"drive_id": HOT_DRIVE}).json()
     temp = [a for a in alarms if a["kind"] == "temperature"]
     assert temp and temp[0]["acked_by"] == "shift lead" and temp[0]["acked_at"] > 0
     page.goto(fleet.url + "/")
@@ -145,15 +145,18 @@ def test_browser_modules_derive_state_headroom_and_units(page: Page, fleet: Flee
       const drive = (id, trip) => ({ id, name: id, ambient_c: 20,
         limits: { warning_rise_k: 50, trip_rise_k: trip },
         estimator: { observable_current_a: 0.1 } });
-      const est = (rise, current, speed, t) => ({ temperature_rise_k: rise, current_a: current,
-        speed_rad_s: speed, t, alarm: rise > 50 ? 'warning' : 'ok' });
+      // current_a is the last sample's: zero between conduction pulses of a loaded drive
+      const est = (rise, current, speed, t) => ({ temperature_rise_k: rise, current_a: 0,
+        current_rms_a: current, speed_rad_s: speed, t, alarm: rise > 50 ? 'warning' : 'ok' });
       const drives = [drive('a', 105), drive('b', 60), drive('c', 105)];
       const ests = new Map([['a', est(30, 5, 80, 1000)], ['b', est(20, 0, 0, 1000)],
                             ['c', est(70, 9, 50, 1000)]]);
       const order = m.fleetRows(drives, ests, [], {}).map(r => r.drive.id);
       const alarmed = m.fleetRows(drives, ests, [], { filter: 'alarm' }).map(r => r.drive.id);
       const t = 1765540800.25;
-      return { order, alarmed,
+      // 10 s old on arrival by the service's clock, 4 s later by the browser's: 14 s old.
+      const age = new m.EstimateAge({ t: 1000 }, 1010, 50000).now(54000) - 1000;
+      return { order, alarmed, age,
         states: [m.driveState(drives[0], ests.get('a'), 1005),
                  m.driveState(drives[1], ests.get('b'), 1005),
                  m.driveState(drives[0], ests.get('a'), 1100),
@@ -164,6 +167,7 @@ def test_browser_modules_derive_state_headroom_and_units(page: Page, fleet: Flee
     assert got["order"] == ["c", "b", "a"]  # headroom 35 K, 40 K, 75 K
     assert got["alarmed"] == ["c"]
     assert got["states"] == ["running", "stopped", "no data", "no data"]
+    assert got["age"] == 14
     assert abs(got["roundTrip"]) < 1e-3
     assert got["units"] == ["61.0 °C", "75 s", "10 min", "∞", "— A"]
 
@@ -171,7 +175,10 @@ def test_browser_modules_derive_state_headroom_and_units(page: Page, fleet: Flee
 def test_live_updates_resume_after_a_server_restart(page: Page, tmp_path: Path) -> None:
     f = start_fleet(tmp_path / "restart.db", 2)
     try:
-        page.goto(f.url + "/")
+        page.goto(f.url + "/")  # no token in this session: the sign-in form, signed in as a viewer
+        page.locator("#token").fill(f.server.token("viewer"))
+        page.get_by_role("button", name="Sign in").click()
+        expect(page.locator("#role")).to_have_attribute("data-role", "viewer")
         expect(page.locator("#fleet tbody tr")).to_have_count(2, timeout=TIMEOUT_MS)
         page.wait_for_function("window.__dcmonitorFleetStats.lastT > 0", timeout=TIMEOUT_MS)
         f.server.stop()
@@ -189,7 +196,7 @@ def test_live_updates_resume_after_a_server_restart(page: Page, tmp_path: Path) 
                                timeout=TIMEOUT_MS)  # fmt: skip
     finally:
         f.stop.set()
-        f.server.stop()
+        f.server.close()
 
 
 def _re(pattern: str) -> Any:
@@ -211,13 +218,13 @@ def test_configuration_is_edited_in_place_and_refusals_name_the_field(
     message = page.locator("form.config .message")
     expect(message).to_contain_text("not saved", timeout=TIMEOUT_MS)
     expect(message).to_contain_text("trip_rise_k")
-    drive = httpx.get(f"{fleet.url}/api/v1/drives/conveyor-6").json()
+    drive = fleet.server.http.get("/api/v1/drives/conveyor-6").json()
     assert drive["limits"]["warning_rise_k"] == 80.0  # nothing changed
     warning.fill("75")
     page.locator('input[name="ambient_c"]').fill("25")
     page.get_by_role("button", name="Save").click()
     expect(message).to_contain_text("saved", timeout=TIMEOUT_MS)
-    drive = httpx.get(f"{fleet.url}/api/v1/drives/conveyor-6").json()
+    drive = fleet.server.http.get("/api/v1/drives/conveyor-6").json()
     assert drive["limits"] == {"warning_rise_k": 75.0, "trip_rise_k": 105.0}
     assert drive["ambient_c"] == 25.0
     # The warning line of the temperature chart moved with it: 25 degC + 75 K.
@@ -225,3 +232,36 @@ def test_configuration_is_edited_in_place_and_refusals_name_the_field(
         "document.getElementById('chart-temperature').layout.shapes[0].y0 === 100",
         timeout=TIMEOUT_MS,
     )
+
+
+def test_sign_in_is_required_and_rights_follow_the_role(page: Page, tmp_path: Path) -> None:
+    f = start_fleet(tmp_path / "signin.db", 1)
+    try:
+        page.goto(f.url + "/")
+        expect(page.locator("form.login")).to_be_visible(timeout=TIMEOUT_MS)
+        assert page.locator("#fleet").count() == 0  # nothing is shown without a token
+        page.locator("#token").fill("dcm_00000000_not-a-token")
+        page.get_by_role("button", name="Sign in").click()
+        expect(page.locator("#login-message")).to_contain_text("unknown or revoked token")
+        viewer = f.server.token("viewer")
+        page.locator("#token").fill(viewer)
+        page.get_by_role("button", name="Sign in").click()
+        page.goto(f.url + "/#/drive/mill-1")
+        expect(page.locator("h1")).to_have_text("mill 1", timeout=TIMEOUT_MS)
+        # A viewer reads the configuration and may acknowledge, but not edit.
+        expect(page.locator("form.config")).to_contain_text("read only")
+        assert page.get_by_role("button", name="Edit").count() == 0
+        expect(page.locator("#ack-by")).to_be_visible()
+        # Revoking the token signs the browser out at its next request.
+        viewer_id = viewer.split("_")[1]
+        import subprocess  # noqa: E401
+        import sys
+
+        subprocess.run([str(Path(sys.executable).parent / "dcmonitor"), "token", "revoke",
+                        viewer_id], env=f.server.env, check=True, capture_output=True)  # fmt: skip
+        time.sleep(1.2)  # the service trusts a checked token for 1 s
+        page.locator('button[data-range="8 h"]').click()
+        expect(page.locator("form.login")).to_be_visible(timeout=TIMEOUT_MS)
+    finally:
+        f.stop.set()
+        f.server.close()

@@ -8,9 +8,7 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from dcmonitor.service.app import create_app
-from dcmonitor.service.settings import Settings
-from serving import ServeProcess
+from serving import ServeProcess, api_client, authorized
 
 
 @pytest.fixture
@@ -20,15 +18,16 @@ def db_url(tmp_path: Path) -> str:
 
 @pytest.fixture
 def client(db_url: str) -> Iterator[TestClient]:
-    with TestClient(create_app(Settings(database_url=db_url))) as c:
-        yield c
+    """The app on a real SQLite file, with an admin token."""
+    with api_client(db_url) as c:
+        yield authorized(c)
 
 
 @pytest.fixture
-def live_server(tmp_path: Path) -> Iterator[str]:
-    """`dcmonitor serve` as a real process on a free port; yields its base URL."""
+def live_server(tmp_path: Path) -> Iterator[ServeProcess]:
+    """`dcmonitor serve` as a real process on a free port, with an admin token."""
     server = ServeProcess(tmp_path / "live.db").start()
     try:
-        yield server.url
+        yield server
     finally:
-        server.stop()
+        server.close()

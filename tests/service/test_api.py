@@ -9,9 +9,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.service.app import create_app
-from dcmonitor.service.settings import Settings
 from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+from serving import api_client, authorized
 
 T0 = 1_700_000_000.0
 
@@ -218,12 +217,14 @@ def test_history_as_csv_and_iso_times(client: TestClient, run: SyntheticRun) -> 
 
 
 def test_restart_resumes_drives_state_and_seq(db_url: str, run: SyntheticRun) -> None:
-    with TestClient(create_app(Settings(database_url=db_url))) as c:
+    with api_client(db_url) as c:
+        authorized(c)
         _create(c)
         for seq in range(5):
             c.post("/api/v1/drives/m1/samples", json=run.batch(seq))
         before = c.get("/api/v1/drives/m1/estimate").json()
-    with TestClient(create_app(Settings(database_url=db_url))) as c:
+    with api_client(db_url) as c:
+        authorized(c)
         assert c.get("/api/v1/drives/m1/estimate").json() == before
         dup = c.post("/api/v1/drives/m1/samples", json=run.batch(4)).json()
         assert dup["duplicate"] is True
@@ -234,14 +235,16 @@ def test_restart_resumes_drives_state_and_seq(db_url: str, run: SyntheticRun) ->
 def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(db_url: str, run: SyntheticRun) -> None:
     import sqlite3
 
-    with TestClient(create_app(Settings(database_url=db_url))) as c:
+    with api_client(db_url) as c:
+        authorized(c)
         _create(c)
         c.post("/api/v1/drives/m1/samples", json=run.batch(0))
     conn = sqlite3.connect(db_url.removeprefix("sqlite:///"))
     conn.execute("UPDATE checkpoints SET snapshot = '{\"version\": 99}'")
     conn.commit()
     conn.close()
-    with TestClient(create_app(Settings(database_url=db_url))) as c:  # the service starts
+    with api_client(db_url) as c:  # the service starts
+        authorized(c)
         r = c.post("/api/v1/drives/m1/samples", json=run.batch(1))
         assert r.status_code == 200
         assert r.json()["estimate"]["temperature_rise_k"] > 50.0  # from the 80 K warning rise
@@ -249,7 +252,8 @@ def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(db_url: str, run: Synt
 
 
 def test_oversized_batch_is_refused(db_url: str, run: SyntheticRun) -> None:
-    with TestClient(create_app(Settings(database_url=db_url, max_batch_samples=500))) as c:
+    with api_client(db_url, max_batch_samples=500) as c:
+        authorized(c)
         _create(c)
         r = c.post("/api/v1/drives/m1/samples", json=run.batch(0))
         assert r.status_code == 422

@@ -5,10 +5,9 @@ from __future__ import annotations
 import threading
 import time
 
-import httpx2 as httpx
-
 from dcmonitor.service.schemas import SampleBatch
 from dcmonitor.simulation.gateway import GatewayEmulator, demo_fleet
+from serving import ServeProcess
 
 
 def test_demo_fleet_mixes_transports_and_duties() -> None:
@@ -21,16 +20,16 @@ def test_demo_fleet_mixes_transports_and_duties() -> None:
 def test_batches_are_valid_and_continue_in_time() -> None:
     em = GatewayEmulator("http://unused", demo_fleet(1)[0], threading.Event())
     a, b = (SampleBatch.model_validate(em.next_batch()) for _ in range(2))
-    assert b.seq - a.seq == 500  # seq counts samples of gateway time: survives restarts
+    assert b.seq - a.seq == 1  # consecutive, from gateway time: a restart carries on
     assert len(a.va) == len(a.ia) == 500
     assert b.t0 - a.t0 == 0.5
 
 
-def test_emulators_stream_over_http_and_websocket(live_server: str) -> None:
+def test_emulators_stream_over_http_and_websocket(live_server: ServeProcess) -> None:
     stop = threading.Event()
     drives = demo_fleet(2)  # one over HTTP, one over WebSocket
-    threads = [threading.Thread(target=GatewayEmulator(live_server, d, stop).run, daemon=True)
-               for d in drives]  # fmt: skip
+    ems = [GatewayEmulator(live_server.url, d, stop, token=live_server.admin_token) for d in drives]
+    threads = [threading.Thread(target=em.run, daemon=True) for em in ems]
     for th in threads:
         th.start()
     time.sleep(4.0)
@@ -38,9 +37,9 @@ def test_emulators_stream_over_http_and_websocket(live_server: str) -> None:
     for th in threads:
         th.join(timeout=10)
     for d in drives:
-        est = httpx.get(f"{live_server}/api/v1/drives/{d.id}/estimate").json()
+        est = live_server.http.get(f"/api/v1/drives/{d.id}/estimate").json()
         assert est["drive_id"] == d.id
         assert est["t"] > time.time() - 10.0
-        h = httpx.get(f"{live_server}/api/v1/drives/{d.id}/history",
+        h = live_server.http.get(f"/api/v1/drives/{d.id}/history",
                       params={"start": time.time() - 60, "end": time.time()}).json()  # fmt: skip
         assert sum(h["n"]) >= 2  # seconds of history stored

@@ -7,7 +7,6 @@ import threading
 import time
 from typing import Any
 
-import httpx2 as httpx
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -15,6 +14,7 @@ from websockets.sync.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+from serving import ServeProcess
 
 T0 = 1_700_000_000.0
 
@@ -55,25 +55,25 @@ def test_alarm_raised_listed_and_acknowledged(client: TestClient, run: Synthetic
     assert client.post(f"/api/v1/alarms/{temp[0]['id']}/ack", json={}).status_code == 422
 
 
-def test_live_pushes_subscribed_drives_only(live_server: str, run: SyntheticRun) -> None:
+def test_live_pushes_subscribed_drives_only(live_server: ServeProcess, run: SyntheticRun) -> None:
     for d in ("a", "b"):
-        httpx.post(f"{live_server}/api/v1/drives", json={"id": d})
-    ws_url = live_server.replace("http://", "ws://") + "/api/v1/live?drives=a"
+        live_server.http.post("/api/v1/drives", json={"id": d})
+    ws_url = live_server.ws_url + "/api/v1/live?drives=a"
     got: list[dict[str, object]] = []
-    with connect(ws_url) as ws:
+    with connect(ws_url, additional_headers=live_server.headers) as ws:
         ready = threading.Event()
 
         def post() -> None:
             ready.wait(5)
             for seq in range(4):
                 for d in ("a", "b"):
-                    httpx.post(f"{live_server}/api/v1/drives/{d}/samples", json=run.batch(seq))
+                    live_server.http.post(f"/api/v1/drives/{d}/samples", json=run.batch(seq))
 
         th = threading.Thread(target=post)
         th.start()
         ready.set()
         th.join()
-        last_t = httpx.get(f"{live_server}/api/v1/drives/a/estimate").json()["t"]
+        last_t = live_server.http.get("/api/v1/drives/a/estimate").json()["t"]
         while not got or got[-1]["t"] < last_t:
             msg = json.loads(ws.recv(timeout=20))
             assert msg["type"] == "estimates"
@@ -83,17 +83,20 @@ def test_live_pushes_subscribed_drives_only(live_server: str, run: SyntheticRun)
     assert times == sorted(times) and len(set(times)) == len(times)
 
 
-def test_live_coalesces_a_burst_into_few_messages(live_server: str, run: SyntheticRun) -> None:
+def test_live_coalesces_a_burst_into_few_messages(
+    live_server: ServeProcess, run: SyntheticRun
+) -> None:
     """20 batches of one drive posted at once reach a browser as a couple of messages
     (one per live interval) holding the newest estimate, not as 20 messages."""
-    httpx.post(f"{live_server}/api/v1/drives", json={"id": "a"})
-    ws_url = live_server.replace("http://", "ws://") + "/api/v1/live"
-    with connect(ws_url) as ws:
+    live_server.http.post("/api/v1/drives", json={"id": "a"})
+    ws_url = live_server.ws_url + "/api/v1/live"
+    with connect(ws_url, additional_headers=live_server.headers) as ws:
         first = json.loads(ws.recv(timeout=20))
+        assert abs(first.pop("server_time") - time.time()) < 5  # epoch s
         assert first == {"type": "estimates", "estimates": [], "alarms_changed": True}
         t0 = time.monotonic()
-        url = f"{live_server}/api/v1/drives/a/samples"
-        acks = [httpx.post(url, json=run.batch(seq, n=500)).json() for seq in range(20)]
+        url = "/api/v1/drives/a/samples"
+        acks = [live_server.http.post(url, json=run.batch(seq, n=500)).json() for seq in range(20)]
         burst_s = time.monotonic() - t0
         messages: list[dict[str, Any]] = []
         while not messages or messages[-1]["estimates"][-1]["t"] < acks[-1]["estimate"]["t"]:

@@ -5,29 +5,29 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import httpx2 as httpx
 import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import synthetic_run
+from serving import ServeProcess
 
 T0 = 1_700_000_000.0
 
 
-def test_serve_reads_the_environment_and_answers(live_server: str, tmp_path: Path) -> None:
-    r = httpx.get(f"{live_server}/api/v1/drives")
+def test_serve_reads_the_environment_and_answers(live_server: ServeProcess, tmp_path: Path) -> None:
+    r = live_server.http.get("/api/v1/drives")
     assert r.status_code == 200 and r.json() == []
-    assert httpx.get(f"{live_server}/openapi.json").json()["info"]["title"] == "dcmonitor"
+    assert live_server.http.get("/openapi.json").json()["info"]["title"] == "dcmonitor"
     assert (tmp_path / "live.db").exists()
 
 
-def test_websocket_ingest_acks_each_batch_and_survives_a_bad_one(live_server: str) -> None:
-    assert httpx.post(f"{live_server}/api/v1/drives", json={"id": "ws1"}).status_code == 201
+def test_websocket_ingest_acks_each_batch_and_survives_a_bad_one(live_server: ServeProcess) -> None:
+    assert live_server.http.post("/api/v1/drives", json={"id": "ws1"}).status_code == 201
     run = synthetic_run(MotorParameters(), 5.0, noise_seed=3)
-    ws_url = live_server.replace("http://", "ws://") + "/api/v1/drives/ws1/stream"
-    with connect(ws_url) as ws:
+    ws_url = live_server.ws_url + "/api/v1/drives/ws1/stream"
+    with connect(ws_url, additional_headers=live_server.headers) as ws:
         for seq in range(5):
             sl = slice(seq * 1000, (seq + 1) * 1000)
             batch = {"seq": seq, "t0": T0 + run.t[sl][0], "dt": 0.001,
@@ -40,14 +40,14 @@ def test_websocket_ingest_acks_each_batch_and_survives_a_bad_one(live_server: st
                 assert err["status"] == 422 and err["detail"][0]["loc"] == ["dt"]
                 ws.send(json.dumps(batch))  # a retry of an applied seq
                 assert json.loads(ws.recv()) == {"seq": 2, "accepted": False, "duplicate": True}
-    est = httpx.get(f"{live_server}/api/v1/drives/ws1/estimate").json()
+    est = live_server.http.get("/api/v1/drives/ws1/estimate").json()
     assert est["t"] == pytest.approx(T0 + 5.0)
     assert est["speed_rad_s"] == pytest.approx(run.truth[-1, 1], rel=0.02)
 
 
-def test_websocket_to_an_unknown_drive_is_closed(live_server: str) -> None:
-    ws_url = live_server.replace("http://", "ws://") + "/api/v1/drives/nope/stream"
-    with connect(ws_url) as ws:
+def test_websocket_to_an_unknown_drive_is_closed(live_server: ServeProcess) -> None:
+    ws_url = live_server.ws_url + "/api/v1/drives/nope/stream"
+    with connect(ws_url, additional_headers=live_server.headers) as ws:
         assert json.loads(ws.recv()) == {"error": "drive 'nope' not found", "status": 404}
         with pytest.raises(ConnectionClosed) as closed:
             ws.recv()

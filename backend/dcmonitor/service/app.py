@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -10,9 +11,20 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
+from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter
 from dcmonitor.service.deps import refuse_unknown_query
 from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack
-from dcmonitor.service.routes import alarms, dashboard, drives, ingest, live, readings, stream
+from dcmonitor.service.routes import (
+    alarms,
+    dashboard,
+    drives,
+    ingest,
+    live,
+    readings,
+    session,
+    stream,
+)
+from dcmonitor.service.schemas import ERROR_RESPONSES
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import SqliteStore, StoreError
 
@@ -27,18 +39,31 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                       max_batch_samples=settings.max_batch_samples)  # fmt: skip
         fleet.load()
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
+        app.state.auth = Authenticator(store, anonymous_read=settings.anonymous_read)
+        app.state.limiter = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         try:
             yield
         finally:
             store.close()
 
     app = FastAPI(title="dcmonitor", version="1", lifespan=lifespan,
-                  dependencies=[Depends(refuse_unknown_query)])  # fmt: skip
-    routers = (drives, ingest, readings, stream, alarms, live)
+                  dependencies=[Depends(refuse_unknown_query)], responses=ERROR_RESPONSES,
+                  max_body_size=settings.max_body_bytes)  # fmt: skip
+    routers = (session, drives, ingest, readings, stream, alarms, live)
     for module in routers:
         router = module.router
         app.include_router(router)
     dashboard.mount(app, settings.frontend_dir)
+
+    @app.exception_handler(AuthError)
+    async def auth_failed(_: Request, exc: AuthError) -> JSONResponse:
+        headers = {"www-authenticate": "Bearer"} if exc.status == 401 else None
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status, headers=headers)
+
+    @app.exception_handler(RateLimited)
+    async def rate_limited(_: Request, exc: RateLimited) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=429,
+                            headers={"retry-after": str(math.ceil(exc.retry_after_s))})  # fmt: skip
 
     @app.exception_handler(DriveNotFound)
     async def not_found(_: Request, exc: DriveNotFound) -> JSONResponse:

@@ -7,13 +7,22 @@ dependency on a worker thread (a thread hop per dependency per request).
 from __future__ import annotations
 
 from typing import Annotated
+from urllib.parse import urlsplit
 
-from fastapi import Depends, Request
+from fastapi import Depends, Request, WebSocket
 from fastapi.dependencies.models import Dependant
 from fastapi.exceptions import RequestValidationError
 from fastapi.routing import APIRoute
 from starlette.requests import HTTPConnection
 
+from dcmonitor.service.auth import (
+    Authenticator,
+    AuthError,
+    Principal,
+    RateLimited,
+    RateLimiter,
+    bearer,
+)
 from dcmonitor.service.fleet import DriveRuntime, Fleet
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import Store
@@ -39,14 +48,50 @@ StoreDep = Annotated[Store, Depends(get_store)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-async def get_drive(drive_id: str, fleet: FleetDep) -> DriveRuntime:
-    return fleet.runtime(drive_id)  # DriveNotFound -> 404 in the app's handler
+def principal_of(conn: HTTPConnection, token: str | None) -> Principal:
+    """Authenticate ``token`` (None: none given) and charge its rate limit."""
+    auth: Authenticator = conn.app.state.auth
+    limiter: RateLimiter = conn.app.state.limiter
+    p = auth.authenticate(token)
+    key = p.key if p.token_id else f"anonymous:{conn.client.host if conn.client else '?'}"
+    limiter.check(key)
+    return p
 
 
-DriveDep = Annotated[DriveRuntime, Depends(get_drive)]
+async def get_principal(request: Request) -> Principal:
+    return principal_of(request, bearer(request.headers.get("authorization")))
 
 
-_ALLOWED_QUERY: dict[int, frozenset[str]] = {}
+PrincipalDep = Annotated[Principal, Depends(get_principal)]
+
+
+async def get_admin(p: PrincipalDep) -> Principal:
+    p.require_role("admin")
+    return p
+
+
+AdminDep = Annotated[Principal, Depends(get_admin)]
+
+
+# The token is checked before the drive is looked up: without the right, an unknown drive
+# is a 401/403 like a known one (no probing for ids).
+async def get_readable_drive(drive_id: str, p: PrincipalDep, fleet: FleetDep) -> DriveRuntime:
+    p.require_read(drive_id)
+    return fleet.runtime(drive_id)
+
+
+async def get_writable_drive(drive_id: str, p: PrincipalDep, fleet: FleetDep) -> DriveRuntime:
+    p.require_samples(drive_id)
+    return fleet.runtime(drive_id)
+
+
+async def get_configurable_drive(drive_id: str, p: AdminDep, fleet: FleetDep) -> DriveRuntime:
+    return fleet.runtime(drive_id)
+
+
+ReadableDriveDep = Annotated[DriveRuntime, Depends(get_readable_drive)]
+WritableDriveDep = Annotated[DriveRuntime, Depends(get_writable_drive)]
+ConfigurableDriveDep = Annotated[DriveRuntime, Depends(get_configurable_drive)]
 
 
 def _query_names(dep: Dependant) -> set[str]:
@@ -63,9 +108,10 @@ async def refuse_unknown_query(conn: HTTPConnection) -> None:
     route = conn.scope.get("route")
     if conn.scope["type"] != "http" or not isinstance(route, APIRoute):
         return
-    allowed = _ALLOWED_QUERY.get(id(route))
-    if allowed is None:
-        allowed = _ALLOWED_QUERY[id(route)] = frozenset(_query_names(route.dependant))
+    allowed: frozenset[str] | None = getattr(route, "_dcmonitor_query", None)
+    if allowed is None:  # worked out once per route, kept on the route itself
+        allowed = frozenset(_query_names(route.dependant))
+        route._dcmonitor_query = allowed  # type: ignore[attr-defined]
     unknown = sorted(set(conn.query_params) - allowed)
     if unknown:
         hint = ", ".join(sorted(allowed)) or "none"
@@ -74,3 +120,46 @@ async def refuse_unknown_query(conn: HTTPConnection) -> None:
              "type": "extra_forbidden"}
             for name in unknown
         ])  # fmt: skip
+
+
+#: WebSocket close codes (application range; the last three digits read as HTTP statuses).
+CLOSE_UNAUTHORIZED, CLOSE_FORBIDDEN, CLOSE_RATE_LIMITED = 4401, 4403, 4429
+
+
+def origin_allowed(ws: WebSocket) -> bool:
+    """A browser's Origin must be the service's own or a configured one (no cross-site
+    WebSocket hijacking with a viewer's stored token); clients without one are not browsers."""
+    origin = ws.headers.get("origin")
+    if origin is None:
+        return True
+    allowed: list[str] = ws.app.state.settings.allowed_origins
+    if origin in allowed:
+        return True
+    host = ws.headers.get("host", "")
+    return urlsplit(origin).netloc == host and host != ""
+
+
+async def ws_principal(ws: WebSocket) -> Principal | None:
+    """Check a WebSocket's Origin and token (``Authorization: Bearer`` or ``?access_token=``,
+    which browsers can send). On failure the socket is refused or closed; None is returned."""
+    if not origin_allowed(ws):
+        await ws.close(code=1008)  # before accept: the handshake gets HTTP 403
+        return None
+    try:
+        token = bearer(ws.headers.get("authorization")) or ws.query_params.get("access_token")
+        return principal_of(ws, token)
+    except AuthError as e:
+        await ws.accept()
+        await ws.send_json({"error": e.detail, "status": e.status})
+        await ws.close(code=CLOSE_UNAUTHORIZED if e.status == 401 else CLOSE_FORBIDDEN)
+    except RateLimited as e:
+        await ws.accept()
+        await ws.send_json({"error": str(e), "status": 429})
+        await ws.close(code=CLOSE_RATE_LIMITED)
+    return None
+
+
+async def ws_refuse(ws: WebSocket, e: AuthError) -> None:
+    """Close an accepted socket whose principal lacks a right."""
+    await ws.send_json({"error": e.detail, "status": e.status})
+    await ws.close(code=CLOSE_UNAUTHORIZED if e.status == 401 else CLOSE_FORBIDDEN)

@@ -35,6 +35,8 @@ from dcmonitor.service.store import AlarmUpdate, DriveRecord, HistoryRow, Store
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 log = logging.getLogger("dcmonitor.fleet")
 APPLIED_MEMORY = 4096
+#: How far (s) a batch may end after the service's clock: gateway clocks drift a little.
+MAX_FUTURE_S = 300.0
 
 
 class DriveNotFound(LookupError):
@@ -289,8 +291,15 @@ class Fleet:
             rt.lock.release()
 
     def check(self, drive_id: str, batch: SampleBatch, after_t: float | None = None) -> None:
-        """Refuse a batch before anything is applied (size, seq order, time order)."""
+        """Refuse a batch before anything is applied (size, time bounds, seq and time order)."""
         rt = self.runtime(drive_id)
+        t_end = batch.t0 + batch.dt * (len(batch.va) - 1)
+        if t_end > time.time() + MAX_FUTURE_S:
+            # A batch stamped far ahead would block the drive's real batches for good.
+            raise InvalidSamplesError(
+                f"t0: the batch ends at {t_end!r} s, more than {MAX_FUTURE_S:.0f} s after "
+                "the service's clock (is the gateway's clock set?)"
+            )
         if len(batch.va) > self._max_batch:
             raise InvalidSamplesError(
                 f"va: {len(batch.va)} samples exceed max_batch_samples ({self._max_batch})"

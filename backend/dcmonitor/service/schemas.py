@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
@@ -117,3 +117,32 @@ class IngestAck(BaseModel):
 
 def finite_or_none(v: float) -> float | None:
     return v if math.isfinite(v) else None
+
+
+class ValidationIssue(BaseModel):
+    loc: list[str | int] = Field(description="where: body/query/path, then the field")
+    msg: str
+    type: str
+
+
+class ErrorResponse(BaseModel):
+    """Every 4xx and 5xx answer: a message, or for a 422 the fields and what is wrong."""
+
+    detail: str | list[ValidationIssue]
+
+
+#: The error answers any route may give (documented once, for the whole API).
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    status: {"model": ErrorResponse, "description": text}
+    for status, text in (
+        (401, "no token, or an unknown or revoked one"),
+        (403, "the token's role or drives do not allow this"),
+        (404, "no such drive or alarm"),
+        (409, "conflict: the drive exists, or the batch goes back in time"),
+        (413, "request body too large"),
+        (415, "not application/json"),
+        (422, "invalid input: the detail names the field"),
+        (429, "rate limit exceeded; see Retry-After"),
+        (503, "storage unavailable"),
+    )
+}

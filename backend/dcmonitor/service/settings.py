@@ -33,6 +33,19 @@ class Settings(BaseSettings):
     frontend_dir: Path | None = Field(
         None, description="the dashboard's files (default: frontend/ of the source tree)"
     )
+    anonymous_read: bool = Field(
+        False, description="let requests without a token read (a closed plant network only)"
+    )
+    rate_limit_per_s: float = Field(1000.0, gt=0, description="requests/s per token, sustained")
+    rate_limit_burst: float = Field(2000.0, ge=1, description="requests per token in a burst")
+    max_body_bytes: int = Field(16 * 2**20, gt=0, description="largest HTTP request body, bytes")
+    ws_max_message_bytes: int = Field(
+        16 * 2**20, gt=0, description="largest WebSocket message, bytes (close 1009 above)"
+    )
+    allowed_origins: list[str] = Field(
+        default_factory=list,
+        description="browser origins allowed on the WebSockets besides the service's own",
+    )
     access_log: bool = Field(False, description="log every request (costs ingest throughput)")
     config_file: Path | None = Field(None, description="optional JSON file with these settings")
 

@@ -58,10 +58,14 @@ def demo_fleet(n: int = 6) -> list[DemoDrive]:
     return out
 
 
-def _request(method: str, url: str, body: Any | None = None) -> tuple[int, Any]:
+def _request(
+    method: str, url: str, body: Any | None = None, token: str | None = None
+) -> tuple[int, Any]:
     data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(url, data=data, method=method,
-                                 headers={"content-type": "application/json"})  # fmt: skip
+    headers = {"content-type": "application/json"}
+    if token:
+        headers["authorization"] = f"Bearer {token}"
+    req = urllib.request.Request(url, data=data, method=method, headers=headers)
     try:
         with urllib.request.urlopen(req, timeout=10) as resp:
             return resp.status, json.loads(resp.read() or b"null")
@@ -74,7 +78,7 @@ def wait_for(base_url: str, timeout_s: float = 60.0) -> None:
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            _request("GET", f"{base_url}/api/v1/drives")
+            _request("GET", f"{base_url}/openapi.json")
             return
         except (urllib.error.URLError, ConnectionError):
             if time.monotonic() > deadline:
@@ -86,8 +90,14 @@ class GatewayEmulator:
     """Streams one simulated drive to the service until ``stop`` is set."""
 
     def __init__(self, base_url: str, drive: DemoDrive, stop: threading.Event,
-                 batch_s: float = 0.5, seed: int = 1) -> None:  # fmt: skip
+                 batch_s: float = 0.5, seed: int = 1, token: str | None = None,
+                 admin_token: str | None = None) -> None:  # fmt: skip
+        """``token`` writes the samples (a gateway or admin token); ``admin_token``, if
+        given, creates the drive when it does not exist yet."""
         self.base = base_url
+        self.token = token
+        self.admin_token = admin_token or token
+        self.batch_s = batch_s
         self.drive = drive
         self.stop = stop
         self.n = int(batch_s * FS_HZ)
@@ -99,20 +109,22 @@ class GatewayEmulator:
         self.t_start = time.time()
 
     def ensure_drive(self) -> None:
-        status, _ = _request("GET", f"{self.base}/api/v1/drives/{self.drive.id}")
+        status, _ = _request("GET", f"{self.base}/api/v1/drives/{self.drive.id}",
+                             token=self.admin_token)  # fmt: skip
         if status == 404:
             body = {"id": self.drive.id, "name": self.drive.name,
                     "motor": DEMO_MOTOR.model_dump(),
                     "estimator": {"current_clip_a": 24.9}}  # fmt: skip
-            _request("POST", f"{self.base}/api/v1/drives", body)
+            _request("POST", f"{self.base}/api/v1/drives", body, token=self.admin_token)
 
     def next_batch(self) -> dict[str, Any]:
         t, va, ia = self.plant.advance(self.n)
         gw = self.gateway
         va = measure(va, gw.voltage_noise_v, gw.voltage_range_v, gw.adc_bits, self.rng)
         ia = measure(ia, gw.current_noise_a, gw.current_range_a, gw.adc_bits, self.rng)
-        # seq from the time stamp: it keeps increasing across restarts of the emulator.
-        self.seq = int(round((self.t_start + float(t[0])) * FS_HZ))
+        # seq: the batch's index in gateway time, so consecutive batches have consecutive
+        # seqs and a restarted emulator carries on where it stopped.
+        self.seq = int(round((self.t_start + float(t[0])) / self.batch_s))
         batch = {"seq": self.seq, "t0": self.t_start + float(t[0]), "dt": 1.0 / FS_HZ,
                  "va": va.round(4).tolist(), "ia": ia.round(5).tolist()}  # fmt: skip
         return batch
@@ -136,7 +148,7 @@ class GatewayEmulator:
             batch = self.next_batch()
             while not self.stop.is_set():  # retry until acknowledged
                 try:
-                    status, _ = _request("POST", url, batch)
+                    status, _ = _request("POST", url, batch, token=self.token)
                     if status < 500:
                         break
                 except (urllib.error.URLError, ConnectionError):
@@ -149,7 +161,8 @@ class GatewayEmulator:
         pending: dict[str, Any] | None = None
         while not self.stop.is_set():
             try:
-                with connect(url) as ws:
+                headers = {"authorization": f"Bearer {self.token}"} if self.token else None
+                with connect(url, additional_headers=headers) as ws:
                     while not self.stop.is_set():
                         batch = pending or self.next_batch()
                         pending = batch
@@ -161,13 +174,21 @@ class GatewayEmulator:
                 self.stop.wait(1.0)
 
 
-def run_fleet(base_url: str, n: int, stop: threading.Event) -> list[threading.Thread]:
-    """Start ``n`` emulated gateways in daemon threads once the service answers."""
+def run_fleet(base_url: str, n: int, stop: threading.Event, admin_token: str | None = None,
+              gateway_tokens: dict[str, str] | None = None) -> list[threading.Thread]:  # fmt: skip
+    """Start ``n`` emulated gateways in daemon threads once the service answers.
+
+    Each streams with its drive's token from ``gateway_tokens`` (else ``admin_token``);
+    ``admin_token`` creates the drives that do not exist yet.
+    """
+    tokens = gateway_tokens or {}
 
     def start() -> None:
         wait_for(base_url)
         for k, drive in enumerate(demo_fleet(n)):
-            em = GatewayEmulator(base_url, drive, stop, seed=k + 1)
+            em = GatewayEmulator(base_url, drive, stop, seed=k + 1,
+                                 token=tokens.get(drive.id, admin_token),
+                                 admin_token=admin_token)  # fmt: skip
             threading.Thread(target=em.run, name=f"gw-{drive.id}", daemon=True).start()
 
     th = threading.Thread(target=start, name="fleet", daemon=True)

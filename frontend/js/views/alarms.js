@@ -7,14 +7,17 @@ import { clear, el, setText } from "./dom.js";
 const USER_KEY = "dcmonitor.ackBy";
 
 export class AlarmsView {
-  constructor(container, driveId) {
+  constructor(container, driveId, canAck) {
     this.driveId = driveId;
+    this.canAck = canAck;
     this.body = el("tbody");
     this.who = el("input", { id: "ack-by", placeholder: "your name", maxlength: 200,
                              value: sessionStorage.getItem(USER_KEY) || "" });
     this.message = el("p", { class: "message", role: "status" });
     container.append(
-      el("label", {}, "acknowledge as ", this.who), this.message,
+      canAck ? el("label", {}, "acknowledge as ", this.who) : el("p", { class: "sub" },
+        "signed in without the right to acknowledge (viewer or admin)"),
+      this.message,
       el("table", { class: "alarms", id: "alarm-list" },
         el("thead", {}, el("tr", {}, ...["raised", "alarm", "value", "threshold", "cleared",
                                           "acknowledged", ""].map((c) => el("th", {}, c)))),
@@ -38,7 +41,7 @@ export class AlarmsView {
       const ack = a.acked_by
         ? `${a.acked_by}, ${fmt.localTime(a.acked_at)}`
         : "";
-      const button = a.acked_by ? null : el("button", { class: "ack", onclick: () => this._ack(a.id) },
+      const button = a.acked_by || !this.canAck ? null : el("button", { class: "ack", onclick: () => this._ack(a.id) },
                                             "Acknowledge");
       this.body.append(el("tr", { class: `level-${a.level}${a.active ? " active" : ""}`,
                                   dataset: { alarmId: a.id } },

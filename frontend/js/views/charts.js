@@ -172,3 +172,8 @@ export function onXRange(el, fn, axisToEpoch) {
     }
   });
 }
+
+/** Release a chart (its resize listener and data); harmless on a never-drawn element. */
+export function purge(el) {
+  Plotly.purge(el);
+}

@@ -12,8 +12,9 @@ const SECTIONS = [
 const HINTS = { name: "display name", ambient_c: "ambient temperature, °C" };
 
 export class ConfigView {
-  constructor(container, drive, onSaved) {
+  constructor(container, drive, canEdit, onSaved) {
     this.container = container;
+    this.canEdit = canEdit;
     this.drive = drive;
     this.onSaved = onSaved;
     this.inputs = []; // {section, field, input, kind}
@@ -52,7 +53,11 @@ export class ConfigView {
     this.editButton = el("button", { type: "button", onclick: () => this._toggle() }, "Edit");
     this.saveButton = el("button", { type: "submit", disabled: true }, "Save");
     this.message = el("p", { class: "message", role: "status" });
-    form.append(el("div", { class: "actions" }, this.editButton, this.saveButton), this.message);
+    if (this.canEdit) {
+      form.append(el("div", { class: "actions" }, this.editButton, this.saveButton), this.message);
+    } else {
+      form.append(el("p", { class: "sub" }, "read only: an admin token can edit it"));
+    }
     this.container.append(form);
   }
 

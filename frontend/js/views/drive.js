@@ -2,9 +2,11 @@
 
 import { LiveConnection, getDrive, getEstimate, getHistory, getWaveform } from "../api.js";
 import * as fmt from "../format.js";
-import { RPM_PER_RAD_S, driveState, thresholdsC } from "../model.js";
+import { EstimateAge, RPM_PER_RAD_S, driveState, thresholdsC } from "../model.js";
 import { AlarmsView } from "./alarms.js";
-import { HISTORY_QUANTITIES, LiveCharts, drawHistory, drawWaveform, onXRange } from "./charts.js";
+import {
+  HISTORY_QUANTITIES, LiveCharts, drawHistory, drawWaveform, onXRange, purge,
+} from "./charts.js";
 import { ConfigView } from "./config.js";
 import { clear, el, setClass, setText } from "./dom.js";
 
@@ -15,8 +17,9 @@ const MAX_HISTORY_POINTS = 2000;
 const RANGES = { "1 h": 3600, "8 h": 8 * 3600, "24 h": 24 * 3600 };
 
 export class DrivePage {
-  constructor(shell, driveId) {
+  constructor(shell, driveId, me) {
     this.shell = shell;
+    this.me = me;
     this.driveId = driveId;
     this.timers = [];
     this.live = null;
@@ -32,6 +35,7 @@ export class DrivePage {
   async _load() {
     try {
       this.drive = await getDrive(this.driveId);
+      if (this.destroyed) return; // left the page while waiting
     } catch (e) {
       setText(this.message, `drive '${this.driveId}': ${e.message}`);
       this.message.className = "message error";
@@ -42,19 +46,21 @@ export class DrivePage {
     this._thresholds();
     const now = Date.now() / 1000;
     try {
-      this.charts.pushHistory(await getHistory(this.driveId, now - PREFILL_S, now, PREFILL_S,
-                                               { limits: true }));
+      const h = await getHistory(this.driveId, now - PREFILL_S, now, PREFILL_S, { limits: true });
+      if (this.destroyed) return;
+      this.charts.pushHistory(h);
       this.charts.flush();
     } catch (e) {
       setText(this.message, `history could not be loaded: ${e.message}`);
     }
     const est = await getEstimate(this.driveId).catch(() => null);
+    if (this.destroyed) return;
     if (est) this._summary(est);
     this.live = new LiveConnection({
       drives: [this.driveId],
-      onEstimates: (list) => {
+      onEstimates: (list, serverTime) => {
         this.charts.push(list);
-        this._summary(list[list.length - 1]);
+        this._summary(list[list.length - 1], serverTime);
       },
       onAlarmsChanged: () => this.alarms.refresh(),
       onStatus: (s, info) => this.shell.setStatus(s, info),
@@ -62,15 +68,21 @@ export class DrivePage {
     this.timers.push(setInterval(() => this.charts.flush(), 1000)); // batches of points
     this.timers.push(setInterval(() => this._waveform(), 2000));
     this.timers.push(setInterval(() => this._summary(this.est), 5000)); // staleness
+    this.timers.push(setInterval(() => this.alarms.refresh(), 15000)); // others' acks
     this._waveform();
     this.alarms.refresh();
     this._history(RANGES["1 h"]);
   }
 
   destroy() {
+    this.destroyed = true;
     if (this.live) this.live.close();
     this.timers.forEach(clearInterval);
-    if (this.charts) this.charts.destroy();
+    if (this.charts) {
+      this.charts.destroy();
+      purge(this.waveChart);
+      purge(this.historyChart);
+    }
   }
 
   _build() {
@@ -98,7 +110,8 @@ export class DrivePage {
     this.currentChart = el("div", { class: "chart", id: "chart-current" });
     this.waveChart = el("div", { class: "chart", id: "chart-waveform" });
     this.historyChart = el("div", { class: "chart", id: "chart-history" });
-    this.quantity = el("select", { id: "history-quantity", onchange: () => this._history(this.range) },
+    this.quantity = el("select", { id: "history-quantity",
+                                   onchange: () => this._historyBetween(...this.span, false) },
       ...Object.entries(HISTORY_QUANTITIES).map(([k, q]) => el("option", { value: k }, `${q.label} (${q.unit})`)));
     const now = Date.now() / 1000;
     this.from = el("input", { type: "datetime-local", id: "history-from", value: fmt.epochToDatetimeLocal(now - 3600) });
@@ -122,8 +135,8 @@ export class DrivePage {
          this.historyChart),
       el("section", {}, el("h2", {}, "Alarms"), alarmBox),
       el("section", {}, el("h2", {}, "Configuration"), configBox));
-    this.alarms = new AlarmsView(alarmBox, d.id);
-    this.config = new ConfigView(configBox, d, (saved) => {
+    this.alarms = new AlarmsView(alarmBox, d.id, ["admin", "viewer"].includes(this.me.role));
+    this.config = new ConfigView(configBox, d, this.me.role === "admin", (saved) => {
       this.drive = saved;
       this.title.textContent = saved.name || saved.id;
       this._thresholds();
@@ -139,9 +152,10 @@ export class DrivePage {
     this.charts.setThresholds(warningC, tripC);
   }
 
-  _summary(est) {
+  _summary(est, serverTime) {
+    if (est && est !== this.est) this.age = new EstimateAge(est, serverTime);
     this.est = est;
-    const state = driveState(this.drive, est, Date.now() / 1000);
+    const state = driveState(this.drive, est, this.age ? this.age.now() : Infinity);
     setText(this.state, state);
     setClass(this.state, `state state-${state.replace(" ", "-")}`);
     const level = est ? est.alarm : "ok";
@@ -170,7 +184,8 @@ export class DrivePage {
   async _waveform() {
     if (document.hidden) return;
     try {
-      drawWaveform(this.waveChart, await getWaveform(this.driveId));
+      const w = await getWaveform(this.driveId);
+      if (!this.destroyed) drawWaveform(this.waveChart, w);
     } catch (e) {
       setText(this.message, `waveform could not be loaded: ${e.message}`);
     }
@@ -202,7 +217,8 @@ export class DrivePage {
       setText(this.historyInfo, `history could not be loaded: ${e.message}`);
       return;
     }
-    if (seq !== this.historySeq) return; // a newer query superseded this one
+    if (seq !== this.historySeq || this.destroyed) return; // superseded, or the page left
+    this.span = [startS, endS];
     if (setInputs) {
       this.from.value = fmt.epochToDatetimeLocal(startS);
       this.to.value = fmt.epochToDatetimeLocal(endS);

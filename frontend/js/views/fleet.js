@@ -2,17 +2,21 @@
 
 import { LiveConnection, listAlarms, listDrives } from "../api.js";
 import * as fmt from "../format.js";
-import { RPM_PER_RAD_S, driveState, fleetRows, fraction, thresholdsC } from "../model.js";
+import {
+  EstimateAge, RPM_PER_RAD_S, driveState, fleetRows, fraction, thresholdsC,
+} from "../model.js";
 import { clear, el, setClass, setText } from "./dom.js";
 
 const COLUMNS = ["drive", "state", "armature temperature", "speed", "current / continuous limit",
                  "time to trip", "observability", "alarms"];
 
 export class FleetPage {
-  constructor(shell) {
+  constructor(shell, me) {
     this.shell = shell;
+    this.me = me;
     this.drives = [];
     this.estimates = new Map(); // drive id -> estimate
+    this.ages = new Map(); // drive id -> EstimateAge
     this.alarms = [];
     this.rows = new Map(); // drive id -> row view
     this.options = { sort: "headroom", filter: "all" };
@@ -42,7 +46,7 @@ export class FleetPage {
     this._refreshDrives();
     this._refreshAlarms();
     this.live = new LiveConnection({
-      onEstimates: (list) => this._estimates(list),
+      onEstimates: (list, serverTime) => this._estimates(list, serverTime),
       onAlarmsChanged: () => this._refreshAlarms(),
       onStatus: (s, info) => shell.setStatus(s, info),
       onTiming: (ms) => { this.stats.updateMs += ms; },
@@ -81,12 +85,13 @@ export class FleetPage {
     }
   }
 
-  _estimates(list) {
+  _estimates(list, serverTime) {
     this.stats.messages += 1;
     this.stats.estimates += list.length;
     let unknown = false;
     for (const est of list) {
       this.estimates.set(est.drive_id, est);
+      this.ages.set(est.drive_id, new EstimateAge(est, serverTime));
       this.stats.lastT = Math.max(this.stats.lastT, est.t);
       if (!this.drives.some((d) => d.id === est.drive_id)) unknown = true;
     }
@@ -105,7 +110,6 @@ export class FleetPage {
 
   _render() {
     const t0 = performance.now();
-    const nowS = Date.now() / 1000;
     const rows = fleetRows(this.drives, this.estimates, this.alarms, this.options);
     const seen = new Set();
     let previous = null;
@@ -116,7 +120,8 @@ export class FleetPage {
         view = new FleetRow();
         this.rows.set(r.drive.id, view);
       }
-      view.update(r, nowS);
+      const age = this.ages.get(r.drive.id);
+      view.update(r, age ? age.now() : Infinity);
       // Keep the DOM order equal to the sorted order, moving only what is out of place.
       const expected = previous ? previous.nextSibling : this.body.firstChild;
       if (expected !== view.tr) this.body.insertBefore(view.tr, expected);

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response, status
 
-from dcmonitor.service.deps import DriveDep, FleetDep, StoreDep
+from dcmonitor.service.deps import (
+    AdminDep,
+    ConfigurableDriveDep,
+    FleetDep,
+    PrincipalDep,
+    ReadableDriveDep,
+    StoreDep,
+)
 from dcmonitor.service.fleet import DriveNotFound
 from dcmonitor.service.schemas import Drive, DriveConfig, DriveCreate, DrivePatch
 from dcmonitor.service.store import DriveRecord
@@ -17,18 +24,19 @@ def _drive(rec: DriveRecord) -> Drive:
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
-async def create_drive(body: DriveCreate, fleet: FleetDep) -> Drive:
+async def create_drive(_: AdminDep, body: DriveCreate, fleet: FleetDep) -> Drive:
     config = DriveConfig.model_validate(body.model_dump(exclude={"id"}))
     return _drive(await fleet.create(body.id, config))
 
 
 @router.get("")
-def list_drives(store: StoreDep) -> list[Drive]:
-    return [_drive(r) for r in store.list_drives()]
+def list_drives(p: PrincipalDep, store: StoreDep) -> list[Drive]:
+    """Every drive (a gateway token: its own drives)."""
+    return [_drive(r) for r in store.list_drives() if p.can_read(r.id)]
 
 
 @router.get("/{drive_id}")
-def get_drive(drive: DriveDep, store: StoreDep) -> Drive:
+def get_drive(drive: ReadableDriveDep, store: StoreDep) -> Drive:
     rec = store.get_drive(drive.drive_id)
     if rec is None:
         raise DriveNotFound(drive.drive_id)
@@ -36,11 +44,11 @@ def get_drive(drive: DriveDep, store: StoreDep) -> Drive:
 
 
 @router.patch("/{drive_id}")
-async def patch_drive(body: DrivePatch, drive: DriveDep, fleet: FleetDep) -> Drive:
+async def patch_drive(drive: ConfigurableDriveDep, body: DrivePatch, fleet: FleetDep) -> Drive:
     return _drive(await fleet.reconfigure(drive.drive_id, body.model_dump(exclude_none=True)))
 
 
 @router.delete("/{drive_id}", status_code=status.HTTP_204_NO_CONTENT)
-async def delete_drive(drive: DriveDep, fleet: FleetDep) -> Response:
+async def delete_drive(drive: ConfigurableDriveDep, fleet: FleetDep) -> Response:
     await fleet.delete(drive.drive_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

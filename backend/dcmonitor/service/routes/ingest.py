@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from typing import Any, TypeVar
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
 
-from dcmonitor.service.deps import DriveDep, FleetDep
+from dcmonitor.service.deps import FleetDep, PrincipalDep, WritableDriveDep
 from dcmonitor.service.schemas import DriveBatch, IngestAck, SampleBatch
 
 router = APIRouter(prefix="/api/v1", tags=["ingest"])
@@ -28,7 +28,19 @@ def _json_body(schema: dict[str, Any]) -> dict[str, Any]:
     return {"requestBody": {"required": True, "content": {"application/json": {"schema": schema}}}}
 
 
+def _is_json(content_type: str) -> bool:
+    media = content_type.split(";", 1)[0].strip().lower()
+    return media == "application/json" or (media.startswith("application/") and
+                                           media.endswith("+json"))  # fmt: skip
+
+
 async def _parse(request: Request, adapter: TypeAdapter[T]) -> T:
+    # JSON only: a text/plain POST is a CORS "simple request" that any web page could
+    # send from an operator's browser without a preflight.
+    content_type = request.headers.get("content-type", "")
+    if not _is_json(content_type):
+        raise HTTPException(415, f"content-type: {content_type or 'none'!s}; batches are "
+                                 "application/json")  # fmt: skip
     body = await request.body()
     try:
         return adapter.validate_json(body)
@@ -40,7 +52,7 @@ async def _parse(request: Request, adapter: TypeAdapter[T]) -> T:
 
 @router.post("/drives/{drive_id}/samples", response_model=IngestAck,
              openapi_extra=_json_body(SampleBatch.model_json_schema()))  # fmt: skip
-async def post_samples(request: Request, drive: DriveDep, fleet: FleetDep) -> Response:
+async def post_samples(request: Request, drive: WritableDriveDep, fleet: FleetDep) -> Response:
     """One batch of the drive's interval means; the answer carries its latest estimate."""
     batch = await _parse(request, _ONE)
     ack = await fleet.ingest(drive.drive_id, batch)
@@ -50,9 +62,11 @@ async def post_samples(request: Request, drive: DriveDep, fleet: FleetDep) -> Re
 
 @router.post("/samples", response_model=list[IngestAck], openapi_extra=_json_body(
     {"type": "array", "items": DriveBatch.model_json_schema()}))  # fmt: skip
-async def post_many(request: Request, fleet: FleetDep) -> Response:
+async def post_many(request: Request, p: PrincipalDep, fleet: FleetDep) -> Response:
     """Batches of several drives (a gateway serving many), applied in list order."""
     batches = await _parse(request, _MANY)
+    for b in batches:
+        p.require_samples(b.drive_id)
     # Checked whole (drives, sizes, seq and time order within the list) before any is applied.
     last_t: dict[str, float] = {}
     for b in batches:

@@ -4,22 +4,29 @@ Each message is ``{"type": "estimates", "estimates": [...], "alarms_changed": bo
 the newest estimate of every drive that changed since the last message, at most
 one message per ``live_interval_s``. The first message holds every subscribed
 drive's present estimate, so a page is complete before the next update.
-``{"type": "heartbeat"}`` comes when there has been nothing to send for 5 s.
+``{"type": "heartbeat"}`` comes when there has been nothing to send for 5 s. Every
+message carries ``server_time`` (epoch s), so a browser can tell an estimate's age
+without trusting its own clock.
 """
 
 from __future__ import annotations
 
 import asyncio
+import time
 from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
+from dcmonitor.service.auth import AuthError
+from dcmonitor.service.deps import ws_principal, ws_refuse
 from dcmonitor.service.fleet import Fleet
 
 router = APIRouter(prefix="/api/v1", tags=["live"])
 
 #: Close code for a subscriber whose send stalled (it fell behind) and was dropped.
 CLOSE_TOO_SLOW = 4008
+#: Close code for a subscription the service does not understand (reads as 422).
+CLOSE_INVALID = 4422
 #: A send that has not completed after this long drops the subscriber, s.
 SEND_TIMEOUT_S = 10.0
 #: With nothing to send for this long, a ``{"type": "heartbeat"}`` tells the browser
@@ -31,9 +38,24 @@ HEARTBEAT_S = 5.0
 async def live(ws: WebSocket) -> None:
     fleet: Fleet = ws.app.state.fleet
     interval_s: float = ws.app.state.settings.live_interval_s
-    param = ws.query_params.get("drives")
-    drives = frozenset(d for d in param.split(",") if d) if param else None
+    p = await ws_principal(ws)
+    if p is None:
+        return
     await ws.accept()
+    unknown = sorted(set(ws.query_params) - {"drives", "access_token"})
+    param = ws.query_params.get("drives")
+    if unknown or (param is not None and not param.strip(",")):
+        what = f"unknown query parameter {', '.join(unknown)}" if unknown else "drives: empty"
+        await ws.send_json({"error": f"{what} (this socket takes: drives, access_token)",
+                            "status": 422})  # fmt: skip
+        await ws.close(code=CLOSE_INVALID)
+        return
+    drives = frozenset(d for d in param.split(",") if d) if param else None
+    try:
+        p.require_role("admin", "viewer", "anonymous")
+    except AuthError as e:
+        await ws_refuse(ws, e)
+        return
     sub = fleet.live.subscribe(drives)
     closed = asyncio.ensure_future(_until_disconnect(ws))
     try:
@@ -46,7 +68,8 @@ async def live(ws: WebSocket) -> None:
             if est is not None:
                 first.append(est.model_dump())
         sub.pending = {}  # the snapshot supersedes anything published meanwhile
-        if not await _send(ws, {"type": "estimates", "estimates": first, "alarms_changed": True}):
+        if not await _send(ws, {"type": "estimates", "estimates": first, "alarms_changed": True,
+                                "server_time": time.time()}):  # fmt: skip
             return
         while True:
             ready = asyncio.ensure_future(sub.ready.wait())
@@ -57,10 +80,10 @@ async def live(ws: WebSocket) -> None:
                 return
             if ready not in done:
                 ready.cancel()
-                if not await _send(ws, {"type": "heartbeat"}):
+                if not await _send(ws, {"type": "heartbeat", "server_time": time.time()}):
                     return
                 continue
-            if not await _send(ws, sub.take()):
+            if not await _send(ws, sub.take() | {"server_time": time.time()}):
                 return
             # Coalesce: whatever arrives during the interval goes out in one message.
             await asyncio.wait({closed}, timeout=interval_s)

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 import anyio.to_thread
 from fastapi import APIRouter, HTTPException, Query, Response
 
-from dcmonitor.service.deps import DriveDep, StoreDep
+from dcmonitor.service.deps import ReadableDriveDep, StoreDep
 from dcmonitor.service.history import to_csv, with_limits
 from dcmonitor.service.schemas import Estimate
 
@@ -18,7 +18,7 @@ router = APIRouter(prefix="/api/v1/drives/{drive_id}", tags=["readings"])
 
 
 @router.get("/estimate")
-def get_estimate(drive: DriveDep) -> Estimate:
+def get_estimate(drive: ReadableDriveDep) -> Estimate:
     est = drive.estimate()
     if est is None:
         raise HTTPException(404, f"drive '{drive.drive_id}' has no samples yet")
@@ -26,7 +26,7 @@ def get_estimate(drive: DriveDep) -> Estimate:
 
 
 @router.get("/waveform")
-async def get_waveform(drive: DriveDep) -> dict[str, Any]:
+async def get_waveform(drive: ReadableDriveDep) -> dict[str, Any]:
     """The last ~200 ms of raw ``va`` (V), ``ia`` (A) and the filter's ``ia_hat`` (A), ``t`` (s)."""
     async with drive.lock:  # a consistent view between batches, copied; replayed outside
         recent = list(drive.recent)
@@ -52,7 +52,7 @@ def _epoch(name: str, value: str | None, default: float) -> float:
 
 @router.get("/history", response_model=None)
 async def get_history(
-    drive: DriveDep,
+    drive: ReadableDriveDep,
     store: StoreDep,
     start: Annotated[
         str | None, Query(description="epoch s or ISO 8601; default end - 1 h")

@@ -6,6 +6,8 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
+from dcmonitor.service.auth import AuthError
+from dcmonitor.service.deps import ws_principal, ws_refuse
 from dcmonitor.service.fleet import DriveNotFound, Fleet, TimeWentBack
 from dcmonitor.service.schemas import SampleBatch
 from dcmonitor.service.store import StoreError
@@ -19,7 +21,15 @@ CLOSE_UNKNOWN_DRIVE = 4404
 @router.websocket("/drives/{drive_id}/stream")
 async def stream(ws: WebSocket, drive_id: str) -> None:
     fleet: Fleet = ws.app.state.fleet
+    p = await ws_principal(ws)
+    if p is None:
+        return
     await ws.accept()
+    try:
+        p.require_samples(drive_id)
+    except AuthError as e:
+        await ws_refuse(ws, e)
+        return
     try:
         fleet.runtime(drive_id)
     except DriveNotFound as e:

@@ -7,6 +7,7 @@ from dcmonitor.service.store.base import (
     HistoryRow,
     Store,
     StoreError,
+    TokenRecord,
 )
 from dcmonitor.service.store.sqlite import SqliteStore
 
@@ -18,4 +19,5 @@ __all__ = [
     "SqliteStore",
     "Store",
     "StoreError",
+    "TokenRecord",
 ]

@@ -55,6 +55,19 @@ class AlarmUpdate:
     t: float
 
 
+@dataclass(frozen=True)
+class TokenRecord:
+    """A bearer token, stored by the SHA-256 of its secret text only."""
+
+    id: str  # public, shown in lists and logs
+    digest: str  # hex SHA-256 of the whole token
+    role: str  # "admin" | "gateway" | "viewer"
+    drives: tuple[str, ...]  # a gateway's drives; () for the other roles
+    label: str
+    created_at: float  # epoch s
+    revoked_at: float | None  # epoch s; None while valid
+
+
 class Store(Protocol):
     def close(self) -> None: ...
     def create_drive(self, record: DriveRecord) -> bool:
@@ -87,6 +100,13 @@ class Store(Protocol):
         ...
 
     def history(self, drive_id: str, start: float, end: float) -> list[HistoryRow]: ...
+    def create_token(self, record: TokenRecord) -> None: ...
+    def token_by_digest(self, digest: str) -> TokenRecord | None: ...
+    def list_tokens(self) -> list[TokenRecord]: ...
+    def revoke_token(self, token_id: str, at: float) -> bool:
+        """False if no valid token has that id."""
+        ...
+
     def history_buckets(
         self, drive_id: str, start: float, end: float, max_points: int
     ) -> dict[str, list[Any]]:

@@ -23,6 +23,7 @@ from dcmonitor.service.store.base import (
     DriveRecord,
     HistoryRow,
     StoreError,
+    TokenRecord,
 )
 
 T = TypeVar("T")
@@ -44,6 +45,10 @@ CREATE TABLE IF NOT EXISTS alarms (
     cleared_at REAL, acked_by TEXT, acked_at REAL
 );
 CREATE INDEX IF NOT EXISTS alarms_active ON alarms (cleared_at, drive_id);
+CREATE TABLE IF NOT EXISTS tokens (
+    id TEXT PRIMARY KEY, digest TEXT NOT NULL UNIQUE, role TEXT NOT NULL, drives TEXT NOT NULL,
+    label TEXT NOT NULL, created_at REAL NOT NULL, revoked_at REAL
+);
 CREATE TABLE IF NOT EXISTS history_rollup (
     drive_id TEXT NOT NULL, b INTEGER NOT NULL, t_last REAL NOT NULL, n INTEGER NOT NULL,
     temperature_c_sum REAL, temperature_c_min REAL, temperature_c_max REAL,
@@ -287,6 +292,31 @@ class SqliteStore:
         out["observable_fraction"] = [r[-1] for r in rows]
         return out
 
+    # -- tokens ------------------------------------------------------------------------
+    def create_token(self, record: TokenRecord) -> None:
+        r = record
+        self._write(lambda c: c.execute(
+            f"INSERT INTO tokens ({_TOKEN_COLS}) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            (r.id, r.digest, r.role, json.dumps(list(r.drives)), r.label, r.created_at,
+             r.revoked_at)))  # fmt: skip
+
+    def token_by_digest(self, digest: str) -> TokenRecord | None:
+        row = (
+            self._reader()
+            .execute(f"SELECT {_TOKEN_COLS} FROM tokens WHERE digest = ?", (digest,))
+            .fetchone()
+        )
+        return None if row is None else _token(row)
+
+    def list_tokens(self) -> list[TokenRecord]:
+        rows = self._reader().execute(f"SELECT {_TOKEN_COLS} FROM tokens ORDER BY created_at")
+        return [_token(r) for r in rows.fetchall()]
+
+    def revoke_token(self, token_id: str, at: float) -> bool:
+        return self._write(lambda c: c.execute(
+            "UPDATE tokens SET revoked_at = ? WHERE id = ? AND revoked_at IS NULL",
+            (at, token_id)).rowcount == 1)  # fmt: skip
+
     def history(self, drive_id: str, start: float, end: float) -> list[HistoryRow]:
         rows = (
             self._reader()
@@ -298,6 +328,13 @@ class SqliteStore:
             .fetchall()
         )
         return [HistoryRow(r[0], r[1], r[2], r[3], r[4], bool(r[5])) for r in rows]
+
+
+_TOKEN_COLS = "id, digest, role, drives, label, created_at, revoked_at"
+
+
+def _token(row: tuple[Any, ...]) -> TokenRecord:
+    return TokenRecord(row[0], row[1], row[2], tuple(json.loads(row[3])), row[4], row[5], row[6])
 
 
 def _migrate(c: sqlite3.Connection) -> None:
