@@ -67,6 +67,13 @@ class ServeProcess:
             self.proc.wait(timeout=15)
         self.proc = None
 
+    def kill(self) -> None:
+        """SIGKILL: no shutdown, no flush; what was acknowledged must survive it."""
+        if self.proc is not None:
+            self.proc.kill()
+            self.proc.wait(timeout=15)
+        self.proc = None
+
     def close(self) -> None:
         """Stop for good: the server and the client's connections."""
         self.stop()

@@ -260,7 +260,8 @@ def test_sign_in_is_required_and_rights_follow_the_role(page: Page, tmp_path: Pa
         subprocess.run([str(Path(sys.executable).parent / "dcmonitor"), "token", "revoke",
                         viewer_id], env=f.server.env, check=True, capture_output=True)  # fmt: skip
         time.sleep(1.2)  # the service trusts a checked token for 1 s
-        page.locator('button[data-range="8 h"]').click()
+        # Any next request (the page's own timers may come first) ends in the sign-in form.
+        page.evaluate("window.dispatchEvent(new HashChangeEvent('hashchange'))")
         expect(page.locator("form.login")).to_be_visible(timeout=TIMEOUT_MS)
     finally:
         f.stop.set()

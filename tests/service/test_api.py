@@ -225,11 +225,23 @@ def test_restart_resumes_drives_state_and_seq(db_url: str, run: SyntheticRun) ->
         before = c.get("/api/v1/drives/m1/estimate").json()
     with api_client(db_url) as c:
         authorized(c)
-        assert c.get("/api/v1/drives/m1/estimate").json() == before
+        after = c.get("/api/v1/drives/m1/estimate").json()
+        # The same state, flagged as restored and a prediction until current flows again.
+        changed = {"start": "checkpoint", "resumed": True, "observable": False}
+        assert after == before | changed
+        assert before["start"] == "new" and before["observable"] is True
         dup = c.post("/api/v1/drives/m1/samples", json=run.batch(4)).json()
         assert dup["duplicate"] is True
         nxt = c.post("/api/v1/drives/m1/samples", json=run.batch(5)).json()
         assert nxt["accepted"] is True
+        assert nxt["estimate"]["resumed"] is False and nxt["estimate"]["observable"] is True
+        assert c.get("/api/v1/drives/m1/ingest").json() | {"last_t": None} == {
+            "drive_id": "m1",
+            "last_seq": 5,
+            "batches": 6,
+            "samples": 6000,
+            "last_t": None,
+        }
 
 
 def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(db_url: str, run: SyntheticRun) -> None:
@@ -248,6 +260,7 @@ def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(db_url: str, run: Synt
         r = c.post("/api/v1/drives/m1/samples", json=run.batch(1))
         assert r.status_code == 200
         assert r.json()["estimate"]["temperature_rise_k"] > 50.0  # from the 80 K warning rise
+        assert r.json()["estimate"]["start"] == "hot"  # flagged, for as long as it runs
         assert c.post("/api/v1/drives/m1/samples", json=run.batch(1)).json()["duplicate"]
 
 

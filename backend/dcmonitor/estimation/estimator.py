@@ -261,6 +261,32 @@ class DriveEstimator:
         motor = self._motor.at_ambient(self._ambient_c)
         return thermal.thermal_limits(motor, current, speed, float(self._x[2]), theta_max_k)
 
+    def rest_until(self, t_s: float) -> None:
+        """Carry the state over a downtime of the monitor to ``t_s`` (s): the drive is
+        taken to have stood still with no current, cooling by the model open loop, as a
+        protection relay with thermal memory does after an outage (model.md §7).
+
+        The temperature follows the exact single-node cooling at zero speed; current,
+        speed and load torque are at rest, with their initial variances (unknown); the
+        temperature's variance grows by its process noise. Nothing is done if ``t_s`` is
+        not after the last sample.
+        """
+        last = self.last_time_s
+        if last is None or not math.isfinite(t_s) or t_s <= last:
+            return
+        h = t_s - last
+        motor = self._motor.at_ambient(self._ambient_c)
+        theta = thermal.rise_after_k(motor, 0.0, 0.0, float(self._x[2]), h)
+        var_theta = float(self._P[2, 2]) + float(self._qc[2]) * h
+        self._x[:] = 0.0
+        self._x[2] = theta
+        self._P = np.diag(self._p0)
+        self._P[2, 2] = var_theta
+        self._carry[kn.CARRY_T] = t_s
+        self._carry[kn.CARRY_VA] = 0.0
+        self._carry[kn.CARRY_I2_AVG] = 0.0
+        self._carry[kn.CARRY_W_AVG] = 0.0
+
     # -- persistence ---------------------------------------------------------------
     def fingerprint(self) -> str:
         """Hash of the motor parameters and settings a snapshot was taken with."""

@@ -7,8 +7,10 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter
@@ -36,7 +38,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = SqliteStore(settings.sqlite_path())
         fleet = Fleet(store, settings.history_resolution_s, settings.waveform_buffer_s,
-                      max_batch_samples=settings.max_batch_samples)  # fmt: skip
+                      max_batch_samples=settings.max_batch_samples,
+                      hot_start_rise_k=settings.hot_start_rise_k)  # fmt: skip
         fleet.load()
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
         app.state.auth = Authenticator(store, anonymous_read=settings.anonymous_read)
@@ -82,6 +85,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Field, message and type only: an echoed input may be huge or NaN (not JSON).
         detail = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
         return JSONResponse({"detail": detail}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
+            # FastAPI's answer to a body that is not UTF-8 JSON: a 422 naming it, as for any
+            # other malformed JSON.
+            issue = {"loc": ["body"], "msg": "not valid UTF-8 JSON", "type": "json_invalid"}
+            return JSONResponse({"detail": [issue]}, status_code=422)
+        return await http_exception_handler(request, exc)
 
     @app.exception_handler(StoreError)
     async def store_failed(_: Request, exc: StoreError) -> JSONResponse:

@@ -30,7 +30,7 @@ from dcmonitor.service.schemas import (
     SampleBatch,
     finite_or_none,
 )
-from dcmonitor.service.store import AlarmUpdate, DriveRecord, HistoryRow, Store
+from dcmonitor.service.store import AlarmUpdate, DataEvent, DriveRecord, HistoryRow, Store
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 log = logging.getLogger("dcmonitor.fleet")
@@ -69,6 +69,11 @@ class DriveRuntime:
     waveform_s: float = 0.2
     #: Recently applied seqs: a retry of any of them is a duplicate.
     applied: deque[int] = field(default_factory=lambda: deque(maxlen=APPLIED_MEMORY))
+    #: How the thermal state began: "new" (a new drive, at ambient), "checkpoint" (restored
+    #: after a restart) or "hot" (no usable checkpoint: the conservative hot start).
+    start: str = "new"
+    #: Restored (or hot-started) and no current since: the temperature is a prediction.
+    resumed: bool = False
 
     def is_duplicate(self, seq: int) -> bool:
         if self.last_seq is None:
@@ -82,20 +87,24 @@ class DriveRuntime:
         self.last_seq = seq
         self.applied.append(seq)
 
-    def save(self) -> tuple[dict[str, Any], list[Any]]:
-        return self.estimator.snapshot(), list(self.recent)
+    def save(self) -> tuple[dict[str, Any], list[Any], bool]:
+        return self.estimator.snapshot(), list(self.recent), self.resumed
 
-    def restore(self, saved: tuple[dict[str, Any], list[Any]]) -> None:
+    def restore(self, saved: tuple[dict[str, Any], list[Any], bool]) -> None:
         self.estimator.restore(saved[0], other_parameters=True)
         self.recent = saved[1]
+        self.resumed = saved[2]
 
     @classmethod
-    def build(cls, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
-        """A fresh estimator; ``hot`` starts it at the warning rise (unknown history)."""
-        rise = config.limits.warning_rise_k if hot else 0.0
+    def build(cls, drive_id: str, config: DriveConfig, hot_rise_k: float | None = None
+              ) -> DriveRuntime:  # fmt: skip
+        """A fresh estimator, at ambient or (unknown history) ``hot_rise_k`` above it."""
         est = DriveEstimator(config.motor, config.estimator, ambient_c=config.ambient_c,
-                             initial_rise_k=rise)  # fmt: skip
-        return cls(drive_id, config, est)
+                             initial_rise_k=hot_rise_k or 0.0)  # fmt: skip
+        rt = cls(drive_id, config, est)
+        if hot_rise_k is not None:
+            rt.start, rt.resumed = "hot", True
+        return rt
 
     def estimate(self) -> Estimate | None:
         est = self.estimator
@@ -117,7 +126,8 @@ class DriveRuntime:
             current_rms_a=current_rms,
             # Over the last ~1 s, not at the last sample: in discontinuous conduction the
             # current is zero between pulses while the drive is loaded.
-            observable=current_rms >= self.config.estimator.observable_current_a,
+            observable=not self.resumed
+            and current_rms >= self.config.estimator.observable_current_a,
             limits=Limits(
                 continuous_current_a=lim.continuous_current_a,
                 short_time_current_60s_a=lim.short_time_current_60s_a,
@@ -125,6 +135,8 @@ class DriveRuntime:
                 time_to_limit_s=finite_or_none(lim.time_to_limit_s),
             ),
             alarm=alarm_logic.worst(self.alarm_state),
+            start=self.start,
+            resumed=self.resumed,
         )
 
     def apply(
@@ -142,6 +154,8 @@ class DriveRuntime:
         current, speed = self.estimator.operating_point
         if not (np.all(np.isfinite(self.estimator.state)) and math.isfinite(current)):
             raise InvalidSamplesError("va, ia: the samples drive the estimate out of range")
+        if current >= self.config.estimator.observable_current_a:
+            self.resumed = False  # current flows again: observed, no longer a prediction
         self._keep_recent(before, t, va, ia)
         # Observed: the interval's RMS current reached the threshold, as for the estimate
         # (in discontinuous conduction most samples of a loaded drive have no current).
@@ -189,7 +203,11 @@ class Fleet:
         waveform_s: float = 0.2,
         live: LiveHub | None = None,
         max_batch_samples: int = 100_000,
+        hot_start_rise_k: float | None = None,
     ) -> None:
+        """``hot_start_rise_k``: where a drive without a usable checkpoint starts, K above
+        ambient (None: at its warning threshold)."""
+        self._hot_rise = hot_start_rise_k
         self._store = store
         self._max_batch = max_batch_samples
         self._every = history_resolution_s
@@ -198,27 +216,34 @@ class Fleet:
         self._drives: dict[str, DriveRuntime] = {}
 
     def _build(self, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
-        rt = DriveRuntime.build(drive_id, config, hot)
+        rise = None
+        if hot:
+            rise = config.limits.warning_rise_k if self._hot_rise is None else self._hot_rise
+        rt = DriveRuntime.build(drive_id, config, rise)
         rt.waveform_s = self._waveform_s
         return rt
 
     def load(self) -> None:
-        """Build every stored drive's estimator and resume it from its checkpoint."""
+        """Build every stored drive's estimator and resume it from its checkpoint.
+
+        Without a usable checkpoint (none, or corrupt) a drive starts hot, never cold:
+        its history is unknown, so it is assumed as warm as its warning threshold.
+        """
         for rec in self._store.list_drives():
-            rt = self._build(rec.id, DriveConfig.model_validate(rec.config))
+            config = DriveConfig.model_validate(rec.config)
+            cp = self._store.checkpoint(rec.id)
+            rt = self._build(rec.id, config)
+            try:
+                if cp is None:
+                    raise ValueError("no checkpoint")
+                rt.estimator.restore(cp[1], other_parameters=True)
+                rt.start, rt.resumed = "checkpoint", True
+            except ValueError as e:
+                log.warning("drive %s: %s; hot start", rec.id, e)
+                rt = self._build(rec.id, config, hot=True)
+            rt.last_seq = None if cp is None else cp[0]
             for a in self._store.alarms(active=True, drive_id=rec.id):
                 rt.alarm_state[a.kind] = a.level
-            cp = self._store.checkpoint(rec.id)
-            if cp is not None:
-                rt.last_seq = cp[0]
-                try:
-                    rt.estimator.restore(cp[1], other_parameters=True)
-                except ValueError as e:
-                    # A corrupt checkpoint must neither stop the service nor start the
-                    # drive cold: assume it is as warm as its warning threshold.
-                    log.warning("drive %s: checkpoint unusable (%s); hot start", rec.id, e)
-                    rt = self._build(rec.id, rt.config, hot=True)
-                    rt.last_seq = cp[0]
             self._drives[rec.id] = rt
 
     def runtime(self, drive_id: str) -> DriveRuntime:
@@ -265,6 +290,7 @@ class Fleet:
             new.alarm_state = rt.alarm_state
             new.recent = rt.recent
             new.applied = rt.applied
+            new.start, new.resumed = rt.start, rt.resumed
             snap = rt.estimator.snapshot()
             if config.estimator.states != rt.config.estimator.states:
                 # Another model order: keep time and temperature, restart the rest.
@@ -317,6 +343,19 @@ class Fleet:
                 f"t0: {batch.t0!r} s is not after the drive's last sample ({last!r} s)"
             )
 
+    @staticmethod
+    def _gap_events(rt: DriveRuntime, batch: SampleBatch) -> list[DataEvent]:
+        """A seq skipped (batches that never came) or a pause in the samples, as events."""
+        out = []
+        if rt.last_seq is not None and batch.seq > rt.last_seq + 1:
+            out.append(DataEvent(batch.t0, "seq_gap", {
+                "missing_from_seq": rt.last_seq + 1, "missing_to_seq": batch.seq - 1}))  # fmt: skip
+        last_t = rt.estimator.last_time_s
+        if last_t is not None and batch.t0 - last_t > rt.config.estimator.max_step_s:
+            out.append(DataEvent(batch.t0, "time_gap", {
+                "from_t": last_t, "to_t": batch.t0, "gap_s": batch.t0 - last_t}))  # fmt: skip
+        return out
+
     def _process(
         self, rt: DriveRuntime, batch: SampleBatch, before: dict[str, Any]
     ) -> tuple[Estimate | None, dict[str, str], list[alarm_logic.AlarmChange]]:
@@ -325,13 +364,20 @@ class Fleet:
         Runs with the drive's lock held; the alarm state is returned, not applied, so
         that a failed commit leaves the runtime as it was (the caller restores the rest).
         """
+        events = self._gap_events(rt, batch)
+        last_t = rt.estimator.last_time_s
+        if (rt.start == "checkpoint" and rt.resumed and last_t is not None
+                and batch.t0 - last_t > rt.config.estimator.max_step_s):  # fmt: skip
+            # The first batch after a restart: the downtime is taken as standstill.
+            rt.estimator.rest_until(batch.t0 - batch.dt)
         rows, snap = rt.apply(batch, self._every, before)
         alarm_state = dict(rt.alarm_state)
         est = rt.estimate()
         changes = [] if est is None else alarm_logic.evaluate(est, rt.config.limits, alarm_state)
         updates = [AlarmUpdate(c.kind, c.level, c.value, c.threshold, est.t)
                    for c in changes if est is not None]  # fmt: skip
-        self._store.commit_batch(rt.drive_id, batch.seq, rows, snap, updates)
+        self._store.commit_batch(rt.drive_id, batch.seq, rows, snap, updates,
+                                 samples=len(batch.va), events=events)  # fmt: skip
         if est is not None:  # with the alarm level just committed
             est = est.model_copy(update={"alarm": alarm_logic.worst(alarm_state)})
         return est, alarm_state, changes

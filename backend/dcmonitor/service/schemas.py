@@ -7,6 +7,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
+from dcmonitor.estimation.estimator import DriveEstimator
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 
@@ -38,6 +39,13 @@ class DriveConfig(BaseModel):
     estimator: EstimatorSettings = Field(default_factory=EstimatorSettings)
     ambient_c: float = Field(20.0, ge=-60, le=100, description="ambient temperature, degC")
     limits: ThermalLimitsConfig = Field(default_factory=ThermalLimitsConfig)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> DriveConfig:
+        # Each value may be in its range while the set is not (the resistance at this
+        # ambient would be negative, say): the estimator is the judge, and says which field.
+        DriveEstimator(self.motor, self.estimator, ambient_c=self.ambient_c)
+        return self
 
 
 class DriveCreate(DriveConfig):
@@ -105,6 +113,15 @@ class Estimate(BaseModel):
     observable: bool = Field(description="false: the temperature is a model prediction only")
     limits: Limits
     alarm: str = Field(description="ok | warning | trip")
+    start: str = Field(
+        "new",
+        description="how the thermal state began: new (a new drive, at ambient), "
+        "checkpoint (restored after a restart), hot (no usable checkpoint: started at the "
+        "hot-start rise)",
+    )
+    resumed: bool = Field(
+        False, description="restored or hot-started and no current since: a model prediction"
+    )
 
 
 class IngestAck(BaseModel):

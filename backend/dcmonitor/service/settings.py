@@ -33,6 +33,13 @@ class Settings(BaseSettings):
     frontend_dir: Path | None = Field(
         None, description="the dashboard's files (default: frontend/ of the source tree)"
     )
+    hot_start_rise_k: float | None = Field(
+        None,
+        ge=0,
+        le=300,
+        description="a drive without a usable checkpoint starts this far above ambient, K "
+        "(default: its warning threshold)",
+    )
     anonymous_read: bool = Field(
         False, description="let requests without a token read (a closed plant network only)"
     )

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Response, status
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
 
 from dcmonitor.service.deps import (
     AdminDep,
@@ -45,7 +47,14 @@ def get_drive(drive: ReadableDriveDep, store: StoreDep) -> Drive:
 
 @router.patch("/{drive_id}")
 async def patch_drive(drive: ConfigurableDriveDep, body: DrivePatch, fleet: FleetDep) -> Drive:
-    return _drive(await fleet.reconfigure(drive.drive_id, body.model_dump(exclude_none=True)))
+    """Replace the sections given; the result is validated whole (422 naming the field)."""
+    try:
+        rec = await fleet.reconfigure(drive.drive_id, body.model_dump(exclude_none=True))
+    except ValidationError as e:
+        raise RequestValidationError(
+            [{"loc": ("body", *x["loc"]), "msg": x["msg"], "type": x["type"]} for x in e.errors()]
+        ) from None
+    return _drive(rec)
 
 
 @router.delete("/{drive_id}", status_code=status.HTTP_204_NO_CONTENT)

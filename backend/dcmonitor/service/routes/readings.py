@@ -82,3 +82,28 @@ async def get_history(
     if format == "csv":
         return Response(to_csv(cols), media_type="text/csv")
     return {"drive_id": drive.drive_id, "start": t_start, "end": t_end, **cols}
+
+
+@router.get("/ingest")
+async def get_ingest(drive: ReadableDriveDep, store: StoreDep) -> dict[str, Any]:
+    """What was applied: ``last_seq``, ``batches`` and ``samples`` (each batch exactly once,
+    counted in the same commit as its effect), and the last sample's time ``last_t`` (epoch s)."""
+    stats = await anyio.to_thread.run_sync(store.ingest_stats, drive.drive_id)
+    return {"drive_id": drive.drive_id, "last_seq": stats.last_seq if stats else None,
+            "batches": stats.batches if stats else 0, "samples": stats.samples if stats else 0,
+            "last_t": drive.estimator.last_time_s}  # fmt: skip
+
+
+@router.get("/events")
+async def get_events(
+    drive: ReadableDriveDep,
+    store: StoreDep,
+    start: Annotated[str | None, Query(description="epoch s or ISO 8601; default 0")] = None,
+    end: Annotated[str | None, Query(description="epoch s or ISO 8601; default now")] = None,
+) -> list[dict[str, Any]]:
+    """Data events: ``seq_gap`` (batches never received) and ``time_gap`` (a pause longer
+    than the estimator's ``max_step_s``), each with ``t`` (epoch s) and its ``detail``."""
+    t_end = _epoch("end", end, time.time())
+    t_start = _epoch("start", start, 0.0)
+    events = await anyio.to_thread.run_sync(store.events, drive.drive_id, t_start, t_end)
+    return [{"t": e.t, "kind": e.kind, **e.detail} for e in events]

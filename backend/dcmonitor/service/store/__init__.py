@@ -3,8 +3,10 @@
 from dcmonitor.service.store.base import (
     AlarmRecord,
     AlarmUpdate,
+    DataEvent,
     DriveRecord,
     HistoryRow,
+    IngestStats,
     Store,
     StoreError,
     TokenRecord,
@@ -14,8 +16,10 @@ from dcmonitor.service.store.sqlite import SqliteStore
 __all__ = [
     "AlarmRecord",
     "AlarmUpdate",
+    "DataEvent",
     "DriveRecord",
     "HistoryRow",
+    "IngestStats",
     "SqliteStore",
     "Store",
     "StoreError",

@@ -56,6 +56,24 @@ class AlarmUpdate:
 
 
 @dataclass(frozen=True)
+class DataEvent:
+    """Something about a drive's data stream, e.g. a gap: ``kind`` and JSON-able ``detail``."""
+
+    t: float  # epoch s (drive time)
+    kind: str  # "seq_gap" | "time_gap"
+    detail: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class IngestStats:
+    """What has been applied of a drive's batches, committed with its checkpoint."""
+
+    last_seq: int
+    batches: int  # applied, each exactly once
+    samples: int
+
+
+@dataclass(frozen=True)
 class TokenRecord:
     """A bearer token, stored by the SHA-256 of its secret text only."""
 
@@ -85,9 +103,15 @@ class Store(Protocol):
         rows: list[HistoryRow],
         checkpoint: dict[str, Any],
         alarms: list[AlarmUpdate] | None = None,
+        samples: int = 0,
+        events: list[DataEvent] | None = None,
     ) -> None:
-        """Durably store a batch's history rows, checkpoint and alarm changes, atomically."""
+        """Durably store a batch's history rows, checkpoint, alarm changes and events, and
+        count it (with its ``samples``) as applied, atomically."""
         ...
+
+    def ingest_stats(self, drive_id: str) -> IngestStats | None: ...
+    def events(self, drive_id: str, start: float, end: float) -> list[DataEvent]: ...
 
     def alarms(
         self, active: bool | None = None, drive_id: str | None = None

@@ -20,8 +20,10 @@ from typing import Any, TypeVar
 from dcmonitor.service.store.base import (
     AlarmRecord,
     AlarmUpdate,
+    DataEvent,
     DriveRecord,
     HistoryRow,
+    IngestStats,
     StoreError,
     TokenRecord,
 )
@@ -37,8 +39,14 @@ CREATE TABLE IF NOT EXISTS history (
     PRIMARY KEY (drive_id, t)
 ) WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS checkpoints (
-    drive_id TEXT PRIMARY KEY, seq INTEGER NOT NULL, snapshot TEXT NOT NULL
+    drive_id TEXT PRIMARY KEY, seq INTEGER NOT NULL, snapshot TEXT NOT NULL,
+    batches INTEGER NOT NULL DEFAULT 0, samples INTEGER NOT NULL DEFAULT 0
 );
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, drive_id TEXT NOT NULL, t REAL NOT NULL,
+    kind TEXT NOT NULL, detail TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS events_drive_t ON events (drive_id, t);
 CREATE TABLE IF NOT EXISTS alarms (
     id INTEGER PRIMARY KEY AUTOINCREMENT, drive_id TEXT NOT NULL, kind TEXT NOT NULL,
     level TEXT NOT NULL, value REAL NOT NULL, threshold REAL NOT NULL, raised_at REAL NOT NULL,
@@ -64,7 +72,7 @@ _ALARM_COLS = (
 )
 _MAX_GROUP = 256  # writes per commit at most
 HISTORY_FIELDS = ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
-_TABLES = ("history", "history_rollup", "checkpoints", "alarms")  # rows keyed by drive_id
+_TABLES = ("history", "history_rollup", "checkpoints", "alarms", "events")  # rows keyed by drive_id
 #: Block of the history rollup, s: block b holds the rows with ``b*ROLLUP_S <= t < (b+1)*ROLLUP_S``.
 ROLLUP_S = 10.0
 #: Buckets at least this wide (s) are served from the rollup, their edges rounded to its blocks.
@@ -202,6 +210,8 @@ class SqliteStore:
         rows: list[HistoryRow],
         checkpoint: dict[str, Any],
         alarms: list[AlarmUpdate] | None = None,
+        samples: int = 0,
+        events: list[DataEvent] | None = None,
     ) -> None:
         data = [
             (drive_id, r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
@@ -216,9 +226,18 @@ class SqliteStore:
                 lo = math.floor(rows[0].t / ROLLUP_S) * ROLLUP_S
                 hi = (math.floor(rows[-1].t / ROLLUP_S) + 1) * ROLLUP_S
                 c.execute(_ROLLUP_FROM_HISTORY, (drive_id, lo, hi))
-            c.execute("INSERT OR REPLACE INTO checkpoints VALUES (?, ?, ?)", (drive_id, seq, snap))
+            c.execute(
+                "INSERT INTO checkpoints (drive_id, seq, snapshot, batches, samples)"
+                " VALUES (?, ?, ?, 1, ?) ON CONFLICT (drive_id) DO UPDATE SET seq = excluded.seq,"
+                " snapshot = excluded.snapshot, batches = batches + 1,"
+                " samples = samples + excluded.samples",
+                (drive_id, seq, snap, samples),
+            )
             for a in alarms or ():
                 _apply_alarm(c, drive_id, a)
+            c.executemany("INSERT INTO events (drive_id, t, kind, detail) VALUES (?, ?, ?, ?)",
+                          [(drive_id, e.t, e.kind, json.dumps(e.detail))
+                           for e in events or ()])  # fmt: skip
 
         self._write(fn)
 
@@ -245,6 +264,22 @@ class SqliteStore:
             return None if row is None else AlarmRecord(*row)
 
         return self._write(fn)
+
+    def ingest_stats(self, drive_id: str) -> IngestStats | None:
+        row = (
+            self._reader()
+            .execute(
+                "SELECT seq, batches, samples FROM checkpoints WHERE drive_id = ?", (drive_id,)
+            )  # fmt: skip
+            .fetchone()
+        )
+        return None if row is None else IngestStats(int(row[0]), int(row[1]), int(row[2]))
+
+    def events(self, drive_id: str, start: float, end: float) -> list[DataEvent]:
+        rows = self._reader().execute(
+            "SELECT t, kind, detail FROM events WHERE drive_id = ? AND t >= ? AND t <= ?"
+            " ORDER BY t, id", (drive_id, start, end)).fetchall()  # fmt: skip
+        return [DataEvent(r[0], r[1], json.loads(r[2])) for r in rows]
 
     def checkpoint(self, drive_id: str) -> tuple[int, dict[str, Any]] | None:
         row = (
@@ -346,6 +381,15 @@ def _migrate(c: sqlite3.Connection) -> None:
         for (drive_id,) in c.execute("SELECT DISTINCT drive_id FROM history").fetchall():
             c.execute(_ROLLUP_FROM_HISTORY, (drive_id, 0.0, float("inf")))
         c.execute("PRAGMA user_version = 1")
+        c.execute("COMMIT")
+        version = 1
+    if version < 2:  # 2: ingest counters on the checkpoint (the events table is new)
+        cols = {r[1] for r in c.execute("PRAGMA table_info(checkpoints)").fetchall()}
+        c.execute("BEGIN IMMEDIATE")
+        for col in ("batches", "samples"):
+            if col not in cols:
+                c.execute(f"ALTER TABLE checkpoints ADD COLUMN {col} INTEGER NOT NULL DEFAULT 0")
+        c.execute("PRAGMA user_version = 2")
         c.execute("COMMIT")
 
 
