@@ -30,7 +30,8 @@ PERIOD_S = 0.5
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 
 
-async def _feed(url: str, drives: list[str], stop: threading.Event, conns: int = 8) -> None:
+async def _feed(url: str, drives: list[str], stop: threading.Event, token: str,
+                conns: int = 8) -> None:  # fmt: skip
     va, ia = payload(int(PERIOD_S * 1000))
     u = urlsplit(url)
     t_start = time.time()
@@ -43,6 +44,7 @@ async def _feed(url: str, drives: list[str], stop: threading.Event, conns: int =
             for d in mine:
                 body = batch(k, va, ia, t0=t0)
                 writer.write((f"POST /api/v1/drives/{d}/samples HTTP/1.1\r\nhost: {u.netloc}\r\n"
+                              f"authorization: Bearer {token}\r\n"
                               "content-type: application/json\r\n"
                               f"content-length: {len(body)}\r\n\r\n").encode() + body)  # fmt: skip
                 head = await reader.readuntil(b"\r\n\r\n")
@@ -60,17 +62,21 @@ def main(warmup_s: float = 10.0, seconds: float = 20.0) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         server = Server(Path(tmp) / "dashboard.db")
         stop = threading.Event()
+        feeder = threading.Thread()
         try:
             drives = [f"drive-{k:03d}" for k in range(N_DRIVES)]
-            with httpx.Client(base_url=server.url) as c:
+            with httpx.Client(base_url=server.url, headers=server.headers) as c:
                 for d in drives:
                     assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
-            feeder = threading.Thread(target=lambda: uvloop.run(_feed(server.url, drives, stop)))
+            feeder = threading.Thread(
+                target=lambda: uvloop.run(_feed(server.url, drives, stop, server.token))
+            )
             feeder.start()
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path="/usr/bin/chromium",
                                             args=CHROMIUM_ARGS)  # fmt: skip
                 page = browser.new_page(viewport={"width": 1400, "height": 900})
+                page.add_init_script(f"sessionStorage.setItem('dcmonitor.token', '{server.token}')")
                 page.goto(server.url + "/")
                 page.wait_for_function(
                     f"document.querySelectorAll('#fleet tbody tr').length === {N_DRIVES}",
@@ -84,6 +90,8 @@ def main(warmup_s: float = 10.0, seconds: float = 20.0) -> None:
                 browser.close()
         finally:
             stop.set()
+            if feeder.is_alive():  # its last batches answered before the server goes
+                feeder.join(timeout=30)
             server.stop()
     wall = t_b - t_a
     busy = (b["updateMs"] - a["updateMs"]) / wall

@@ -43,6 +43,10 @@ class Server:
         env = os.environ | {"DCMONITOR_PORT": str(self.port),
                             "DCMONITOR_DATABASE_URL": f"sqlite:///{db}"}  # fmt: skip
         exe = Path(sys.executable).parent / "dcmonitor"
+        made = subprocess.run([str(exe), "token", "create", "--role", "admin"], env=env,
+                              check=True, capture_output=True, text=True)  # fmt: skip
+        self.token = made.stdout.strip().splitlines()[-1]  # the load generator writes as admin
+        self.headers = {"authorization": f"Bearer {self.token}"}
         self.proc = subprocess.Popen([str(exe), "serve"], env=env, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.DEVNULL)  # fmt: skip
         self.url = f"http://127.0.0.1:{self.port}"
@@ -68,6 +72,7 @@ def load(server: Server, drives: list[str], transport: str, seconds: float,
         [sys.executable, "-m", "benchmarks.loadgen", server.url, transport, ",".join(drives),
          str(seconds), str(conns)],
         check=True, capture_output=True, text=True,
+        env=os.environ | {"DCMONITOR_TOKEN": server.token},
     )  # fmt: skip
     result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
     return result
@@ -98,7 +103,7 @@ def history_query_ms(tmp: Path) -> float:
     try:
         params = {"start": t[0], "end": t[-1], "max_points": 1000}
         times = []
-        with httpx.Client(base_url=server.url) as c:
+        with httpx.Client(base_url=server.url, headers=server.headers) as c:
             for _ in range(20):
                 t0 = time.perf_counter()
                 r = c.get("/api/v1/drives/h/history", params=params)
@@ -116,14 +121,14 @@ def main(n_drives: int = 200, seconds: float = 15.0) -> None:
         try:
             base = _rss_mb(server.proc.pid)
             drives = [f"d{k:04d}" for k in range(n_drives)]
-            with httpx.Client(base_url=server.url) as c:
+            with httpx.Client(base_url=server.url, headers=server.headers) as c:
                 for d in drives:
                     assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
             per_drive_kb = (_rss_mb(server.proc.pid) - base) * 1024.0 / n_drives
             rows = []
             for transport, conns in (("http", 16), ("gateway", 4), ("ws", 16)):
                 drives = [f"{transport}{k:04d}" for k in range(n_drives)]
-                with httpx.Client(base_url=server.url) as c:
+                with httpx.Client(base_url=server.url, headers=server.headers) as c:
                     for d in drives:
                         assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
                 rows.append((transport, load(server, drives, transport, seconds, conns)))

@@ -9,13 +9,14 @@ Prints one JSON object: batches, samples/s, p99 ack latency (ms), wall time (s).
     python -m benchmarks.loadgen URL TRANSPORT DRIVE_IDS_CSV SECONDS CONNS [PER_REQUEST]
 
 TRANSPORT is ``http`` (one drive per request), ``gateway`` (``PER_REQUEST`` drives'
-batches in one ``POST /api/v1/samples``) or ``ws``.
+batches in one ``POST /api/v1/samples``) or ``ws``. The token is ``DCMONITOR_TOKEN``'s.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import os
 import sys
 import time
 from urllib.parse import urlsplit
@@ -28,6 +29,10 @@ from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import synthetic_run
 
 BATCH = 1000  # samples per batch: 1 s at 1 kHz
+#: The token to write with (an admin's or a gateway's), from the environment.
+TOKEN = os.environ.get("DCMONITOR_TOKEN", "")
+HEADERS = {"authorization": f"Bearer {TOKEN}"} if TOKEN else {}
+AUTH = f"authorization: Bearer {TOKEN}\r\n" if TOKEN else ""
 T_BASE = 1_700_000_000.0
 
 
@@ -62,7 +67,7 @@ async def _http(url: str, groups: list[list[str]], stop_at: float, lat: list[flo
                 else:
                     path = "/api/v1/samples"
                     body = b"[" + b",".join(batch(seqs[d], va, ia, d) for d in group) + b"]"
-                req = (f"POST {path} HTTP/1.1\r\nhost: {u.netloc}\r\n"
+                req = (f"POST {path} HTTP/1.1\r\nhost: {u.netloc}\r\n{AUTH}"
                        "content-type: application/json\r\n"
                        f"content-length: {len(body)}\r\n\r\n").encode()  # fmt: skip
                 t0 = time.perf_counter()
@@ -86,7 +91,8 @@ async def _ws(url: str, drives: list[str], stop_at: float, lat: list[float],
               seqs: dict[str, int]) -> None:  # fmt: skip
     va, ia = payload()
     base = url.replace("http://", "ws://")
-    conns = [await connect(f"{base}/api/v1/drives/{d}/stream", max_size=None) for d in drives]
+    conns = [await connect(f"{base}/api/v1/drives/{d}/stream", max_size=None,
+                           additional_headers=HEADERS) for d in drives]  # fmt: skip
     try:
         while time.monotonic() < stop_at:
             for d, ws in zip(drives, conns, strict=True):

@@ -167,8 +167,11 @@ export class DrivePage {
     const c = this.cards;
     const { tripC } = thresholdsC(this.drive);
     setText(c.temp.value, fmt.degC(est.temperature_c));
+    const origin = { checkpoint: " · resumed after a restart", hot: " · hot start (no usable " +
+                     "checkpoint)" }[est.start] || "";
     setText(c.temp.sub, `rise ${fmt.kelvin(est.temperature_rise_k)}, trip at ${fmt.degC(tripC)}` +
-      (est.observable ? "" : " · model prediction only (no current)"));
+      (est.observable ? "" : " · model prediction only (no current)") +
+      (est.resumed || est.start === "hot" ? origin : ""));
     setClass(c.temp.node, `card${est.observable ? "" : " model-only"} level-${level}`);
     setText(c.speed.value, fmt.radS(est.speed_rad_s));
     setText(c.speed.sub, fmt.rpm(est.speed_rad_s * RPM_PER_RAD_S));
