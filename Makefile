@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 CHROMIUM := /usr/bin/chromium
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: test run lint typecheck pytest bench accuracy clean
+.PHONY: test run lint typecheck pytest bench accuracy clean services
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -31,7 +31,14 @@ $(CHROMIUM):
 	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y chromium || \
 	  ($(SUDO) apt-get update && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y chromium)
 
-pytest: $(STAMP) $(CHROMIUM)
+# The local PostgreSQL server the storage tests run against: started if it is down.
+services:
+	@pg_isready -q -h 127.0.0.1 -p 5432 || \
+	  $(SUDO) pg_ctlcluster --skip-systemctl-redirect $$(ls /etc/postgresql) main start
+	@for i in $$(seq 30); do pg_isready -q -h 127.0.0.1 -p 5432 && exit 0; sleep 1; done; \
+	  echo "PostgreSQL on 127.0.0.1:5432 did not come up" >&2; exit 1
+
+pytest: $(STAMP) $(CHROMIUM) services
 	$(BIN)/pytest
 
 # The service on the embedded default (SQLite under ./data/) with a simulated fleet.

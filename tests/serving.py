@@ -8,6 +8,9 @@ import socket
 import subprocess
 import sys
 import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx2 as httpx
@@ -96,3 +99,22 @@ def authorized(client: TestClient, role: str = "admin", *drives: str) -> TestCli
 def api_client(db_url: str, **settings: object) -> TestClient:
     """A TestClient of a fresh app on ``db_url`` (enter it with ``with``)."""
     return TestClient(create_app(Settings(database_url=db_url, **settings)))  # type: ignore[arg-type]
+
+
+#: The local PostgreSQL server (trust auth); tests use a schema of their own in it.
+PG_URL = os.environ.get("DCMONITOR_TEST_PG_URL", "postgresql://postgres@127.0.0.1:5432/test")
+
+
+@contextmanager
+def pg_schema() -> Iterator[str]:
+    """A fresh schema in the test database, dropped afterwards; yields a URL that uses it."""
+    import psycopg
+
+    name = f"t_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(PG_URL, autocommit=True) as c:
+        c.execute(f"CREATE SCHEMA {name}")
+    try:
+        yield f"{PG_URL}?options=-csearch_path%3D{name}"
+    finally:
+        with psycopg.connect(PG_URL, autocommit=True) as c:
+            c.execute(f"DROP SCHEMA {name} CASCADE")

@@ -201,7 +201,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     try:
         settings = Settings(**overrides)
-        settings.sqlite_path()
+        settings.check_database_url()
     except (ValidationError, ValueError) as e:
         raise CliError(str(e)) from e
     uvicorn.run(create_app(settings), **uvicorn_options(settings), log_level="info")
@@ -215,7 +215,7 @@ def cmd_demo(args: argparse.Namespace) -> None:
     from dcmonitor.service.app import create_app
     from dcmonitor.service.auth import new_token
     from dcmonitor.service.settings import Settings
-    from dcmonitor.service.store import SqliteStore
+    from dcmonitor.service.store import open_store
     from dcmonitor.simulation.gateway import demo_fleet, run_fleet
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
@@ -223,7 +223,7 @@ def cmd_demo(args: argparse.Namespace) -> None:
     url = f"http://{settings.host}:{settings.port}"
     # Fresh tokens each run (the last run's demo tokens are revoked): an admin token for
     # the person at the dashboard, and one gateway token per emulated drive.
-    store = SqliteStore(settings.sqlite_path())
+    store = open_store(settings.database_url)
     now = time.time()
     for old in store.list_tokens():
         if old.label.startswith("demo") and old.revoked_at is None:
@@ -259,11 +259,11 @@ LEGACY_DEMO_SEQ = 10**11
 def cmd_token(args: argparse.Namespace) -> None:
     from dcmonitor.service.auth import new_token
     from dcmonitor.service.settings import Settings
-    from dcmonitor.service.store import SqliteStore
+    from dcmonitor.service.store import StoreError, open_store
 
     try:
-        store = SqliteStore(Settings().sqlite_path())
-    except (ValidationError, ValueError) as e:
+        store = open_store(Settings().database_url)
+    except (ValidationError, ValueError, StoreError) as e:
         raise CliError(str(e)) from e
     try:
         if args.token_command == "create":

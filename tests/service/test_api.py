@@ -302,3 +302,24 @@ def test_absurd_samples_leave_a_sane_state(client: TestClient) -> None:
     too_big = body | {"seq": 1, "t0": T0 + 10, "va": [2e5] * 1000}
     r = client.post("/api/v1/drives/m1/samples", json=too_big)
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "va", 0]
+
+
+def test_the_service_runs_on_postgresql(run: SyntheticRun) -> None:
+    """The same API on the PostgreSQL store: ingest, history, and a restart that resumes."""
+    from serving import pg_schema
+
+    with pg_schema() as url:
+        with api_client(url) as c:
+            authorized(c)
+            _create(c)
+            for seq in range(5):
+                assert c.post("/api/v1/drives/m1/samples", json=run.batch(seq)).status_code == 200
+            before = c.get("/api/v1/drives/m1/estimate").json()
+            h = c.get("/api/v1/drives/m1/history", params={"start": T0, "end": T0 + 5}).json()
+            assert sum(h["n"]) == 5
+        with api_client(url) as c:
+            authorized(c)
+            after = c.get("/api/v1/drives/m1/estimate").json()
+            assert after["temperature_rise_k"] == before["temperature_rise_k"]
+            assert after["start"] == "checkpoint"
+            assert c.post("/api/v1/drives/m1/samples", json=run.batch(4)).json()["duplicate"]

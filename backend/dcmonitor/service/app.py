@@ -28,7 +28,7 @@ from dcmonitor.service.routes import (
 )
 from dcmonitor.service.schemas import ERROR_RESPONSES
 from dcmonitor.service.settings import Settings
-from dcmonitor.service.store import SqliteStore, StoreError
+from dcmonitor.service.store import StoreError, open_store
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -36,7 +36,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        store = SqliteStore(settings.sqlite_path())
+        store = open_store(settings.database_url)
         fleet = Fleet(store, settings.history_resolution_s, settings.waveform_buffer_s,
                       max_batch_samples=settings.max_batch_samples,
                       hot_start_rise_k=settings.hot_start_rise_k)  # fmt: skip

@@ -22,7 +22,8 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="bind address")
     port: int = Field(8000, ge=0, le=65535, description="TCP port")
     database_url: str = Field(
-        "sqlite:///data/dcmonitor.db", description="sqlite:///PATH (relative to the cwd)"
+        "sqlite:///data/dcmonitor.db",
+        description="sqlite:///PATH (relative to the cwd) or postgresql://USER@HOST:PORT/DB",
     )
     history_resolution_s: float = Field(1.0, gt=0, le=3600, description="history row spacing, s")
     waveform_buffer_s: float = Field(0.2, gt=0, le=10, description="raw waveform kept, s")
@@ -67,12 +68,16 @@ class Settings(BaseSettings):
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         return init_settings, env_settings, _JsonFileSource(settings_cls)
 
-    def sqlite_path(self) -> Path:
-        """The SQLite file of ``database_url``; ``ValueError`` for any other scheme."""
-        prefix = "sqlite:///"
-        if not self.database_url.startswith(prefix):
-            raise ValueError(f"database_url: only {prefix}PATH is supported ({self.database_url})")
-        return Path(self.database_url[len(prefix) :])
+    def check_database_url(self) -> None:
+        """``ValueError`` naming the field unless it is ``sqlite:///PATH`` or PostgreSQL's."""
+        u = self.database_url
+        if not (u.startswith(SQLITE_PREFIX) or u.startswith(POSTGRES_PREFIXES)):
+            raise ValueError(f"database_url: expected {SQLITE_PREFIX}PATH or "
+                             f"postgresql://USER@HOST:PORT/DB ({u})")  # fmt: skip
+
+
+SQLITE_PREFIX = "sqlite:///"
+POSTGRES_PREFIXES = ("postgresql://", "postgres://")
 
 
 class _JsonFileSource(PydanticBaseSettingsSource):

@@ -1,4 +1,6 @@
-"""The SQLite store on a real file: group commits from many threads, durability, isolation."""
+"""The store, the same assertions on both backends: SQLite on a real file and the local
+PostgreSQL server (each test in a schema of its own). Group commits from many threads,
+durability, isolation, history buckets and the rollup."""
 
 from __future__ import annotations
 
@@ -7,15 +9,40 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from dcmonitor.service.store import DriveRecord, HistoryRow, SqliteStore
+import pytest
+
+from dcmonitor.service.store import DriveRecord, HistoryRow, SqliteStore, Store, open_store
+from serving import pg_schema
+
+
+class Backend:
+    """Opens stores on one database of one kind; each ``open()`` is a new store (a restart)."""
+
+    def __init__(self, kind: str, tmp_path: Path) -> None:
+        self.kind = kind
+        self.url = f"sqlite:///{tmp_path / 'db.sqlite'}"
+
+    def open(self) -> Store:
+        return open_store(self.url)
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def backend(request: pytest.FixtureRequest, tmp_path: Path) -> Any:
+    b = Backend(request.param, tmp_path)
+    if request.param == "sqlite":
+        yield b
+        return
+    with pg_schema() as url:
+        b.url = url
+        yield b
 
 
 def _row(t: float) -> HistoryRow:
     return HistoryRow(t, 20.0 + t, t, 80.0, 7.5, True)
 
 
-def test_concurrent_batches_all_land(tmp_path: Path) -> None:
-    store = SqliteStore(tmp_path / "db.sqlite")
+def test_concurrent_batches_all_land(backend: Backend) -> None:
+    store = backend.open()
     for d in range(8):
         assert store.create_drive(DriveRecord(f"d{d}", {"name": ""}, 1.0, 1.0))
 
@@ -29,14 +56,21 @@ def test_concurrent_batches_all_land(tmp_path: Path) -> None:
         assert len(store.history(f"d{d}", 0.0, 1e9)) == 100
         assert store.checkpoint(f"d{d}") == (49, {"seq": 49})
     store.close()
-    # Committed means on disk: a fresh connection sees everything.
+    # Committed means stored: a store opened afresh sees everything.
+    again = backend.open()
+    assert sum(len(again.history(f"d{d}", 0.0, 1e9)) for d in range(8)) == 800
+    again.close()
+
+
+def test_sqlite_runs_in_wal_mode(tmp_path: Path) -> None:
+    SqliteStore(tmp_path / "db.sqlite").close()
     conn = sqlite3.connect(tmp_path / "db.sqlite")
-    assert conn.execute("SELECT COUNT(*) FROM history").fetchone() == (800,)
     assert conn.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+    conn.close()
 
 
-def test_a_failing_write_does_not_sink_its_group(tmp_path: Path) -> None:
-    store = SqliteStore(tmp_path / "db.sqlite")
+def test_a_failing_write_does_not_sink_its_group(backend: Backend) -> None:
+    store = backend.open()
     store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
     assert not store.create_drive(DriveRecord("a", {}, 2.0, 2.0))  # exists: refused, no error
     store.commit_batch("a", 1, [_row(1.0)], {"x": 1})
@@ -45,8 +79,8 @@ def test_a_failing_write_does_not_sink_its_group(tmp_path: Path) -> None:
     store.close()
 
 
-def test_delete_removes_history_and_checkpoint(tmp_path: Path) -> None:
-    store = SqliteStore(tmp_path / "db.sqlite")
+def test_delete_removes_history_and_checkpoint(backend: Backend) -> None:
+    store = backend.open()
     store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
     store.commit_batch("a", 1, [_row(1.0)], {"x": 1})
     assert store.delete_drive("a")
@@ -56,14 +90,14 @@ def test_delete_removes_history_and_checkpoint(tmp_path: Path) -> None:
     store.close()
 
 
-def test_sql_buckets_agree_with_the_numpy_reference(tmp_path: Path) -> None:
+def test_sql_buckets_agree_with_the_numpy_reference(backend: Backend) -> None:
     import numpy as np
 
     from dcmonitor.service.history import downsample
 
     rng = np.random.default_rng(3)
     rows = _random_rows(rng, np.sort(rng.uniform(0.0, 1000.0, 700)))
-    store = SqliteStore(tmp_path / "db.sqlite")
+    store = backend.open()
     store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
     store.commit_batch("a", 1, rows, {})
     _assert_columns_equal(store.history_buckets("a", 0.0, 1000.0, 37),
@@ -88,17 +122,19 @@ def _assert_columns_equal(got: dict[str, Any], want: dict[str, Any]) -> None:
         np.testing.assert_allclose(got[key], want[key], rtol=1e-12, err_msg=key)
 
 
-def test_wide_buckets_come_from_the_rollup_and_agree_with_the_reference(tmp_path: Path) -> None:
+def test_wide_buckets_come_from_the_rollup_and_agree_with_the_reference(
+    backend: Backend,
+) -> None:
     """Batches that straddle rollup blocks, a replaced row, odd query edges: still exact."""
     import numpy as np
 
     from dcmonitor.service.history import downsample
-    from dcmonitor.service.store.sqlite import ROLLUP_MIN_BUCKET_S, ROLLUP_S
+    from dcmonitor.service.store import ROLLUP_MIN_BUCKET_S, ROLLUP_S
 
     rng = np.random.default_rng(4)
     t = 1.7e9 + np.cumsum(rng.uniform(0.5, 1.5, 20_000))  # irregular, about 1 s apart
     rows = _random_rows(rng, t)
-    store = SqliteStore(tmp_path / "db.sqlite")
+    store = backend.open()
     store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
     for seq, k in enumerate(range(0, len(rows), 37)):  # 37 rows: never block-aligned
         store.commit_batch("a", seq, rows[k : k + 37], {})
@@ -120,7 +156,7 @@ def test_an_older_file_gets_its_rollup_built_on_open(tmp_path: Path) -> None:
     import numpy as np
 
     from dcmonitor.service.history import downsample
-    from dcmonitor.service.store.sqlite import ROLLUP_S
+    from dcmonitor.service.store import ROLLUP_S
 
     rng = np.random.default_rng(5)
     rows = _random_rows(rng, 1.7e9 + np.arange(5000.0))
@@ -136,4 +172,24 @@ def test_an_older_file_gets_its_rollup_built_on_open(tmp_path: Path) -> None:
     store = SqliteStore(tmp_path / "db.sqlite")
     got = store.history_buckets("a", rows[0].t, rows[-1].t, 50)
     _assert_columns_equal(got, downsample(rows, rows[0].t, rows[-1].t, 50, block_s=ROLLUP_S))
+    store.close()
+
+
+def test_tokens_events_and_ingest_counters(backend: Backend) -> None:
+    from dcmonitor.service.auth import new_token
+    from dcmonitor.service.store import DataEvent
+
+    store = backend.open()
+    store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+    store.commit_batch("a", 7, [_row(1.0)], {"x": 1}, samples=250,
+                       events=[DataEvent(1.0, "seq_gap", {"missing_from_seq": 3})])  # fmt: skip
+    store.commit_batch("a", 8, [_row(2.0)], {"x": 2}, samples=250)
+    stats = store.ingest_stats("a")
+    assert stats is not None and (stats.last_seq, stats.batches, stats.samples) == (8, 2, 500)
+    assert store.events("a", 0.0, 10.0) == [DataEvent(1.0, "seq_gap", {"missing_from_seq": 3})]
+    token, rec = new_token("gateway", ("a", "b"), "line 2")
+    store.create_token(rec)
+    assert store.token_by_digest(rec.digest) == rec
+    assert store.revoke_token(rec.id, 5.0) and not store.revoke_token(rec.id, 6.0)
+    assert store.list_tokens()[0].revoked_at == 5.0
     store.close()
