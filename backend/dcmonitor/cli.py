@@ -256,6 +256,26 @@ def cmd_demo(args: argparse.Namespace) -> None:
 LEGACY_DEMO_SEQ = 10**11
 
 
+def cmd_fleet(args: argparse.Namespace) -> None:
+    import os
+    import threading
+
+    from dcmonitor.simulation.gateway import run_fleet
+
+    token = os.environ.get("DCMONITOR_TOKEN", "")
+    if not token:
+        raise CliError("DCMONITOR_TOKEN: an admin token is needed to create and feed the drives "
+                       "(dcmonitor token create --role admin)")  # fmt: skip
+    stop = threading.Event()
+    run_fleet(args.url.rstrip("/"), args.drives, stop, admin_token=token)
+    print(f"dcmonitor: {args.drives} simulated drives streaming to {args.url}", flush=True)
+    try:
+        stop.wait(args.seconds if args.seconds else None)
+    except KeyboardInterrupt:
+        pass
+    stop.set()
+
+
 def cmd_token(args: argparse.Namespace) -> None:
     from dcmonitor.service.auth import new_token
     from dcmonitor.service.settings import Settings
@@ -378,6 +398,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _bind_args(sv)
     sv.set_defaults(func=cmd_serve)
+
+    fl = sub.add_parser(
+        "fleet",
+        help="stream simulated drives to a running service, as gateways would",
+        description="Emulated gateways of simulated thyristor drives (the demo's) streaming to "
+        "the service at --url, half over HTTP and half over WebSocket. The admin token that "
+        "creates and feeds the drives comes from DCMONITOR_TOKEN.",
+    )
+    fl.add_argument("--url", required=True, help="the service, e.g. http://backend:8000")
+    fl.add_argument("--drives", type=int, default=6, help="how many drives (default 6)")
+    fl.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: never)")
+    fl.set_defaults(func=cmd_fleet)
 
     tk = sub.add_parser(
         "token",

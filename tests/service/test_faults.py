@@ -23,6 +23,8 @@ from serving import ServeProcess, api_client, authorized
 
 N_BATCHES, BATCH = 60, 250  # per drive: 15 s at 1 kHz
 PACE_S = 0.05  # between a gateway's batches: 3 s of sending at the least
+#: Recent times: the service's retention would delete history from the distant past.
+T_RECENT = time.time() - 120.0
 
 
 @pytest.fixture(scope="module")
@@ -44,13 +46,13 @@ class RetryingGateway(threading.Thread):
         seq = 0
         deadline = time.monotonic() + 120
         while seq < N_BATCHES and time.monotonic() < deadline:
-            batch = self.run_.batch(seq, n=BATCH)
+            batch = self.run_.batch(seq, n=BATCH, t0_s=T_RECENT)
             try:
                 if self.ws:
                     url = f"{self.server.ws_url}/api/v1/drives/{self.drive}/stream"
                     with connect(url, additional_headers=headers, open_timeout=2) as ws:
                         while seq < N_BATCHES:
-                            ws.send(json.dumps(self.run_.batch(seq, n=BATCH)))
+                            ws.send(json.dumps(self.run_.batch(seq, n=BATCH, t0_s=T_RECENT)))
                             ack = json.loads(ws.recv(timeout=5))
                             assert ack["seq"] == seq and "error" not in ack, ack
                             self.acked.append(seq)
@@ -108,7 +110,7 @@ def test_sigkill_during_ingest_loses_no_acknowledged_batch_and_applies_none_twic
             events = server.http.get(f"/api/v1/drives/{g.drive}/events").json()
             assert [e for e in events if e["kind"] == "seq_gap"] == []
             h = server.http.get(f"/api/v1/drives/{g.drive}/history",
-                                params={"start": 1.7e9, "end": 1.7e9 + 60,
+                                params={"start": T_RECENT, "end": T_RECENT + 60,
                                         "max_points": 10_000}).json()  # fmt: skip
             assert len(h["t"]) == N_BATCHES * BATCH // 1000  # one row per second, none twice
     finally:

@@ -193,3 +193,19 @@ def test_tokens_events_and_ingest_counters(backend: Backend) -> None:
     assert store.revoke_token(rec.id, 5.0) and not store.revoke_token(rec.id, 6.0)
     assert store.list_tokens()[0].revoked_at == 5.0
     store.close()
+
+
+def test_retention_keeps_recent_rows_and_the_rollup_longer(backend: Backend) -> None:
+    store = backend.open()
+    store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+    t = [1000.0 + 7.0 * k for k in range(200)]  # 1000 .. 2393 s
+    store.commit_batch("a", 1, [_row(x) for x in t], {})
+    rows, blocks = store.purge(history_before=2000.0, rollup_before=1500.0)
+    assert rows == sum(x < 2000.0 for x in t)
+    kept = store.history("a", 0.0, 1e9)
+    assert [r.t for r in kept] == [x for x in t if x >= 2000.0]
+    # Blocks ending at or before 1500 s are gone; the others still answer for long spans.
+    assert blocks == 50  # blocks 100..149 (1000 s .. 1500 s)
+    wide = store.history_buckets("a", 1000.0, 2400.0, 10)
+    assert sum(wide["n"]) == sum(x >= 1500.0 for x in t)
+    store.close()

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import asyncio
+import logging
 import math
+import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+import anyio.to_thread
 from fastapi import Depends, FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
@@ -16,19 +20,40 @@ from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter
 from dcmonitor.service.deps import refuse_unknown_query
 from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack
+from dcmonitor.service.metrics import Metrics
 from dcmonitor.service.routes import (
     alarms,
     dashboard,
     drives,
     ingest,
     live,
+    operations,
     readings,
     session,
     stream,
 )
 from dcmonitor.service.schemas import ERROR_RESPONSES
 from dcmonitor.service.settings import Settings
-from dcmonitor.service.store import StoreError, open_store
+from dcmonitor.service.store import Store, StoreError, open_store
+
+log = logging.getLogger("dcmonitor.app")
+#: How often old history is deleted, s.
+PURGE_EVERY_S = 3600.0
+
+
+async def _purge_periodically(store: Store, settings: Settings) -> None:
+    """Retention: full-resolution history for ``history_retention_days``, the rollup longer."""
+    while True:
+        now = time.time()
+        try:
+            rows, blocks = await anyio.to_thread.run_sync(
+                store.purge, now - settings.history_retention_days * 86400.0,
+                now - settings.rollup_retention_days * 86400.0)  # fmt: skip
+            if rows or blocks:
+                log.info("retention: %d history rows and %d rollup blocks deleted", rows, blocks)
+        except StoreError as e:
+            log.warning("retention: %s", e)
+        await asyncio.sleep(PURGE_EVERY_S)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -42,17 +67,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                       hot_start_rise_k=settings.hot_start_rise_k)  # fmt: skip
         fleet.load()
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
+        fleet.metrics = Metrics(lambda: [
+            (d, fleet.runtime(d).estimate(),
+             sum(level != "ok" for level in fleet.runtime(d).alarm_state.values()))
+            for d in fleet.ids()])  # fmt: skip
         app.state.auth = Authenticator(store, anonymous_read=settings.anonymous_read)
         app.state.limiter = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
+        purger = asyncio.create_task(_purge_periodically(store, settings))
         try:
             yield
         finally:
+            purger.cancel()
             store.close()
 
     app = FastAPI(title="dcmonitor", version="1", lifespan=lifespan,
                   dependencies=[Depends(refuse_unknown_query)], responses=ERROR_RESPONSES,
                   max_body_size=settings.max_body_bytes)  # fmt: skip
-    routers = (session, drives, ingest, readings, stream, alarms, live)
+    routers = (session, drives, ingest, readings, stream, alarms, live, operations)
     for module in routers:
         router = module.router
         app.include_router(router)

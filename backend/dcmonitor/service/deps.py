@@ -81,7 +81,12 @@ async def get_readable_drive(drive_id: str, p: PrincipalDep, fleet: FleetDep) ->
 
 
 async def get_writable_drive(drive_id: str, p: PrincipalDep, fleet: FleetDep) -> DriveRuntime:
-    p.require_samples(drive_id)
+    try:
+        p.require_samples(drive_id)
+    except AuthError:
+        if fleet.metrics is not None:
+            fleet.metrics.rejected.labels("forbidden").inc()
+        raise
     return fleet.runtime(drive_id)
 
 

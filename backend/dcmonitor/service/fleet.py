@@ -22,6 +22,7 @@ import numpy as np
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.service import alarms as alarm_logic
 from dcmonitor.service.live import LiveHub
+from dcmonitor.service.metrics import Metrics
 from dcmonitor.service.schemas import (
     DriveConfig,
     Estimate,
@@ -37,6 +38,17 @@ log = logging.getLogger("dcmonitor.fleet")
 APPLIED_MEMORY = 4096
 #: How far (s) a batch may end after the service's clock: gateway clocks drift a little.
 MAX_FUTURE_S = 300.0
+
+
+def _reason(e: BaseException) -> str:
+    """A refused batch's reason, as the metrics label it."""
+    if isinstance(e, InvalidSamplesError):
+        return "invalid"
+    if isinstance(e, TimeWentBack):
+        return "time_went_back"
+    if isinstance(e, DriveNotFound):
+        return "unknown_drive"
+    return "storage"
 
 
 class DriveNotFound(LookupError):
@@ -214,6 +226,7 @@ class Fleet:
         self._waveform_s = waveform_s
         self.live = live or LiveHub()
         self._drives: dict[str, DriveRuntime] = {}
+        self.metrics: Metrics | None = None  # set by the app
 
     def _build(self, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
         rise = None
@@ -382,7 +395,25 @@ class Fleet:
             est = est.model_copy(update={"alarm": alarm_logic.worst(alarm_state)})
         return est, alarm_state, changes
 
-    async def ingest(self, drive_id: str, batch: SampleBatch) -> IngestAck:
+    async def ingest(self, drive_id: str, batch: SampleBatch, transport: str = "http") -> IngestAck:
+        """Apply one batch (or acknowledge a retry); counted in the metrics either way."""
+        t0 = time.perf_counter()
+        try:
+            ack = await self._ingest(drive_id, batch)
+        except BaseException as e:
+            if self.metrics is not None:
+                self.metrics.rejected.labels(_reason(e)).inc()
+            raise
+        if self.metrics is not None:
+            if ack.duplicate:
+                self.metrics.duplicates.inc()
+            else:
+                self.metrics.samples.inc(len(batch.va))
+                self.metrics.batches.labels(transport).inc()
+            self.metrics.latency.observe(time.perf_counter() - t0)
+        return ack
+
+    async def _ingest(self, drive_id: str, batch: SampleBatch) -> IngestAck:
         self.check(drive_id, batch)
         rt = await self._locked(drive_id)
         try:

@@ -25,6 +25,12 @@ class Settings(BaseSettings):
         "sqlite:///data/dcmonitor.db",
         description="sqlite:///PATH (relative to the cwd) or postgresql://USER@HOST:PORT/DB",
     )
+    history_retention_days: float = Field(
+        30.0, gt=0, description="history rows at full resolution are kept this long, days"
+    )
+    rollup_retention_days: float = Field(
+        730.0, gt=0, description="the 10 s rollup (long spans) is kept this long, days"
+    )
     history_resolution_s: float = Field(1.0, gt=0, le=3600, description="history row spacing, s")
     waveform_buffer_s: float = Field(0.2, gt=0, le=10, description="raw waveform kept, s")
     max_batch_samples: int = Field(100_000, gt=0, description="longest accepted batch, samples")

@@ -45,6 +45,9 @@ async def _parse(request: Request, adapter: TypeAdapter[T]) -> T:
     try:
         return adapter.validate_json(body)
     except ValidationError as e:
+        metrics = request.app.state.fleet.metrics
+        if metrics is not None:
+            metrics.rejected.labels("invalid").inc()
         raise RequestValidationError(
             [{"loc": ("body", *x["loc"]), "msg": x["msg"], "type": x["type"]} for x in e.errors()]
         ) from None

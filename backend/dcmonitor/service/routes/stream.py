@@ -48,11 +48,13 @@ async def stream(ws: WebSocket, drive_id: str) -> None:
             try:
                 batch = SampleBatch.model_validate_json(text)
             except ValidationError as e:
+                if fleet.metrics is not None:
+                    fleet.metrics.rejected.labels("invalid").inc()
                 errors = [{"loc": list(x["loc"]), "msg": x["msg"]} for x in e.errors()]
                 await ws.send_json({"error": "invalid batch", "status": 422, "detail": errors})
                 continue
             try:
-                ack = await fleet.ingest(drive_id, batch)
+                ack = await fleet.ingest(drive_id, batch, transport="ws")
             except InvalidSamplesError as e:
                 await ws.send_json({"seq": batch.seq, "error": str(e), "status": 422})
                 continue

@@ -281,6 +281,15 @@ class SqlStore:
 
         return self._write(fn)
 
+    def purge(self, history_before: float, rollup_before: float) -> tuple[int, int]:
+        def fn(c: Conn) -> tuple[int, int]:
+            rows = c.execute("DELETE FROM history WHERE t < ?", (history_before,)).rowcount
+            last_block = math.floor(rollup_before / ROLLUP_S) - 1  # ends at or before it
+            blocks = c.execute("DELETE FROM history_rollup WHERE b <= ?", (last_block,)).rowcount
+            return int(rows), int(blocks)
+
+        return self._write(fn)
+
     def ingest_stats(self, drive_id: str) -> IngestStats | None:
         row = (
             self._reader()

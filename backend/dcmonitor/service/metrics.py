@@ -1,0 +1,95 @@
+"""Prometheus metrics of one service instance (its own registry, not the global one).
+
+Counters and the ingest latency histogram are updated as batches come in; the
+per-drive gauges (temperature, speed, time to limit, estimate age, active
+alarms) are read from the fleet at each scrape, so they are never stale.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client.core import GaugeMetricFamily
+from prometheus_client.registry import Collector
+
+#: Why a batch was refused, as the ``reason`` label.
+REASONS = ("invalid", "time_went_back", "unknown_drive", "forbidden", "storage", "too_large")
+
+
+class Metrics:
+    def __init__(self, fleet_view: Callable[[], Iterable[tuple[str, Any, int]]]) -> None:
+        """``fleet_view()`` yields (drive id, Estimate or None, active alarm count)."""
+        self.registry = CollectorRegistry(auto_describe=True)
+        self.samples = Counter("dcmonitor_samples_ingested", "samples applied (va, ia pairs)",
+                               registry=self.registry)  # fmt: skip
+        self.batches = Counter("dcmonitor_batches_ingested", "batches applied",
+                               ["transport"], registry=self.registry)  # fmt: skip
+        self.duplicates = Counter("dcmonitor_batches_duplicate",
+                                  "batches acknowledged again, not applied (a retry)",
+                                  registry=self.registry)  # fmt: skip
+        self.rejected = Counter("dcmonitor_batches_rejected", "batches refused, by reason",
+                                ["reason"], registry=self.registry)  # fmt: skip
+        self.latency = Histogram(
+            "dcmonitor_ingest_latency_seconds",
+            "time from a batch's arrival to its ack, s",
+            buckets=(0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5),
+            registry=self.registry,
+        )
+        for reason in REASONS:
+            self.rejected.labels(reason)  # exported at 0 from the start
+        self.registry.register(_FleetCollector(fleet_view))
+
+    def exposition(self) -> bytes:
+        return generate_latest(self.registry)
+
+
+class _FleetCollector(Collector):
+    def __init__(self, view: Callable[[], Iterable[tuple[str, Any, int]]]) -> None:
+        self._view = view
+
+    def describe(self) -> list[Any]:
+        return []  # collected at scrape time only
+
+    def collect(self) -> Iterator[GaugeMetricFamily]:
+        now = time.time()
+        fams = {
+            "temp": GaugeMetricFamily("dcmonitor_armature_temperature_celsius",
+                                      "estimated armature temperature, degC", labels=["drive"]),
+            "rise": GaugeMetricFamily("dcmonitor_temperature_rise_kelvin",
+                                      "estimated rise above ambient, K", labels=["drive"]),
+            "speed": GaugeMetricFamily("dcmonitor_speed_rad_per_second",
+                                       "estimated speed, rad/s", labels=["drive"]),
+            "current": GaugeMetricFamily("dcmonitor_current_rms_amperes",
+                                         "RMS armature current over ~1 s, A", labels=["drive"]),
+            "cont": GaugeMetricFamily("dcmonitor_continuous_current_limit_amperes",
+                                      "continuous thermal current limit, A", labels=["drive"]),
+            "ttl": GaugeMetricFamily("dcmonitor_time_to_limit_seconds",
+                                     "time to the trip temperature at the present current, s "
+                                     "(+Inf: never)", labels=["drive"]),
+            "age": GaugeMetricFamily("dcmonitor_estimate_age_seconds",
+                                     "service time minus the estimate's time, s",
+                                     labels=["drive"]),
+            "observed": GaugeMetricFamily("dcmonitor_observable",
+                                          "1 if the temperature is observed, 0 if predicted",
+                                          labels=["drive"]),
+            "alarms": GaugeMetricFamily("dcmonitor_active_alarms", "active alarms",
+                                        labels=["drive"]),
+        }  # fmt: skip
+        for drive_id, est, n_alarms in self._view():
+            fams["alarms"].add_metric([drive_id], n_alarms)
+            if est is None:
+                continue
+            ttl = est.limits.time_to_limit_s
+            for key, value in (
+                ("temp", est.temperature_c), ("rise", est.temperature_rise_k),
+                ("speed", est.speed_rad_s), ("current", est.current_rms_a),
+                ("cont", est.limits.continuous_current_a),
+                ("ttl", math.inf if ttl is None else ttl), ("age", now - est.t),
+                ("observed", 1.0 if est.observable else 0.0),
+            ):  # fmt: skip
+                fams[key].add_metric([drive_id], value)
+        yield from fams.values()

@@ -1,0 +1,58 @@
+# dcmonitor with PostgreSQL. Start: docker compose up -d; dashboard on http://localhost:8000/
+# Admin token: docker compose exec backend dcmonitor token create --role admin
+# Demo fleet:  DCMONITOR_ADMIN_TOKEN=<that token> docker compose --profile simulator up -d
+# Settings: every DCMONITOR_* variable of the README can be added to backend.environment.
+name: dcmonitor
+
+x-healthcheck: &backend-healthcheck
+  test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=2).read() != b'ok')"]
+  interval: 10s
+  timeout: 3s
+  start_period: 20s
+  retries: 5
+
+services:
+  db:
+    image: postgres:15
+    environment:
+      POSTGRES_USER: dcmonitor
+      POSTGRES_PASSWORD: ${DCMONITOR_DB_PASSWORD:-dcmonitor}
+      POSTGRES_DB: dcmonitor
+    volumes:
+      - db-data:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U dcmonitor -d dcmonitor"]
+      interval: 5s
+      timeout: 3s
+      retries: 20
+    restart: unless-stopped
+
+  backend:
+    build: .
+    image: dcmonitor:latest
+    command: ["dcmonitor", "serve"]
+    depends_on:
+      db:
+        condition: service_healthy
+    environment:
+      DCMONITOR_HOST: 0.0.0.0
+      DCMONITOR_PORT: "8000"
+      DCMONITOR_DATABASE_URL: postgresql://dcmonitor:${DCMONITOR_DB_PASSWORD:-dcmonitor}@db:5432/dcmonitor
+    ports:
+      - "${DCMONITOR_PUBLISH:-127.0.0.1:8000}:8000"
+    healthcheck: *backend-healthcheck
+    restart: unless-stopped
+
+  simulator:
+    image: dcmonitor:latest
+    profiles: ["simulator"]
+    command: ["dcmonitor", "fleet", "--url", "http://backend:8000", "--drives", "6"]
+    depends_on:
+      backend:
+        condition: service_healthy
+    environment:
+      DCMONITOR_TOKEN: ${DCMONITOR_ADMIN_TOKEN:-}
+    restart: unless-stopped
+
+volumes:
+  db-data:

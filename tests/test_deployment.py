@@ -1,0 +1,104 @@
+"""docker-compose.yml and the Dockerfile: their structure, and what they start, run natively.
+
+No container engine runs here, so the backend's command runs as a process with the
+compose file's environment (only the database host and the port differ: the local
+PostgreSQL, a free port), its healthcheck command is run against it, and the simulator
+profile's command streams to it.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx2 as httpx
+import yaml
+
+from serving import ServeProcess, pg_schema
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _compose() -> dict[str, Any]:
+    data: dict[str, Any] = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    return data
+
+
+def test_compose_has_the_backend_a_database_with_a_volume_and_a_simulator_profile() -> None:
+    c = _compose()
+    services = c["services"]
+    assert set(services) == {"db", "backend", "simulator"}
+    db, backend, sim = services["db"], services["backend"], services["simulator"]
+    assert db["image"].startswith("postgres:")
+    assert any(v.endswith(":/var/lib/postgresql/data") for v in db["volumes"])
+    assert db["volumes"][0].split(":")[0] in c["volumes"]  # a named volume: data outlives
+    assert "healthcheck" in db and "healthcheck" in backend
+    assert backend["build"] == "." and backend["depends_on"]["db"]["condition"] == "service_healthy"
+    env = backend["environment"]
+    assert env["DCMONITOR_DATABASE_URL"].startswith("postgresql://")
+    assert "@db:5432/" in env["DCMONITOR_DATABASE_URL"]
+    assert env["DCMONITOR_HOST"] == "0.0.0.0"
+    assert sim["profiles"] == ["simulator"] and sim["image"] == backend["image"]
+    assert "http://backend:8000" in sim["command"]
+    assert "DCMONITOR_TOKEN" in sim["environment"]
+
+
+def test_dockerfile_runs_as_a_user_with_a_healthcheck() -> None:
+    lines = [ln.strip() for ln in (ROOT / "Dockerfile").read_text().splitlines()]
+    users = [ln.split()[1] for ln in lines if ln.startswith("USER ")]
+    assert users and users[-1] not in ("root", "0")
+    assert any(ln.startswith("HEALTHCHECK") for ln in lines)
+    assert any(ln.startswith("COPY frontend") for ln in lines)
+    assert lines[-1] == 'CMD ["dcmonitor", "serve"]'
+    assert "DCMONITOR_FRONTEND_DIR=/app/frontend" in (ROOT / "Dockerfile").read_text()
+
+
+def _native_env(compose_env: dict[str, str], db_url: str, port: int) -> dict[str, str]:
+    env = dict(os.environ) | {k: str(v) for k, v in compose_env.items()}
+    env["DCMONITOR_DATABASE_URL"] = db_url  # the compose file's db host is a container
+    env["DCMONITOR_PORT"] = str(port)
+    return env
+
+
+def test_what_compose_starts_runs_natively(tmp_path: Path) -> None:
+    c = _compose()
+    backend = c["services"]["backend"]
+    with pg_schema() as db_url:
+        server = ServeProcess(tmp_path / "unused.db")  # a free port, and its token command
+        env = _native_env(backend["environment"], db_url, server.port)
+        server.env = env
+        server.admin_token = server.token("admin")
+        server.headers = {"authorization": f"Bearer {server.admin_token}"}
+        server.http = httpx.Client(base_url=server.url, headers=server.headers, timeout=30)
+        exe = Path(sys.executable).parent
+        proc = subprocess.Popen([str(exe / backend["command"][0]), *backend["command"][1:]],
+                                env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)  # fmt: skip
+        try:
+            check = [str(exe / "python") if a == "python" else a
+                     for a in backend["healthcheck"]["test"][1:]]  # fmt: skip
+            check = [a.replace("127.0.0.1:8000", f"127.0.0.1:{server.port}") for a in check]
+            deadline = time.monotonic() + 30
+            while subprocess.run(check, capture_output=True).returncode != 0:
+                assert proc.poll() is None and time.monotonic() < deadline, "not healthy"
+                time.sleep(0.3)
+            # The simulator profile's command, with its environment, against it.
+            sim = c["services"]["simulator"]
+            cmd = [a.replace("http://backend:8000", server.url) for a in sim["command"]]
+            cmd[cmd.index("--drives") + 1] = "2"
+            sim_env = dict(os.environ) | {"DCMONITOR_TOKEN": server.admin_token}
+            out = subprocess.run([str(exe / cmd[0]), *cmd[1:], "--seconds", "5"], env=sim_env,
+                                 capture_output=True, text=True, timeout=60)  # fmt: skip
+            assert out.returncode == 0, out.stderr
+            drives = server.http.get("/api/v1/drives").json()
+            assert {d["id"] for d in drives} == {"mill-1", "extruder-2"}
+            est = server.http.get("/api/v1/drives/mill-1/estimate").json()
+            assert est["speed_rad_s"] > 5.0  # it ran, on PostgreSQL
+        finally:
+            proc.terminate()
+            proc.wait(timeout=15)
+            server.http.close()
