@@ -31,12 +31,17 @@ $(CHROMIUM):
 	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y chromium || \
 	  ($(SUDO) apt-get update && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y chromium)
 
-# The local PostgreSQL server the storage tests run against: started if it is down.
+# The local servers the tests run against, started if they are down: PostgreSQL (the
+# storage suite) and Mosquitto (MQTT ingest).
 services:
 	@pg_isready -q -h 127.0.0.1 -p 5432 || \
 	  $(SUDO) pg_ctlcluster --skip-systemctl-redirect $$(ls /etc/postgresql) main start
 	@for i in $$(seq 30); do pg_isready -q -h 127.0.0.1 -p 5432 && exit 0; sleep 1; done; \
 	  echo "PostgreSQL on 127.0.0.1:5432 did not come up" >&2; exit 1
+	@bash -c '</dev/tcp/127.0.0.1/1883' 2>/dev/null || \
+	  $(SUDO) mosquitto -d -c /etc/mosquitto/mosquitto.conf
+	@for i in $$(seq 30); do bash -c '</dev/tcp/127.0.0.1/1883' 2>/dev/null && exit 0; \
+	  sleep 1; done; echo "Mosquitto on 127.0.0.1:1883 did not come up" >&2; exit 1
 
 pytest: $(STAMP) $(CHROMIUM) services
 	$(BIN)/pytest

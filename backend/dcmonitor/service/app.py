@@ -74,9 +74,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.auth = Authenticator(store, anonymous_read=settings.anonymous_read)
         app.state.limiter = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         purger = asyncio.create_task(_purge_periodically(store, settings))
+        mqtt_ingest = None
+        if settings.mqtt_url:
+            from dcmonitor.service.mqtt import MqttIngest
+
+            mqtt_ingest = MqttIngest(settings.mqtt_url, settings.mqtt_topic, fleet,
+                                     app.state.auth, asyncio.get_running_loop())  # fmt: skip
+            mqtt_ingest.start()
         try:
             yield
         finally:
+            if mqtt_ingest is not None:
+                mqtt_ingest.stop()
             purger.cancel()
             store.close()
 

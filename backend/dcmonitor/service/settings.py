@@ -60,6 +60,12 @@ class Settings(BaseSettings):
         default_factory=list,
         description="browser origins allowed on the WebSockets besides the service's own",
     )
+    mqtt_url: str | None = Field(
+        None, description="MQTT ingest: mqtt://[user:password@]host[:port] (off if unset)"
+    )
+    mqtt_topic: str = Field(
+        "dcmonitor/+/samples", description="MQTT ingest topic; '+' is the drive id"
+    )
     access_log: bool = Field(False, description="log every request (costs ingest throughput)")
     config_file: Path | None = Field(None, description="optional JSON file with these settings")
 

@@ -1,0 +1,140 @@
+"""MQTT ingest: gateways publish the same batch JSON to ``dcmonitor/<drive>/samples``.
+
+The same rules as HTTP and WebSocket ingest apply:
+- the same validation;
+- the same idempotency (a redelivered or retried batch is a duplicate);
+- the same tokens. The gateway's token rides as the MQTT 5 user property
+  ``authorization: Bearer <token>``, and the broker's own credentials and ACLs per
+  gateway come first.
+
+Each batch is answered on ``dcmonitor/<drive>/acks``, or on the message's response
+topic, with ``{"seq", "accepted", "duplicate"}`` or ``{"seq", "error", "status"}``.
+
+Messages are handled one at a time, in order, on paho's network thread. Each is
+applied on the service's event loop and committed before its handler returns. Only
+then does paho send the QoS 1 PUBACK, so a batch the broker counts as delivered is
+durable. A persistent session (a fixed client id, ``clean_start`` off) makes the
+broker redeliver what the service had not yet acknowledged when it stopped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from typing import Any
+from urllib.parse import unquote, urlsplit
+
+import paho.mqtt.client as mqtt
+from paho.mqtt.enums import CallbackAPIVersion
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+from pydantic import ValidationError
+
+from dcmonitor.estimation.estimator import InvalidSamplesError
+from dcmonitor.service.auth import Authenticator, AuthError, bearer
+from dcmonitor.service.fleet import DriveNotFound, Fleet, TimeWentBack
+from dcmonitor.service.schemas import SampleBatch
+from dcmonitor.service.store import StoreError
+
+log = logging.getLogger("dcmonitor.mqtt")
+#: Longest a batch may take to be applied before its message is left unacknowledged, s.
+APPLY_TIMEOUT_S = 60.0
+
+
+def topic_drive(pattern: str, topic: str) -> str | None:
+    """The drive id at the pattern's ``+`` level of ``topic``; None if it does not match.
+
+    >>> topic_drive("dcmonitor/+/samples", "dcmonitor/mill-1/samples")
+    'mill-1'
+    >>> topic_drive("dcmonitor/+/samples", "dcmonitor/mill-1/acks") is None
+    True
+    """
+    p, t = pattern.split("/"), topic.split("/")
+    if len(p) != len(t) or p.count("+") != 1:
+        return None
+    drive = None
+    for a, b in zip(p, t, strict=True):
+        if a == "+":
+            drive = b
+        elif a != b:
+            return None
+    return drive or None
+
+
+class MqttIngest:
+    def __init__(
+        self, url: str, pattern: str, fleet: Fleet, auth: Authenticator,
+        loop: asyncio.AbstractEventLoop, client_id: str = "dcmonitor-ingest",
+    ) -> None:  # fmt: skip
+        u = urlsplit(url)
+        if u.scheme not in ("mqtt", "mqtts") or not u.hostname:
+            raise ValueError(f"mqtt_url: expected mqtt://[user:password@]host[:port] ({url})")
+        if pattern.count("+") != 1:
+            raise ValueError(f"mqtt_topic: needs exactly one '+' for the drive id ({pattern})")
+        self.pattern, self.fleet, self.auth, self.loop = pattern, fleet, auth, loop
+        self.client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=client_id,
+                                  protocol=mqtt.MQTTv5)  # fmt: skip
+        if u.username:
+            self.client.username_pw_set(unquote(u.username), unquote(u.password or ""))
+        if u.scheme == "mqtts":
+            self.client.tls_set()
+        self.client.on_connect = self._on_connect
+        self.client.on_message = self._on_message
+        self._host, self._port = u.hostname, u.port or (8883 if u.scheme == "mqtts" else 1883)
+
+    def start(self) -> None:
+        props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
+        props.SessionExpiryInterval = 24 * 3600  # keep the subscription while we are down
+        self.client.connect(self._host, self._port, clean_start=False, properties=props)
+        self.client.loop_start()
+
+    def stop(self) -> None:
+        self.client.disconnect()
+        self.client.loop_stop()
+
+    def _on_connect(self, client: mqtt.Client, _: Any, __: Any, reason: Any, ___: Any) -> None:
+        if reason.is_failure:
+            log.error("mqtt: broker refused the connection: %s", reason)
+            return
+        client.subscribe(self.pattern, qos=1)
+        log.info("mqtt: subscribed to %s", self.pattern)
+
+    def _on_message(self, client: mqtt.Client, _: Any, msg: mqtt.MQTTMessage) -> None:
+        drive_id = topic_drive(self.pattern, msg.topic)
+        if drive_id is None:
+            return
+        props = getattr(msg, "properties", None)
+        reply_to = getattr(props, "ResponseTopic", None) or self.pattern.replace("+", drive_id) \
+            .rsplit("/", 1)[0] + "/acks"  # fmt: skip
+        answer = self._handle(drive_id, msg.payload, props)
+        client.publish(reply_to, json.dumps(answer), qos=1)
+
+    def _handle(self, drive_id: str, payload: bytes | bytearray, props: Any) -> dict[str, Any]:
+        seq = None
+        try:
+            users = dict(getattr(props, "UserProperty", None) or [])
+            principal = self.auth.authenticate(bearer(users.get("authorization")))
+            principal.require_samples(drive_id)
+            batch = SampleBatch.model_validate_json(payload)
+            seq = batch.seq
+            fut = asyncio.run_coroutine_threadsafe(
+                self.fleet.ingest(drive_id, batch, transport="mqtt"), self.loop
+            )
+            ack = fut.result(timeout=APPLY_TIMEOUT_S)
+            return {"seq": ack.seq, "accepted": ack.accepted, "duplicate": ack.duplicate}
+        except AuthError as e:
+            return {"seq": seq, "error": e.detail, "status": e.status}
+        except ValidationError as e:
+            if self.fleet.metrics is not None:
+                self.fleet.metrics.rejected.labels("invalid").inc()
+            detail = [{"loc": list(x["loc"]), "msg": x["msg"]} for x in e.errors()]
+            return {"seq": seq, "error": "invalid batch", "status": 422, "detail": detail}
+        except InvalidSamplesError as e:
+            return {"seq": seq, "error": str(e), "status": 422}
+        except TimeWentBack as e:
+            return {"seq": seq, "error": str(e), "status": 409}
+        except DriveNotFound as e:
+            return {"seq": seq, "error": str(e), "status": 404}
+        except StoreError as e:
+            return {"seq": seq, "error": f"storage unavailable: {e}", "status": 503}

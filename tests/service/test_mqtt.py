@@ -1,0 +1,98 @@
+"""MQTT ingest against the local Mosquitto (127.0.0.1:1883) and a real server process:
+the same validation, idempotency and token rules as HTTP, one ack per batch."""
+
+from __future__ import annotations
+
+import json
+import queue
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import paho.mqtt.client as mqtt
+import pytest
+from paho.mqtt.enums import CallbackAPIVersion
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+from serving import ServeProcess
+
+BROKER = ("127.0.0.1", 1883)
+
+
+@pytest.fixture
+def served(tmp_path: Path) -> Iterator[tuple[ServeProcess, str]]:
+    prefix = f"dcm-test-{uuid.uuid4().hex[:8]}"  # a topic tree of this test's own
+    server = ServeProcess(tmp_path / "mqtt.db", DCMONITOR_MQTT_URL="mqtt://127.0.0.1:1883",
+                          DCMONITOR_MQTT_TOPIC=f"{prefix}/+/samples").start()  # fmt: skip
+    try:
+        yield server, prefix
+    finally:
+        server.close()
+
+
+class Gateway:
+    """A gateway on the broker: publishes batches with its token, collects the acks."""
+
+    def __init__(self, prefix: str, drive: str) -> None:
+        self.acks: queue.Queue[dict[str, Any]] = queue.Queue()
+        self.topic = f"{prefix}/{drive}/samples"
+        self.c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+        self.c.on_message = lambda _c, _u, m: self.acks.put(json.loads(m.payload))
+        self.c.connect(*BROKER)
+        self.c.subscribe(f"{prefix}/{drive}/acks", qos=1)
+        self.c.loop_start()
+        time.sleep(0.3)
+
+    def send(self, body: Any, token: str | None) -> dict[str, Any]:
+        props = Properties(PacketTypes.PUBLISH)
+        if token:
+            props.UserProperty = [("authorization", f"Bearer {token}")]
+        payload = body if isinstance(body, bytes) else json.dumps(body).encode()
+        self.c.publish(self.topic, payload, qos=1, properties=props).wait_for_publish(5)
+        return self.acks.get(timeout=20)
+
+    def close(self) -> None:
+        self.c.loop_stop()
+        self.c.disconnect()
+
+
+@pytest.fixture(scope="module")
+def run() -> SyntheticRun:
+    return synthetic_run(MotorParameters(), 4.0, noise_seed=31)
+
+
+def test_batches_over_mqtt_follow_the_same_rules(
+    served: tuple[ServeProcess, str], run: SyntheticRun
+) -> None:
+    server, prefix = served
+    server.http.post("/api/v1/drives", json={"id": "m1"})
+    server.http.post("/api/v1/drives", json={"id": "m2"})
+    token = server.token("gateway", "m1")
+    gw = Gateway(prefix, "m1")
+    try:
+        for seq in range(3):
+            assert gw.send(run.batch(seq), token) == {"seq": seq, "accepted": True,
+                                                       "duplicate": False}  # fmt: skip
+        assert gw.send(run.batch(2), token)["duplicate"] is True  # redelivered: not twice
+        assert gw.send(run.batch(3), None)["status"] == 401
+        bad = gw.send(run.batch(3) | {"dt": 0}, token)
+        assert bad["status"] == 422 and bad["detail"][0]["loc"] == ["dt"]
+        assert gw.send(b"{not json", token)["status"] == 422
+        assert gw.send(run.batch(0) | {"seq": 7}, token)["status"] == 409  # back in time
+    finally:
+        gw.close()
+    other = Gateway(prefix, "m2")
+    try:
+        assert other.send(run.batch(0), token)["status"] == 403  # m1's token, m2's topic
+    finally:
+        other.close()
+    stats = server.http.get("/api/v1/drives/m1/ingest").json()
+    assert (stats["last_seq"], stats["batches"], stats["samples"]) == (2, 3, 3000)
+    est = server.http.get("/api/v1/drives/m1/estimate").json()
+    assert est["speed_rad_s"] > 10.0
+    assert server.http.get("/api/v1/drives/m2/ingest").json()["batches"] == 0
