@@ -12,6 +12,7 @@ import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import httpx2 as httpx
 from fastapi.testclient import TestClient
@@ -34,6 +35,8 @@ class ServeProcess:
         self.env = os.environ | {"DCMONITOR_PORT": str(self.port),
                                  "DCMONITOR_DATABASE_URL": f"sqlite:///{db}"} | env  # fmt: skip
         self.proc: subprocess.Popen[bytes] | None = None
+        self.log_path = db.with_suffix(".log")
+        self.log: Any = None
         self.admin_token = self.token("admin")
         self.headers = {"authorization": f"Bearer {self.admin_token}"}
         self.http = httpx.Client(base_url=self.url, headers=self.headers, timeout=30)
@@ -52,8 +55,9 @@ class ServeProcess:
 
     def start(self, timeout_s: float = 30.0) -> ServeProcess:
         exe = Path(sys.executable).parent / "dcmonitor"
-        quiet = subprocess.DEVNULL
-        self.proc = subprocess.Popen([str(exe), "serve"], env=self.env, stdout=quiet, stderr=quiet)
+        self.log = open(self.log_path, "ab")  # noqa: SIM115 (closed in stop)
+        self.proc = subprocess.Popen([str(exe), "serve"], env=self.env, stdout=self.log,
+                                     stderr=subprocess.STDOUT)  # fmt: skip
         deadline = time.monotonic() + timeout_s
         while True:
             try:
@@ -69,6 +73,13 @@ class ServeProcess:
             self.proc.terminate()
             self.proc.wait(timeout=15)
         self.proc = None
+        if self.log is not None:
+            self.log.close()
+            self.log = None
+
+    def log_text(self) -> str:
+        """What the server has written to stdout and stderr so far."""
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
     def kill(self) -> None:
         """SIGKILL: no shutdown, no flush; what was acknowledged must survive it."""
@@ -76,6 +87,7 @@ class ServeProcess:
             self.proc.kill()
             self.proc.wait(timeout=15)
         self.proc = None
+        self.stop()
 
     def close(self) -> None:
         """Stop for good: the server and the client's connections."""

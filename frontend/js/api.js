@@ -120,15 +120,15 @@ export class LiveConnection {
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
     const q = new URLSearchParams();
     if (this.drives) q.set("drives", this.drives.join(","));
-    const token = session.token(); // browsers cannot set headers on a WebSocket
-    if (token) q.set("access_token", token);
     const qs = q.toString();
     return `${proto}//${location.host}${BASE}/live${qs ? "?" + qs : ""}`;
   }
 
   _open(status) {
     this.onStatus(status, {});
-    const ws = new WebSocket(this._url());
+    // Browsers cannot set headers on a WebSocket; a token in the URL would end up in logs.
+    const token = session.token();
+    const ws = new WebSocket(this._url(), token ? ["dcmonitor.bearer", token] : []);
     this.ws = ws;
     this.lastMessage = Date.now();
     ws.onopen = () => {

@@ -244,7 +244,11 @@ def test_restart_resumes_drives_state_and_seq(db_url: str, run: SyntheticRun) ->
         }
 
 
-def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(db_url: str, run: SyntheticRun) -> None:
+@pytest.mark.parametrize("snapshot", ['{"version": 99}', '{"version": 1, "x": [1', "[1, 2]",
+                                      '{"x": null}'])  # fmt: skip
+def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(
+    db_url: str, run: SyntheticRun, snapshot: str
+) -> None:
     import sqlite3
 
     with api_client(db_url) as c:
@@ -252,7 +256,7 @@ def test_corrupt_checkpoint_starts_the_drive_hot_not_cold(db_url: str, run: Synt
         _create(c)
         c.post("/api/v1/drives/m1/samples", json=run.batch(0))
     conn = sqlite3.connect(db_url.removeprefix("sqlite:///"))
-    conn.execute("UPDATE checkpoints SET snapshot = '{\"version\": 99}'")
+    conn.execute("UPDATE checkpoints SET snapshot = ?", (snapshot,))
     conn.commit()
     conn.close()
     with api_client(db_url) as c:  # the service starts

@@ -159,20 +159,36 @@ def test_websockets_authenticate_check_origin_and_limit_message_size(
             assert json.loads(ws.recv(timeout=10))["status"] == 403
         # A browser page of another site may not use a viewer's token.
         viewer = server.token("viewer")
-        live = server.ws_url + f"/api/v1/live?access_token={viewer}"
+        live = server.ws_url + "/api/v1/live"
+        bearer = ["dcmonitor.bearer", viewer]  # as the browser sends it: not in the URL
         with pytest.raises(InvalidStatus) as refused:
-            connect(live, origin="http://evil.example")  # type: ignore[arg-type]
+            connect(live, origin="http://evil.example", subprotocols=bearer)  # type: ignore[arg-type]
         assert refused.value.response.status_code == 403
-        with connect(live, origin=server.url) as ws:  # type: ignore[arg-type]
+        with connect(live, origin=server.url, subprotocols=bearer) as ws:  # type: ignore[arg-type]
+            assert ws.subprotocol == "dcmonitor.bearer"
             assert json.loads(ws.recv(timeout=10))["type"] == "estimates"
         with connect(server.ws_url + "/api/v1/live?drive=a",
                      additional_headers=server.headers) as ws:  # fmt: skip
             assert "drive" in json.loads(ws.recv(timeout=10))["error"]
+        # An open socket follows its token: revoked, it is closed at its next batch.
+        gw_token = server.token("gateway", "a")
+        with connect(stream, additional_headers=_bearer(gw_token)) as ws:
+            ws.send(json.dumps(run.batch(0, n=100)))
+            assert json.loads(ws.recv(timeout=10))["accepted"] is True
+            subprocess.run([str(Path(sys.executable).parent / "dcmonitor"), "token", "revoke",
+                            gw_token.split("_")[1]], env=server.env, check=True)  # fmt: skip
+            time.sleep(1.2)
+            ws.send(json.dumps(run.batch(1, n=100)))
+            assert json.loads(ws.recv(timeout=10))["status"] == 401
+            with pytest.raises(ConnectionClosed):
+                ws.recv(timeout=10)
+        server_log = server.log_text()
+        assert viewer not in server_log and gw_token not in server_log  # no token in the log
         gw_a = _bearer(server.token("gateway", "a"))
         with connect(stream, additional_headers=gw_a, max_size=None) as ws:
-            ws.send(json.dumps(run.batch(0, n=200)))
+            ws.send(json.dumps(run.batch(2, n=200)))
             assert json.loads(ws.recv(timeout=10))["accepted"] is True
-            ws.send(json.dumps(run.batch(0, n=3000) | {"seq": 1}))  # ~60 kB: over the limit
+            ws.send(json.dumps(run.batch(0, n=3000) | {"seq": 9}))  # ~60 kB: over the limit
             with pytest.raises(ConnectionClosed) as too_big:
                 ws.recv(timeout=10)
         assert too_big.value.rcvd is not None and too_big.value.rcvd.code == 1009

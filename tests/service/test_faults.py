@@ -160,8 +160,15 @@ def test_thermal_memory_survives_sigkill_and_an_outage(tmp_path: Path, outage_s:
         n_out = int(round(outage_s / rest_dt))
         seq = _feed(server.http, "kept", t_out, np.zeros(n_out), np.zeros(n_out), rest_dt, 1000)
         t_back = t_out + n_out * rest_dt
-        _feed(server.http, "kept", t_back, again.va, again.ia, 1e-3, seq)
-        _feed(server.http, "killed", t_back, again.va, again.ia, 1e-3, 1000)
+        # One batch back: the restored drive's downtime must have been propagated as
+        # standstill (the kernel's generic gap rule alone is 0.5 K off here).
+        _feed(server.http, "kept", t_back, again.va[:1000], again.ia[:1000], 1e-3, seq)
+        _feed(server.http, "killed", t_back, again.va[:1000], again.ia[:1000], 1e-3, 1000)
+        first_kept = server.http.get("/api/v1/drives/kept/estimate").json()
+        first_killed = server.http.get("/api/v1/drives/killed/estimate").json()
+        assert abs(first_killed["temperature_rise_k"] - first_kept["temperature_rise_k"]) < 0.3
+        _feed(server.http, "kept", t_back + 1.0, again.va[1000:], again.ia[1000:], 1e-3, seq + 1)
+        _feed(server.http, "killed", t_back + 1.0, again.va[1000:], again.ia[1000:], 1e-3, 1001)
         kept = server.http.get("/api/v1/drives/kept/estimate").json()
         killed = server.http.get("/api/v1/drives/killed/estimate").json()
         assert before["temperature_rise_k"] > 15.0

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from dcmonitor.service.store import DriveRecord, HistoryRow, SqliteStore, Store, open_store
-from serving import pg_schema
+from serving import PG_URL, pg_schema
 
 
 class Backend:
@@ -209,3 +209,29 @@ def test_retention_keeps_recent_rows_and_the_rollup_longer(backend: Backend) -> 
     wide = store.history_buckets("a", 1000.0, 2400.0, 10)
     assert sum(wide["n"]) == sum(x >= 1500.0 for x in t)
     store.close()
+
+
+def test_postgresql_store_recovers_from_lost_connections() -> None:
+    """A database restart (here: every connection of the store terminated) costs at most
+    the write in flight (a StoreError, so not acknowledged); reads retry on their own."""
+    import psycopg
+
+    from dcmonitor.service.store import StoreError
+
+    with pg_schema() as url:
+        store = open_store(url)
+        store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+        store.commit_batch("a", 1, [_row(1.0)], {"x": 1})
+        assert store.checkpoint("a") == (1, {"x": 1})  # a reader connection exists now
+        with psycopg.connect(PG_URL, autocommit=True) as c:
+            killed = c.execute("SELECT pg_terminate_backend(pid) FROM pg_stat_activity"
+                               " WHERE application_name = 'dcmonitor'").fetchall()  # fmt: skip
+        assert len(killed) >= 2  # the writer and the reader
+        assert store.checkpoint("a") == (1, {"x": 1})  # the read is retried afresh
+        try:
+            store.commit_batch("a", 2, [_row(2.0)], {"x": 2})
+        except StoreError:
+            store.commit_batch("a", 2, [_row(2.0)], {"x": 2})  # the gateway's retry
+        stats = store.ingest_stats("a")
+        assert stats is not None and (stats.last_seq, stats.batches) == (2, 2)
+        store.close()

@@ -67,10 +67,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                       hot_start_rise_k=settings.hot_start_rise_k)  # fmt: skip
         fleet.load()
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
-        fleet.metrics = Metrics(lambda: [
-            (d, fleet.runtime(d).estimate(),
-             sum(level != "ok" for level in fleet.runtime(d).alarm_state.values()))
-            for d in fleet.ids()])  # fmt: skip
+        fleet.metrics = Metrics(fleet.metrics_view)
         app.state.auth = Authenticator(store, anonymous_read=settings.anonymous_read)
         app.state.limiter = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         purger = asyncio.create_task(_purge_periodically(store, settings))
@@ -79,13 +76,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             from dcmonitor.service.mqtt import MqttIngest
 
             mqtt_ingest = MqttIngest(settings.mqtt_url, settings.mqtt_topic, fleet,
-                                     app.state.auth, asyncio.get_running_loop())  # fmt: skip
+                                     app.state.auth, asyncio.get_running_loop(),
+                                     limiter=app.state.limiter)  # fmt: skip
             mqtt_ingest.start()
         try:
             yield
         finally:
             if mqtt_ingest is not None:
-                mqtt_ingest.stop()
+                await anyio.to_thread.run_sync(mqtt_ingest.stop)
             purger.cancel()
             store.close()
 

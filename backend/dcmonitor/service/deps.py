@@ -144,24 +144,48 @@ def origin_allowed(ws: WebSocket) -> bool:
     return urlsplit(origin).netloc == host and host != ""
 
 
-async def ws_principal(ws: WebSocket) -> Principal | None:
-    """Check a WebSocket's Origin and token (``Authorization: Bearer`` or ``?access_token=``,
-    which browsers can send). On failure the socket is refused or closed; None is returned."""
+#: The WebSocket subprotocol that carries a browser's token: ``[BEARER_PROTOCOL, token]``
+#: (browsers cannot set headers on a WebSocket, and a token in the URL ends up in logs).
+BEARER_PROTOCOL = "dcmonitor.bearer"
+
+
+def ws_token(ws: WebSocket) -> tuple[str | None, str | None]:
+    """(token, subprotocol to accept) of a WebSocket: ``Authorization: Bearer`` (gateways)
+    or the ``dcmonitor.bearer`` subprotocol followed by the token (browsers)."""
+    offered = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",")]
+    if len(offered) >= 2 and offered[0] == BEARER_PROTOCOL and offered[1]:
+        return offered[1], BEARER_PROTOCOL
+    return bearer(ws.headers.get("authorization")), None
+
+
+async def ws_principal(ws: WebSocket) -> tuple[Principal, str | None] | None:
+    """Check a WebSocket's Origin and token, and accept it; (principal, subprotocol), or
+    None when it was refused or closed."""
     if not origin_allowed(ws):
         await ws.close(code=1008)  # before accept: the handshake gets HTTP 403
         return None
+    subprotocol = None
     try:
-        token = bearer(ws.headers.get("authorization")) or ws.query_params.get("access_token")
-        return principal_of(ws, token)
+        token, subprotocol = ws_token(ws)
+        p = principal_of(ws, token)
+        await ws.accept(subprotocol=subprotocol)
+        return p, subprotocol
     except AuthError as e:
-        await ws.accept()
+        await ws.accept(subprotocol=subprotocol)
         await ws.send_json({"error": e.detail, "status": e.status})
         await ws.close(code=CLOSE_UNAUTHORIZED if e.status == 401 else CLOSE_FORBIDDEN)
     except RateLimited as e:
-        await ws.accept()
+        await ws.accept(subprotocol=subprotocol)
         await ws.send_json({"error": str(e), "status": 429})
         await ws.close(code=CLOSE_RATE_LIMITED)
     return None
+
+
+def ws_recheck(ws: WebSocket) -> Principal:
+    """The token again, for each message of an open socket: a revocation and the rate
+    limit apply to it as to HTTP (the 1 s cache keeps it cheap). Raises as ``principal_of``."""
+    token, _ = ws_token(ws)
+    return principal_of(ws, token)
 
 
 async def ws_refuse(ws: WebSocket, e: AuthError) -> None:

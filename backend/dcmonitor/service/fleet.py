@@ -244,17 +244,18 @@ class Fleet:
         """
         for rec in self._store.list_drives():
             config = DriveConfig.model_validate(rec.config)
-            cp = self._store.checkpoint(rec.id)
             rt = self._build(rec.id, config)
+            stats = self._store.ingest_stats(rec.id)  # the seq, even if the snapshot is bad
             try:
+                cp = self._store.checkpoint(rec.id)
                 if cp is None:
                     raise ValueError("no checkpoint")
                 rt.estimator.restore(cp[1], other_parameters=True)
                 rt.start, rt.resumed = "checkpoint", True
-            except ValueError as e:
-                log.warning("drive %s: %s; hot start", rec.id, e)
+            except Exception as e:  # any way a checkpoint can be unusable: never fatal
+                log.warning("drive %s: %s; hot start", rec.id, e or type(e).__name__)
                 rt = self._build(rec.id, config, hot=True)
-            rt.last_seq = None if cp is None else cp[0]
+            rt.last_seq = None if stats is None else stats.last_seq
             for a in self._store.alarms(active=True, drive_id=rec.id):
                 rt.alarm_state[a.kind] = a.level
             self._drives[rec.id] = rt
@@ -267,6 +268,18 @@ class Fleet:
 
     def ids(self) -> list[str]:
         return sorted(self._drives)
+
+    def metrics_view(self) -> list[tuple[str, Estimate | None, int]]:
+        """(drive id, estimate, active alarms) of every drive, from one snapshot of the
+        fleet: a drive deleted meanwhile is simply left out."""
+        out = []
+        for drive_id, rt in sorted(dict(self._drives).items()):
+            try:
+                est = rt.estimate()
+            except Exception:  # a batch in progress on another thread: this scrape skips it
+                est = None
+            out.append((drive_id, est, sum(lv != "ok" for lv in rt.alarm_state.values())))
+        return out
 
     async def create(self, drive_id: str, config: DriveConfig) -> DriveRecord:
         now = time.time()

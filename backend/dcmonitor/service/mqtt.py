@@ -7,8 +7,8 @@ The same rules as HTTP and WebSocket ingest apply:
   ``authorization: Bearer <token>``, and the broker's own credentials and ACLs per
   gateway come first.
 
-Each batch is answered on ``dcmonitor/<drive>/acks``, or on the message's response
-topic, with ``{"seq", "accepted", "duplicate"}`` or ``{"seq", "error", "status"}``.
+Each batch is answered on ``dcmonitor/<drive>/acks`` with
+``{"seq", "accepted", "duplicate"}`` or ``{"seq", "error", "status"}``.
 
 Messages are handled one at a time, in order, on paho's network thread. Each is
 applied on the service's event loop and committed before its handler returns. Only
@@ -32,7 +32,7 @@ from paho.mqtt.properties import Properties
 from pydantic import ValidationError
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
-from dcmonitor.service.auth import Authenticator, AuthError, bearer
+from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter, bearer
 from dcmonitor.service.fleet import DriveNotFound, Fleet, TimeWentBack
 from dcmonitor.service.schemas import SampleBatch
 from dcmonitor.service.store import StoreError
@@ -66,6 +66,7 @@ class MqttIngest:
     def __init__(
         self, url: str, pattern: str, fleet: Fleet, auth: Authenticator,
         loop: asyncio.AbstractEventLoop, client_id: str = "dcmonitor-ingest",
+        limiter: RateLimiter | None = None,
     ) -> None:  # fmt: skip
         u = urlsplit(url)
         if u.scheme not in ("mqtt", "mqtts") or not u.hostname:
@@ -73,6 +74,7 @@ class MqttIngest:
         if pattern.count("+") != 1:
             raise ValueError(f"mqtt_topic: needs exactly one '+' for the drive id ({pattern})")
         self.pattern, self.fleet, self.auth, self.loop = pattern, fleet, auth, loop
+        self.limiter = limiter
         self.client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=client_id,
                                   protocol=mqtt.MQTTv5)  # fmt: skip
         if u.username:
@@ -90,6 +92,8 @@ class MqttIngest:
         self.client.loop_start()
 
     def stop(self) -> None:
+        """Call off the event loop (``to_thread``): a message being applied needs the loop
+        to finish; what is not acknowledged yet, the broker delivers again later."""
         self.client.disconnect()
         self.client.loop_stop()
 
@@ -104,10 +108,14 @@ class MqttIngest:
         drive_id = topic_drive(self.pattern, msg.topic)
         if drive_id is None:
             return
-        props = getattr(msg, "properties", None)
-        reply_to = getattr(props, "ResponseTopic", None) or self.pattern.replace("+", drive_id) \
-            .rsplit("/", 1)[0] + "/acks"  # fmt: skip
-        answer = self._handle(drive_id, msg.payload, props)
+        # Always the drive's own acks topic: a response topic chosen by the publisher could
+        # make the service publish wherever its broker account may write.
+        reply_to = self.pattern.replace("+", drive_id).rsplit("/", 1)[0] + "/acks"
+        try:
+            answer = self._handle(drive_id, msg.payload, getattr(msg, "properties", None))
+        except Exception as e:  # never let one message stop the network thread
+            log.exception("mqtt: batch for %s failed", drive_id)
+            answer = {"seq": None, "error": f"internal error: {type(e).__name__}", "status": 500}
         client.publish(reply_to, json.dumps(answer), qos=1)
 
     def _handle(self, drive_id: str, payload: bytes | bytearray, props: Any) -> dict[str, Any]:
@@ -115,6 +123,8 @@ class MqttIngest:
         try:
             users = dict(getattr(props, "UserProperty", None) or [])
             principal = self.auth.authenticate(bearer(users.get("authorization")))
+            if self.limiter is not None:
+                self.limiter.check(principal.key)
             principal.require_samples(drive_id)
             batch = SampleBatch.model_validate_json(payload)
             seq = batch.seq
@@ -125,6 +135,10 @@ class MqttIngest:
             return {"seq": ack.seq, "accepted": ack.accepted, "duplicate": ack.duplicate}
         except AuthError as e:
             return {"seq": seq, "error": e.detail, "status": e.status}
+        except RateLimited as e:
+            return {"seq": seq, "error": str(e), "status": 429}
+        except TimeoutError:
+            return {"seq": seq, "error": "not applied in time; retry", "status": 503}
         except ValidationError as e:
             if self.fleet.metrics is not None:
                 self.fleet.metrics.rejected.labels("invalid").inc()

@@ -17,8 +17,8 @@ from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from dcmonitor.service.auth import AuthError
-from dcmonitor.service.deps import ws_principal, ws_refuse
+from dcmonitor.service.auth import AuthError, RateLimited
+from dcmonitor.service.deps import ws_principal, ws_recheck, ws_refuse
 from dcmonitor.service.fleet import Fleet
 
 router = APIRouter(prefix="/api/v1", tags=["live"])
@@ -38,15 +38,15 @@ HEARTBEAT_S = 5.0
 async def live(ws: WebSocket) -> None:
     fleet: Fleet = ws.app.state.fleet
     interval_s: float = ws.app.state.settings.live_interval_s
-    p = await ws_principal(ws)
-    if p is None:
+    accepted = await ws_principal(ws)
+    if accepted is None:
         return
-    await ws.accept()
-    unknown = sorted(set(ws.query_params) - {"drives", "access_token"})
+    p = accepted[0]
+    unknown = sorted(set(ws.query_params) - {"drives"})
     param = ws.query_params.get("drives")
     if unknown or (param is not None and not param.strip(",")):
         what = f"unknown query parameter {', '.join(unknown)}" if unknown else "drives: empty"
-        await ws.send_json({"error": f"{what} (this socket takes: drives, access_token)",
+        await ws.send_json({"error": f"{what} (this socket takes: drives)",
                             "status": 422})  # fmt: skip
         await ws.close(code=CLOSE_INVALID)
         return
@@ -83,6 +83,13 @@ async def live(ws: WebSocket) -> None:
                 if not await _send(ws, {"type": "heartbeat", "server_time": time.time()}):
                     return
                 continue
+            try:
+                ws_recheck(ws)  # a revoked token stops the push too
+            except AuthError as e:
+                await ws_refuse(ws, e)
+                return
+            except RateLimited:
+                pass  # pushes are the service's, not the browser's requests
             if not await _send(ws, sub.take() | {"server_time": time.time()}):
                 return
             # Coalesce: whatever arrives during the interval goes out in one message.

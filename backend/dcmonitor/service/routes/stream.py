@@ -6,8 +6,15 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
-from dcmonitor.service.auth import AuthError
-from dcmonitor.service.deps import ws_principal, ws_refuse
+from dcmonitor.service.auth import AuthError, RateLimited
+from dcmonitor.service.deps import (
+    CLOSE_FORBIDDEN,
+    CLOSE_RATE_LIMITED,
+    CLOSE_UNAUTHORIZED,
+    ws_principal,
+    ws_recheck,
+    ws_refuse,
+)
 from dcmonitor.service.fleet import DriveNotFound, Fleet, TimeWentBack
 from dcmonitor.service.schemas import SampleBatch
 from dcmonitor.service.store import StoreError
@@ -21,10 +28,10 @@ CLOSE_UNKNOWN_DRIVE = 4404
 @router.websocket("/drives/{drive_id}/stream")
 async def stream(ws: WebSocket, drive_id: str) -> None:
     fleet: Fleet = ws.app.state.fleet
-    p = await ws_principal(ws)
-    if p is None:
+    accepted = await ws_principal(ws)
+    if accepted is None:
         return
-    await ws.accept()
+    p = accepted[0]
     try:
         p.require_samples(drive_id)
     except AuthError as e:
@@ -45,6 +52,14 @@ async def stream(ws: WebSocket, drive_id: str) -> None:
             if text is None:
                 await ws.send_json({"error": "batches are JSON text frames", "status": 422})
                 continue
+            try:
+                ws_recheck(ws)  # revoked since the handshake, or over its rate: closed
+            except (AuthError, RateLimited) as e:
+                status = e.status if isinstance(e, AuthError) else 429
+                await ws.send_json({"error": str(e), "status": status})
+                await ws.close(code={401: CLOSE_UNAUTHORIZED, 403: CLOSE_FORBIDDEN}.get(
+                    status, CLOSE_RATE_LIMITED))  # fmt: skip
+                return
             try:
                 batch = SampleBatch.model_validate_json(text)
             except ValidationError as e:

@@ -89,7 +89,8 @@ class PostgresStore(SqlStore):
             raise StoreError(f"postgresql: {e}".strip()) from e
 
     def _connect(self) -> Conn:
-        return _PgConn(psycopg.connect(self._url, autocommit=True, connect_timeout=10))
+        return _PgConn(psycopg.connect(self._url, autocommit=True, connect_timeout=10,
+                                       application_name="dcmonitor"))  # fmt: skip
 
     def _prepare(self, c: Conn) -> None:
         c.execute("BEGIN")

@@ -73,6 +73,35 @@ class Dialect:
         return f"CAST(floor({expr}) AS BIGINT)"  # PostgreSQL's CAST rounds
 
 
+_MAX_IDLE = 8  # idle reader connections kept
+
+
+def _close_quietly(conn: Conn, errors: tuple[type[Exception], ...]) -> None:
+    try:
+        conn.close()
+    except errors:
+        pass
+
+
+class _Rows:
+    """``execute(sql, args).fetchone()/.fetchall()`` over the store's pooled reads."""
+
+    def __init__(self, read: Callable[[str, Sequence[Any]], list[Any]]) -> None:
+        self._read = read
+        self._rows: list[Any] = []
+
+    def execute(self, sql: str, args: Sequence[Any] = ()) -> _Rows:
+        out = _Rows(self._read)
+        out._rows = self._read(sql, args)
+        return out
+
+    def fetchone(self) -> Any:
+        return self._rows[0] if self._rows else None
+
+    def fetchall(self) -> list[Any]:
+        return self._rows
+
+
 class SqlStore:
     """The store's logic; a subclass opens the connections and owns the schema."""
 
@@ -90,9 +119,7 @@ class SqlStore:
         )
         self._writer = self._connect()
         self._prepare(self._writer)
-        self._local = threading.local()
-        self._readers: list[Conn] = []
-        self._readers_lock = threading.Lock()
+        self._idle: queue.Queue[Conn] = queue.Queue()
         self._queue: queue.Queue[tuple[Callable[[Conn], Any], Future[Any]] | None]
         self._queue = queue.Queue()
         self._thread = threading.Thread(target=self._write_loop, name=f"{d.name}-writer",
@@ -145,8 +172,12 @@ class SqlStore:
             except self.dialect.errors as e:
                 try:
                     self._writer.execute("ROLLBACK")
-                except self.dialect.errors:
-                    pass  # the connection itself is gone
+                except self.dialect.errors:  # the connection itself is gone: a new one
+                    _close_quietly(self._writer, self.dialect.errors)
+                    try:
+                        self._writer = self._connect()
+                    except self.dialect.errors:
+                        pass  # still down: the next group tries again
                 for _, fut in group:
                     fut.set_exception(StoreError(f"{self.dialect.name} write failed: {e}"))
                 continue
@@ -161,23 +192,41 @@ class SqlStore:
         self._queue.put((fn, fut))
         return fut.result()
 
-    def _reader(self) -> Conn:
-        conn: Conn | None = getattr(self._local, "conn", None)
-        if conn is None:
-            conn = self._connect()
-            self._local.conn = conn
-            with self._readers_lock:  # all closed with the store, whichever thread made them
-                self._readers.append(conn)
-        return conn
+    def _reader(self) -> _Rows:
+        """Reads through a small pool of connections (made on demand, reused, at most
+        ``_MAX_IDLE`` kept): worker threads come and go, connections need not."""
+        return _Rows(self._read)
+
+    def _read(self, sql: str, args: Sequence[Any]) -> list[Any]:
+        errors = self.dialect.errors
+        for attempt in range(2):  # a connection lost (a database restart): once more, afresh
+            try:
+                conn = self._idle.get_nowait()
+            except queue.Empty:
+                try:
+                    conn = self._connect()
+                except errors as e:
+                    raise StoreError(f"{self.dialect.name} read failed: {e}") from e
+            try:
+                rows = list(conn.execute(sql, args).fetchall())
+            except errors as e:
+                _close_quietly(conn, errors)
+                if attempt:
+                    raise StoreError(f"{self.dialect.name} read failed: {e}") from e
+                continue
+            if self._idle.qsize() < _MAX_IDLE:
+                self._idle.put(conn)
+            else:
+                _close_quietly(conn, errors)
+            return rows
+        raise AssertionError("unreachable")
 
     def close(self) -> None:
         self._queue.put(None)
         self._thread.join(timeout=10)
         self._writer.close()
-        with self._readers_lock:
-            for conn in self._readers:
-                conn.close()
-            self._readers.clear()
+        while not self._idle.empty():
+            self._idle.get_nowait().close()
 
     # -- drives ------------------------------------------------------------------------
     def create_drive(self, record: DriveRecord) -> bool:
@@ -246,7 +295,9 @@ class SqlStore:
                 "INSERT INTO checkpoints (drive_id, seq, snapshot, batches, samples)"
                 " VALUES (?, ?, ?, 1, ?) ON CONFLICT (drive_id) DO UPDATE SET seq = excluded.seq,"
                 " snapshot = excluded.snapshot, batches = checkpoints.batches + 1,"
-                " samples = checkpoints.samples + excluded.samples",
+                " samples = checkpoints.samples + excluded.samples"
+                # A retry after a commit whose outcome was unknown is not counted twice.
+                " WHERE checkpoints.seq < excluded.seq",
                 (drive_id, seq, snap, samples),
             )
             for a in alarms or ():
@@ -282,13 +333,23 @@ class SqlStore:
         return self._write(fn)
 
     def purge(self, history_before: float, rollup_before: float) -> tuple[int, int]:
-        def fn(c: Conn) -> tuple[int, int]:
-            rows = c.execute("DELETE FROM history WHERE t < ?", (history_before,)).rowcount
-            last_block = math.floor(rollup_before / ROLLUP_S) - 1  # ends at or before it
-            blocks = c.execute("DELETE FROM history_rollup WHERE b <= ?", (last_block,)).rowcount
-            return int(rows), int(blocks)
+        """Per drive, by its (drive, time) key, one short transaction each: the writer is
+        not held for a scan of the whole history. Data events age with the history."""
+        last_block = math.floor(rollup_before / ROLLUP_S) - 1  # blocks ending by then
+        rows = blocks = 0
+        for (drive_id,) in self._reader().execute("SELECT id FROM drives").fetchall():
 
-        return self._write(fn)
+            def fn(c: Conn, d: str = drive_id) -> tuple[int, int]:
+                n = c.execute("DELETE FROM history WHERE drive_id = ? AND t < ?",
+                              (d, history_before)).rowcount  # fmt: skip
+                c.execute("DELETE FROM events WHERE drive_id = ? AND t < ?", (d, history_before))
+                m = c.execute("DELETE FROM history_rollup WHERE drive_id = ? AND b <= ?",
+                              (d, last_block)).rowcount  # fmt: skip
+                return int(n), int(m)
+
+            n, m = self._write(fn)
+            rows, blocks = rows + n, blocks + m
+        return rows, blocks
 
     def ingest_stats(self, drive_id: str) -> IngestStats | None:
         row = (
