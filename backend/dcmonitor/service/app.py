@@ -19,7 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter
 from dcmonitor.service.deps import refuse_unknown_query
-from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack
+from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack, refusal
 from dcmonitor.service.metrics import Metrics
 from dcmonitor.service.routes import (
     alarms,
@@ -106,16 +106,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return JSONResponse({"detail": str(exc)}, status_code=429,
                             headers={"retry-after": str(math.ceil(exc.retry_after_s))})  # fmt: skip
 
-    @app.exception_handler(DriveNotFound)
-    async def not_found(_: Request, exc: DriveNotFound) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=404)
-
     @app.exception_handler(DriveExists)
     async def exists(_: Request, exc: DriveExists) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=409)
-
-    @app.exception_handler(TimeWentBack)
-    async def went_back(_: Request, exc: TimeWentBack) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=409)
 
     @app.exception_handler(RequestValidationError)
@@ -133,12 +125,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             return JSONResponse({"detail": [issue]}, status_code=422)
         return await http_exception_handler(request, exc)
 
-    @app.exception_handler(StoreError)
-    async def store_failed(_: Request, exc: StoreError) -> JSONResponse:
-        return JSONResponse({"detail": f"storage unavailable: {exc}"}, status_code=503)
+    async def refused(_: Request, exc: Exception) -> JSONResponse:
+        status, message, _reason = refusal(exc) or (500, str(exc), "")
+        return JSONResponse({"detail": message}, status_code=status)
 
-    @app.exception_handler(InvalidSamplesError)
-    async def invalid(_: Request, exc: InvalidSamplesError) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=422)
+    # The same statuses and messages as the WebSocket and MQTT answers (fleet.refusal).
+    for exc_type in (InvalidSamplesError, TimeWentBack, DriveNotFound, StoreError):
+        app.add_exception_handler(exc_type, refused)
 
     return app

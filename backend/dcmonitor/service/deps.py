@@ -84,8 +84,7 @@ async def get_writable_drive(drive_id: str, p: PrincipalDep, fleet: FleetDep) ->
     try:
         p.require_samples(drive_id)
     except AuthError:
-        if fleet.metrics is not None:
-            fleet.metrics.rejected.labels("forbidden").inc()
+        fleet.count_rejected("forbidden")
         raise
     return fleet.runtime(drive_id)
 
@@ -168,17 +167,12 @@ async def ws_principal(ws: WebSocket) -> tuple[Principal, str | None] | None:
     try:
         token, subprotocol = ws_token(ws)
         p = principal_of(ws, token)
+    except (AuthError, RateLimited) as e:
         await ws.accept(subprotocol=subprotocol)
-        return p, subprotocol
-    except AuthError as e:
-        await ws.accept(subprotocol=subprotocol)
-        await ws.send_json({"error": e.detail, "status": e.status})
-        await ws.close(code=CLOSE_UNAUTHORIZED if e.status == 401 else CLOSE_FORBIDDEN)
-    except RateLimited as e:
-        await ws.accept(subprotocol=subprotocol)
-        await ws.send_json({"error": str(e), "status": 429})
-        await ws.close(code=CLOSE_RATE_LIMITED)
-    return None
+        await ws_refuse(ws, e)
+        return None
+    await ws.accept(subprotocol=subprotocol)
+    return p, subprotocol
 
 
 def ws_recheck(ws: WebSocket) -> Principal:
@@ -188,7 +182,10 @@ def ws_recheck(ws: WebSocket) -> Principal:
     return principal_of(ws, token)
 
 
-async def ws_refuse(ws: WebSocket, e: AuthError) -> None:
-    """Close an accepted socket whose principal lacks a right."""
-    await ws.send_json({"error": e.detail, "status": e.status})
-    await ws.close(code=CLOSE_UNAUTHORIZED if e.status == 401 else CLOSE_FORBIDDEN)
+async def ws_refuse(ws: WebSocket, e: AuthError | RateLimited) -> None:
+    """Answer and close an accepted socket: no valid token (4401), no right (4403), or
+    over its rate (4429)."""
+    status = e.status if isinstance(e, AuthError) else 429
+    codes = {401: CLOSE_UNAUTHORIZED, 403: CLOSE_FORBIDDEN}
+    await ws.send_json({"error": str(e), "status": status})
+    await ws.close(code=codes.get(status, CLOSE_RATE_LIMITED))

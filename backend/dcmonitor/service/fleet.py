@@ -31,7 +31,14 @@ from dcmonitor.service.schemas import (
     SampleBatch,
     finite_or_none,
 )
-from dcmonitor.service.store import AlarmUpdate, DataEvent, DriveRecord, HistoryRow, Store
+from dcmonitor.service.store import (
+    AlarmUpdate,
+    DataEvent,
+    DriveRecord,
+    HistoryRow,
+    Store,
+    StoreError,
+)
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 log = logging.getLogger("dcmonitor.fleet")
@@ -40,15 +47,18 @@ APPLIED_MEMORY = 4096
 MAX_FUTURE_S = 300.0
 
 
-def _reason(e: BaseException) -> str:
-    """A refused batch's reason, as the metrics label it."""
+def refusal(e: BaseException) -> tuple[int, str, str] | None:
+    """(HTTP status, message, metrics reason) of a refused batch, for every transport;
+    None for an exception that is not a refusal."""
     if isinstance(e, InvalidSamplesError):
-        return "invalid"
+        return 422, str(e), "invalid"
     if isinstance(e, TimeWentBack):
-        return "time_went_back"
+        return 409, str(e), "time_went_back"
     if isinstance(e, DriveNotFound):
-        return "unknown_drive"
-    return "storage"
+        return 404, str(e), "unknown_drive"
+    if isinstance(e, StoreError):
+        return 503, f"storage unavailable: {e}", "storage"
+    return None
 
 
 class DriveNotFound(LookupError):
@@ -408,14 +418,18 @@ class Fleet:
             est = est.model_copy(update={"alarm": alarm_logic.worst(alarm_state)})
         return est, alarm_state, changes
 
+    def count_rejected(self, reason: str) -> None:
+        """A batch refused before it reached :meth:`ingest` (validation, rights), counted."""
+        if self.metrics is not None:
+            self.metrics.rejected.labels(reason).inc()
+
     async def ingest(self, drive_id: str, batch: SampleBatch, transport: str = "http") -> IngestAck:
         """Apply one batch (or acknowledge a retry); counted in the metrics either way."""
         t0 = time.perf_counter()
         try:
             ack = await self._ingest(drive_id, batch)
         except BaseException as e:
-            if self.metrics is not None:
-                self.metrics.rejected.labels(_reason(e)).inc()
+            self.count_rejected((refusal(e) or (500, "", "storage"))[2])
             raise
         if self.metrics is not None:
             if ack.duplicate:

@@ -31,11 +31,9 @@ from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 from pydantic import ValidationError
 
-from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter, bearer
-from dcmonitor.service.fleet import DriveNotFound, Fleet, TimeWentBack
-from dcmonitor.service.schemas import SampleBatch
-from dcmonitor.service.store import StoreError
+from dcmonitor.service.fleet import Fleet, refusal
+from dcmonitor.service.schemas import SampleBatch, field_errors
 
 log = logging.getLogger("dcmonitor.mqtt")
 #: Longest a batch may take to be applied before its message is left unacknowledged, s.
@@ -140,15 +138,11 @@ class MqttIngest:
         except TimeoutError:
             return {"seq": seq, "error": "not applied in time; retry", "status": 503}
         except ValidationError as e:
-            if self.fleet.metrics is not None:
-                self.fleet.metrics.rejected.labels("invalid").inc()
-            detail = [{"loc": list(x["loc"]), "msg": x["msg"]} for x in e.errors()]
-            return {"seq": seq, "error": "invalid batch", "status": 422, "detail": detail}
-        except InvalidSamplesError as e:
-            return {"seq": seq, "error": str(e), "status": 422}
-        except TimeWentBack as e:
-            return {"seq": seq, "error": str(e), "status": 409}
-        except DriveNotFound as e:
-            return {"seq": seq, "error": str(e), "status": 404}
-        except StoreError as e:
-            return {"seq": seq, "error": f"storage unavailable: {e}", "status": 503}
+            self.fleet.count_rejected("invalid")
+            return {"seq": seq, "error": "invalid batch", "status": 422,
+                    "detail": field_errors(e)}  # fmt: skip
+        except Exception as e:
+            refused = refusal(e)
+            if refused is None:
+                raise
+            return {"seq": seq, "error": refused[1], "status": refused[0]}

@@ -5,7 +5,14 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
 
 from dcmonitor.estimation.estimator import DriveEstimator
 from dcmonitor.estimation.settings import EstimatorSettings
@@ -130,6 +137,12 @@ class IngestAck(BaseModel):
     accepted: bool = Field(description="false for a duplicate seq (already applied)")
     duplicate: bool
     estimate: Estimate | None
+
+
+def field_errors(e: ValidationError, prefix: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+    """Where (``loc``, after ``prefix``), what and which kind: never the input itself, which
+    may be huge or not JSON (NaN)."""
+    return [{"loc": [*prefix, *x["loc"]], "msg": x["msg"], "type": x["type"]} for x in e.errors()]
 
 
 def finite_or_none(v: float) -> float | None:

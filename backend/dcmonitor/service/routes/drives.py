@@ -15,7 +15,7 @@ from dcmonitor.service.deps import (
     StoreDep,
 )
 from dcmonitor.service.fleet import DriveNotFound
-from dcmonitor.service.schemas import Drive, DriveConfig, DriveCreate, DrivePatch
+from dcmonitor.service.schemas import Drive, DriveConfig, DriveCreate, DrivePatch, field_errors
 from dcmonitor.service.store import DriveRecord
 
 router = APIRouter(prefix="/api/v1/drives", tags=["drives"])
@@ -51,9 +51,7 @@ async def patch_drive(drive: ConfigurableDriveDep, body: DrivePatch, fleet: Flee
     try:
         rec = await fleet.reconfigure(drive.drive_id, body.model_dump(exclude_none=True))
     except ValidationError as e:
-        raise RequestValidationError(
-            [{"loc": ("body", *x["loc"]), "msg": x["msg"], "type": x["type"]} for x in e.errors()]
-        ) from None
+        raise RequestValidationError(field_errors(e, ("body",))) from None
     return _drive(rec)
 
 

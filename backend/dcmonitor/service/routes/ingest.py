@@ -14,7 +14,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
 
 from dcmonitor.service.deps import FleetDep, PrincipalDep, WritableDriveDep
-from dcmonitor.service.schemas import DriveBatch, IngestAck, SampleBatch
+from dcmonitor.service.schemas import DriveBatch, IngestAck, SampleBatch, field_errors
 
 router = APIRouter(prefix="/api/v1", tags=["ingest"])
 T = TypeVar("T")
@@ -45,12 +45,8 @@ async def _parse(request: Request, adapter: TypeAdapter[T]) -> T:
     try:
         return adapter.validate_json(body)
     except ValidationError as e:
-        metrics = request.app.state.fleet.metrics
-        if metrics is not None:
-            metrics.rejected.labels("invalid").inc()
-        raise RequestValidationError(
-            [{"loc": ("body", *x["loc"]), "msg": x["msg"], "type": x["type"]} for x in e.errors()]
-        ) from None
+        request.app.state.fleet.count_rejected("invalid")
+        raise RequestValidationError(field_errors(e, ("body",))) from None
 
 
 @router.post("/drives/{drive_id}/samples", response_model=IngestAck,

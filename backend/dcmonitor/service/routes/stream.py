@@ -5,19 +5,14 @@ from __future__ import annotations
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.auth import AuthError, RateLimited
 from dcmonitor.service.deps import (
-    CLOSE_FORBIDDEN,
-    CLOSE_RATE_LIMITED,
-    CLOSE_UNAUTHORIZED,
     ws_principal,
     ws_recheck,
     ws_refuse,
 )
-from dcmonitor.service.fleet import DriveNotFound, Fleet, TimeWentBack
-from dcmonitor.service.schemas import SampleBatch
-from dcmonitor.service.store import StoreError
+from dcmonitor.service.fleet import DriveNotFound, Fleet, refusal
+from dcmonitor.service.schemas import SampleBatch, field_errors
 
 router = APIRouter(prefix="/api/v1", tags=["ingest"])
 
@@ -55,35 +50,26 @@ async def stream(ws: WebSocket, drive_id: str) -> None:
             try:
                 ws_recheck(ws)  # revoked since the handshake, or over its rate: closed
             except (AuthError, RateLimited) as e:
-                status = e.status if isinstance(e, AuthError) else 429
-                await ws.send_json({"error": str(e), "status": status})
-                await ws.close(code={401: CLOSE_UNAUTHORIZED, 403: CLOSE_FORBIDDEN}.get(
-                    status, CLOSE_RATE_LIMITED))  # fmt: skip
+                await ws_refuse(ws, e)
                 return
             try:
                 batch = SampleBatch.model_validate_json(text)
             except ValidationError as e:
-                if fleet.metrics is not None:
-                    fleet.metrics.rejected.labels("invalid").inc()
-                errors = [{"loc": list(x["loc"]), "msg": x["msg"]} for x in e.errors()]
-                await ws.send_json({"error": "invalid batch", "status": 422, "detail": errors})
+                fleet.count_rejected("invalid")
+                await ws.send_json({"error": "invalid batch", "status": 422,
+                                    "detail": field_errors(e)})  # fmt: skip
                 continue
             try:
                 ack = await fleet.ingest(drive_id, batch, transport="ws")
-            except InvalidSamplesError as e:
-                await ws.send_json({"seq": batch.seq, "error": str(e), "status": 422})
+            except Exception as e:
+                refused = refusal(e)
+                if refused is None:
+                    raise
+                await ws.send_json({"seq": batch.seq, "error": refused[1], "status": refused[0]})
+                if isinstance(e, DriveNotFound):  # deleted while streaming
+                    await ws.close(code=CLOSE_UNKNOWN_DRIVE)
+                    return
                 continue
-            except TimeWentBack as e:
-                await ws.send_json({"seq": batch.seq, "error": str(e), "status": 409})
-                continue
-            except StoreError as e:
-                await ws.send_json({"seq": batch.seq, "error": f"storage unavailable: {e}",
-                                    "status": 503})  # fmt: skip
-                continue
-            except DriveNotFound as e:  # deleted while streaming
-                await ws.send_json({"seq": batch.seq, "error": str(e), "status": 404})
-                await ws.close(code=CLOSE_UNKNOWN_DRIVE)
-                return
             await ws.send_json({"seq": ack.seq, "accepted": ack.accepted,
                                 "duplicate": ack.duplicate})  # fmt: skip
     except WebSocketDisconnect:
