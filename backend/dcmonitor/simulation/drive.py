@@ -3,7 +3,8 @@
 Armature circuit with the converter (single-phase fully-controlled bridge,
 50 Hz, discontinuous conduction, optional smoothing choke ``Lch`` outside the
 motor), mechanics with a load torque ``TL = c*omega + T0`` (T0 reactive: it
-never drives the shaft backwards), a two-node thermal truth, and a cascaded
+never drives the shaft backwards), a two-node thermal truth with a scheduled
+ventilation fault and a drifting ambient (:func:`thermal_network_step`), and a cascaded
 speed/current controller acting on the true speed::
 
     conducting (pair sign s):  (La + Lch) di/dt = s*Vm*sin(w t) - Ra(theta_w)*i - ke*omega
@@ -29,8 +30,9 @@ from numba import njit
 
 # Plant vector layout.
 (RA0, LA, KE, KT, ALPHA, JM, BM, LCH, VM, WM, AMIN, AMAX, KPW, KIW, ILIM, KPI, KII, RAMP,
- HW, HC, GWC, K0C, KTF, KIR, SINGLE) = range(25)  # fmt: skip
-N_PLANT = 25
+ HW, HC, GWC, K0C, KTF, KIR, SINGLE, FAULT_T, FAULT_K0, FAULT_FAN, AMB_RATE, AMB_SWING,
+ AMB_PERIOD) = range(31)  # fmt: skip
+N_PLANT = 31
 
 # Schedule columns: from time (s): speed reference (rad/s), viscous load c (N*m*s/rad),
 # constant load T0 (N*m), enabled (0/1), open-loop firing angle (deg; NaN: closed loop).
@@ -39,8 +41,8 @@ N_SCHED = 6
 
 # Truth row columns.
 (TR_T, TR_OMEGA, TR_THETA_W, TR_THETA_C, TR_IA_MEAN, TR_IA_RMS, TR_TL, TR_VA_MEAN,
- TR_ALPHA, TR_CONDUCTING) = range(10)  # fmt: skip
-N_TRUTH = 10
+ TR_ALPHA, TR_CONDUCTING, TR_AMBIENT) = range(11)  # fmt: skip
+N_TRUTH = 11
 
 # Energy accumulators, J: from the source (bridge), copper loss, converted (EMF * i),
 # motor friction, delivered to the load.
@@ -51,6 +53,43 @@ N_ENERGY = 5
 (C_I, C_W, C_THW, C_THC, C_COND, C_SIGN, C_WREF, C_IW, C_II, C_HC_INT, C_HC_N,
  C_HC_IDX, C_TFIRE, C_FSIGN, C_ALPHA, C_ARMED) = range(16)  # fmt: skip
 N_CARRY = 16
+
+
+@njit(cache=True, error_model="numpy")
+def ambient_offset_k(pv, t):  # type: ignore[no-untyped-def]
+    """Ambient at true time ``t`` (s) above the plant's reference ambient, K."""
+    return pv[AMB_RATE] * t + pv[AMB_SWING] * math.sin(2.0 * math.pi * t / pv[AMB_PERIOD])
+
+
+@njit(cache=True, error_model="numpy")
+def thermal_network_step(c, pv, p_cu, w, t, h):  # type: ignore[no-untyped-def]
+    """Advance the thermal truth over ``[t, t + h]`` (s) at copper loss ``p_cu`` (W), speed ``w``.
+
+    Two nodes (rises above the reference ambient, K): the winding ``HW`` takes the
+    copper loss and passes heat through ``GWC`` to the core/frame ``HC``, which takes
+    the iron loss ``KIR w^2`` and gives heat to the ambient (``ambient_offset_k``)
+    through ``K0C (1 + KTF |w|)``; from ``FAULT_T`` on a ventilation fault scales
+    ``K0C`` by ``FAULT_K0`` and the fan effect ``KTF`` by ``FAULT_FAN``. ``SINGLE``: one node,
+    the estimator's own model (the winding is the core). Forward Euler at the sample
+    rate: the fastest thermal time constant is tens of seconds.
+    """
+    k0 = pv[K0C]
+    kt = pv[KTF]
+    if t >= pv[FAULT_T]:
+        k0 *= pv[FAULT_K0]
+        kt *= pv[FAULT_FAN]
+    out = k0 * (1.0 + kt * abs(w))
+    amb = ambient_offset_k(pv, t)
+    p_fe = pv[KIR] * w * w
+    thw = c[C_THW]
+    thc = c[C_THC]
+    if pv[SINGLE] != 0.0:
+        c[C_THW] = thw + h * (p_cu + p_fe - out * (thw - amb)) / pv[HW]
+        c[C_THC] = c[C_THW]
+    else:
+        q = pv[GWC] * (thw - thc)
+        c[C_THW] = thw + h * (p_cu - q) / pv[HW]
+        c[C_THC] = thc + h * (p_fe + q - out * (thc - amb)) / pv[HC]
 
 
 @njit(cache=True, error_model="numpy")
@@ -292,19 +331,7 @@ def simulate_kernel(  # type: ignore[no-untyped-def]
         else:
             va_inst[o] = pv[KE] * c[C_W]
         # Thermal network, once per sample with the sample's mean losses.
-        p_cu = ra * acc[1] / ts
-        w = c[C_W]
-        p_fe = pv[KIR] * w * w
-        fan = 1.0 + pv[KTF] * abs(w)
-        thw = c[C_THW]
-        thc = c[C_THC]
-        if pv[SINGLE] != 0.0:
-            c[C_THW] = thw + ts * (p_cu + p_fe - pv[K0C] * fan * thw) / pv[HW]
-            c[C_THC] = c[C_THW]
-        else:
-            q = pv[GWC] * (thw - thc)
-            c[C_THW] = thw + ts * (p_cu - q) / pv[HW]
-            c[C_THC] = thc + ts * (p_fe + q - pv[K0C] * fan * thc) / pv[HC]
+        thermal_network_step(c, pv, ra * acc[1] / ts, c[C_W], t_a, ts)
         # Truth rows.
         tr_i += acc[0]
         tr_i2 += acc[1]
@@ -324,6 +351,7 @@ def simulate_kernel(  # type: ignore[no-untyped-def]
             row[TR_VA_MEAN] = tr_va / span
             row[TR_ALPHA] = c[C_ALPHA] * 180.0 / math.pi
             row[TR_CONDUCTING] = tr_cond / span
+            row[TR_AMBIENT] = ambient_offset_k(pv, (k + 1) * ts)
             tr_i = 0.0
             tr_i2 = 0.0
             tr_va = 0.0

@@ -38,6 +38,31 @@ class ThermalNetwork(BaseModel):
     )
 
 
+class VentilationFault(BaseModel):
+    """Clogged vents or a dead fan from ``start_s`` on (true time, s).
+
+    The core's heat transfer to ambient at rest is scaled by
+    ``conductance_factor`` and the fan effect (``kT``) by ``fan_factor``: a
+    dead shaft fan is ``fan_factor = 0``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    start_s: float = Field(ge=0, description="when the fault appears, s")
+    conductance_factor: float = Field(0.8, gt=0, le=2, description="k0 multiplier, 1")
+    fan_factor: float = Field(0.0, ge=0, le=2, description="kT multiplier, 1")
+
+
+class AmbientDrift(BaseModel):
+    """The air around the motor: ``ambient(t) = ambient_c + rate t + swing sin(2 pi t/period)``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rate_k_per_h: float = Field(0.0, ge=-20, le=20, description="linear drift, K/h")
+    swing_k: float = Field(0.0, ge=0, le=30, description="amplitude of the periodic part, K")
+    period_s: float = Field(86400.0, gt=0, description="period of the periodic part, s")
+
+
 class Converter(BaseModel):
     """Single-phase fully-controlled thyristor bridge on the mains (model.md §9)."""
 
@@ -106,7 +131,11 @@ class PlantParameters(BaseModel):
     converter: Converter = Field(default_factory=Converter)
     controller: Controller = Field(default_factory=Controller)
     gateway: Gateway = Field(default_factory=Gateway)
-    ambient_c: float = Field(20.0, description="ambient temperature, degC")
+    ambient_c: float = Field(
+        20.0, description="ambient temperature at t = 0, degC (the reference of every rise)"
+    )
+    ambient_drift: AmbientDrift = Field(default_factory=AmbientDrift)
+    ventilation_fault: VentilationFault | None = None
 
     def core_conductance_w_per_k(self) -> float:
         """``k0_core`` of the two-node network, W/K (see :class:`ThermalNetwork`)."""

@@ -53,5 +53,6 @@ def run_scenario(
     truth[:, dk.TR_TL] = sc.plant.motor.b * run.truth[ends, 1]
     truth[:, dk.TR_VA_MEAN] = run.va[: ends.size * per_s].reshape(ends.size, per_s).mean(axis=1)
     truth[:, dk.TR_CONDUCTING] = 1.0
+    truth[:, dk.TR_AMBIENT] = 0.0
     final = np.array([*run.truth[-1], run.truth[-1, 2]])
     return Simulation(run.t, run.va, run.ia, truth, run.va, run.ia, np.zeros(dk.N_ENERGY), final)

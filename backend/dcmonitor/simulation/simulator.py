@@ -21,8 +21,9 @@ from dcmonitor.simulation.schedule import Segment, schedule_array
 FloatArray = NDArray[np.float64]
 
 TRUTH_COLUMNS = ("t", "omega", "theta_w", "theta_c", "ia_mean", "ia_rms", "load_torque",
-                 "va_mean", "alpha_deg", "conducting")  # fmt: skip
-TRUTH_UNITS = ("s", "rad/s", "K", "K", "A", "A", "N*m", "V", "deg", "fraction of time")
+                 "va_mean", "alpha_deg", "conducting", "ambient")  # fmt: skip
+TRUTH_UNITS = ("s", "rad/s", "K", "K", "A", "A", "N*m", "V", "deg", "fraction of time",
+               "K above the reference ambient")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,14 @@ def plant_vector(plant: PlantParameters) -> FloatArray:
         pv[dk.HC] = (1.0 - th.winding_share) * m.H
         pv[dk.GWC] = th.winding_to_core_w_per_k
         pv[dk.K0C] = plant.core_conductance_w_per_k()
+    fault = plant.ventilation_fault
+    pv[dk.FAULT_T] = np.inf if fault is None else fault.start_s
+    pv[dk.FAULT_K0] = 1.0 if fault is None else fault.conductance_factor
+    pv[dk.FAULT_FAN] = 1.0 if fault is None else fault.fan_factor
+    drift = plant.ambient_drift
+    pv[dk.AMB_RATE] = drift.rate_k_per_h / 3600.0
+    pv[dk.AMB_SWING] = drift.swing_k
+    pv[dk.AMB_PERIOD] = drift.period_s
     return pv
 
 
