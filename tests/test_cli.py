@@ -70,7 +70,8 @@ def test_replay_estimates_speed_every_second(simulated: Path, tmp_path: Path) ->
     header, rows = _read(out)
     assert header[:3] == ["t", "omega", "theta"]
     assert header == [name for name, _ in COLUMNS]
-    for required in ("ia_hat", "temperature_c", "i_continuous_a", "observable"):
+    for required in ("ia_hat", "temperature_c", "i_continuous_a", "observable",
+                     "temperature_sd_k"):  # fmt: skip
         assert required in header
     np.testing.assert_allclose(rows[:, 0], np.arange(1.0, 31.0))
     _, truth = _read(simulated / "truth.csv")
@@ -79,6 +80,18 @@ def test_replay_estimates_speed_every_second(simulated: Path, tmp_path: Path) ->
     col = header.index("temperature_c")
     np.testing.assert_allclose(rows[:, col], 20.0 + rows[:, 2])
     assert np.all(rows[:, header.index("observable")] == 1.0)
+    sd = rows[:, header.index("temperature_sd_k")]
+    assert np.all(sd > 0.0) and np.all(np.diff(sd) < 0.0)  # K: shrinks while current flows
+    assert sd[0] < 10.0  # the initial 100 K^2
+
+
+def test_replay_help_lists_the_columns_with_their_units(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(SystemExit):
+        main(["replay", "--help"])
+    out = capsys.readouterr().out
+    assert "  temperature_sd_k: K, standard deviation of the armature temperature estimate" in out
 
 
 def test_replay_every_and_ambient_column(simulated: Path, tmp_path: Path) -> None:

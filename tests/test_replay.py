@@ -50,3 +50,12 @@ def test_ambient_step_keeps_the_winding_temperature(short_run: SyntheticRun) -> 
     # One step of ambient moves theta by -5 K and leaves the absolute temperature continuous.
     assert abs(temp[5] - temp[4]) < 0.5
     assert res.columns["theta"][5] < res.columns["theta"][4] - 4.0
+
+
+def test_rows_carry_the_temperature_standard_deviation(short_run: SyntheticRun) -> None:
+    res = replay(short_run.t, short_run.va, short_run.ia, every_s=2.0, chunk_rows=777)
+    direct = DriveEstimator().process(short_run.t, short_run.va, short_run.ia, every_s=2.0)
+    sd = res.columns["temperature_sd_k"]
+    np.testing.assert_array_equal(sd, np.sqrt(direct.var_theta_k2))
+    assert np.all(sd > 0.0) and np.all(np.diff(sd) < 0.0)  # current flows: it shrinks
+    assert sd[0] < 10.0  # sqrt of the initial 100 K^2

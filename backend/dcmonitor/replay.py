@@ -35,6 +35,11 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("time_to_limit_s", "s, time to theta_max at the interval's RMS current (inf: never)"),
     ("innovation_rms_a", "A, RMS innovation over the interval"),
     ("ambient_c", "degC, ambient"),
+    (
+        "temperature_sd_k",
+        "K, standard deviation of the armature temperature estimate from the "
+        "filter's covariance (the same for theta and temperature_c)",
+    ),
 )
 
 #: An ambient reading that moves by less than this is not a change, K.
@@ -153,4 +158,5 @@ def _rows(
         cols["time_to_limit_s"].append(t_lim)
         cols["innovation_rms_a"].append(e.innovation_rms_a)
         cols["ambient_c"].append(np.full(len(e), e.ambient_c))
+        cols["temperature_sd_k"].append(np.sqrt(np.maximum(e.var_theta_k2, 0.0)))
     return {name: np.concatenate(v) for name, v in cols.items()}

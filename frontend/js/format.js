@@ -11,6 +11,8 @@ export const kelvin = (v) => `${num(v, 1)} K`;
 export const amps = (v) => `${num(v, 1)} A`;
 export const radS = (v) => `${num(v, 1)} rad/s`;
 export const rpm = (v) => `${num(v, 0)} rpm`;
+/** A spread in K (e.g. one standard deviation) as "± 1.2 K". */
+export const plusMinusK = (v) => `± ${num(v, 1)} K`;
 
 /** A duration in s as "42 s", "7 min", "3.5 h"; null (never) as "∞". */
 export function duration(s) {

@@ -70,6 +70,59 @@ def test_drive_charts_gain_points_and_show_the_waveform(page: Page, fleet: Fleet
     screenshot(page, "drive")
 
 
+def test_temperature_is_drawn_in_its_two_sigma_band_with_its_spread_shown(
+    page: Page, fleet: Fleet
+) -> None:
+    """The band is the estimate ± 2 standard deviations, live and from history; the card
+    reads "± x.x K", the fleet's temperature cell has it as its tooltip."""
+    page.goto(fleet.url + "/#/drive/mill-1")
+    expect(page.locator("#card-temperature-sd")).to_have_text(
+        _re(r"^± \d+\.\d K \(1σ\)$"), timeout=TIMEOUT_MS
+    )
+    traces = "document.getElementById('chart-temperature').data"
+    page.wait_for_function(f"{traces}[1].y.filter(v => v !== null).length >= 3",
+                           timeout=TIMEOUT_MS)  # fmt: skip
+    api = "/api/v1/drives/mill-1/estimate"
+    before = fleet.server.http.get(api).json()
+    # Until the chart has drawn a live point at least as new (x: local time, as plotly's).
+    page.wait_for_function(
+        f"(() => {{ const x = {traces}[2].x; const last = x[x.length - 1];"
+        f" return new Date(last.replace(' ', 'T')).getTime() / 1000 >= {before['t']} - 1e-3; }})()",
+        timeout=TIMEOUT_MS,
+    )
+    names, lo, hi, obs, model = page.evaluate(
+        f"(() => {{ const d = {traces};"
+        " return [d.map(t => t.name), d[0].y, d[1].y, d[2].y, d[3].y]; })()"
+    )
+    card = page.locator("#card-temperature-sd").text_content() or ""  # as new as the chart
+    assert names[1] == "±2σ of the estimate (°C)" and names[0] == "−2σ (°C)"
+    assert len(lo) == len(hi) == len(obs) == len(model)
+    widths = []
+    for a, b, o, m in zip(lo, hi, obs, model, strict=True):
+        mid = o if o is not None else m
+        assert a is not None and b is not None and mid is not None
+        assert b - mid == pytest.approx(mid - a, abs=1e-9)  # centred on the estimate
+        widths.append((b - a) / 4)  # one standard deviation, K
+    assert all(w > 0 for w in widths)
+    # The newest point is a live estimate between the two read from the API: its band is
+    # 2 x its temperature_sd_k, which shrinks (or holds) while the mill runs.
+    after = fleet.server.http.get(api).json()
+    sd_range = sorted((before["temperature_sd_k"], after["temperature_sd_k"]))
+    assert 0 < sd_range[0] and sd_range[1] < 10.0  # K, below the initial 10 K: current flows
+    assert 0.99 * sd_range[0] <= widths[-1] <= 1.01 * sd_range[1]
+    assert sd_range[0] - 0.06 <= float(card.split()[1]) <= sd_range[1] + 0.06
+    # The history chart of the temperature: the mean ± 2σ, beside the min-max band.
+    page.wait_for_function("(document.getElementById('chart-history').data || []).length === 5",
+                           timeout=TIMEOUT_MS)  # fmt: skip
+    hist = page.evaluate("document.getElementById('chart-history').data.map(t => [t.name, t.y])")
+    assert hist[4][0] == "mean ±2σ of the estimate (°C)"
+    assert all(lo < m < hi for lo, m, hi in zip(hist[3][1], hist[2][1], hist[4][1], strict=True))
+    page.goto(fleet.url + "/")
+    expect(_row(page, "mill-1").locator("td.temp")).to_have_attribute(
+        "title", _re(r"^± \d+\.\d K: one standard deviation of the estimate"), timeout=TIMEOUT_MS
+    )
+
+
 def test_overheating_drive_warns_on_both_pages_and_is_acknowledged(
     page: Page, fleet: Fleet
 ) -> None:

@@ -11,7 +11,8 @@ LIMITS = ThermalLimitsConfig(warning_rise_k=80.0, trip_rise_k=105.0)
 def _est(rise: float, current: float = 5.0) -> Estimate:
     return Estimate(
         drive_id="d", t=1.0, speed_rad_s=80.0, speed_rpm=764.0, temperature_c=20.0 + rise,
-        temperature_rise_k=rise, current_a=current, current_rms_a=current, observable=True,
+        temperature_rise_k=rise, temperature_sd_k=1.0, current_a=current, current_rms_a=current,
+        observable=True,
         limits=Limits(continuous_current_a=10.0, short_time_current_60s_a=30.0,
                       short_time_current_600s_a=15.0, time_to_limit_s=None),
         alarm="ok",

@@ -79,6 +79,73 @@ def test_ingest_converges_on_the_speed(client: TestClient, run: SyntheticRun) ->
     assert est["alarm"] == "ok"
 
 
+def test_estimate_carries_the_temperature_standard_deviation(
+    client: TestClient, run: SyntheticRun
+) -> None:
+    """sqrt of the filter's temperature variance: the same as an estimator fed the same
+    samples gives, and it shrinks from its initial value while current flows."""
+    from dcmonitor.estimation.estimator import DriveEstimator
+
+    _create(client)
+    initial_sd = np.sqrt(client.get("/api/v1/drives/m1").json()["estimator"]["p0_temperature_k2"])
+    reference = DriveEstimator()
+    sds = []
+    for seq in range(30):
+        batch = run.batch(seq)
+        est = client.post("/api/v1/drives/m1/samples", json=batch).json()["estimate"]
+        t = batch["t0"] + batch["dt"] * np.arange(len(batch["va"]))
+        rows = reference.process(t, batch["va"], batch["ia"])
+        assert est["temperature_sd_k"] == pytest.approx(np.sqrt(rows.var_theta_k2[-1]), rel=1e-12)
+        sds.append(est["temperature_sd_k"])
+    est = client.get("/api/v1/drives/m1/estimate").json()
+    variance = client.app.state.fleet.runtime("m1").estimator.covariance[2, 2]  # type: ignore[attr-defined]
+    assert est["temperature_sd_k"] == np.sqrt(variance) > 0.0
+    assert est["temperature_sd_k"] == sds[-1]
+    # 7-8 A through the winding for 30 s: the resistance, hence the temperature, is observed.
+    assert sds[0] < initial_sd == 10.0
+    assert est["temperature_sd_k"] < 0.5 * initial_sd
+    assert est["temperature_sd_k"] < sds[4]
+
+
+def test_temperature_standard_deviation_is_documented_with_its_unit(client: TestClient) -> None:
+    schema = client.get("/openapi.json").json()["components"]["schemas"]["Estimate"]
+    assert "temperature_sd_k" in schema["required"]
+    assert schema["properties"]["temperature_sd_k"]["description"] == (
+        "standard deviation of the armature temperature estimate from the filter's covariance, "
+        "K — the same for the rise and the absolute temperature"
+    )
+    history = client.get("/openapi.json").json()["paths"]["/api/v1/drives/{drive_id}/history"]
+    assert "temperature_sd_k" in history["get"]["description"]
+    assert "square root of their mean variance" in history["get"]["description"]
+
+
+def test_history_rows_and_buckets_carry_the_temperature_standard_deviation(
+    client: TestClient, run: SyntheticRun
+) -> None:
+    """Each row its own; a bucket the RMS of its rows' (from the rows and from the rollup)."""
+    _create(client)
+    for seq in range(30):
+        client.post("/api/v1/drives/m1/samples", json=run.batch(seq))
+    url = "/api/v1/drives/m1/history"
+    rows = client.get(url, params={"start": T0, "end": T0 + 30.0, "max_points": 1000}).json()
+    assert rows["n"] == [1] * 30
+    sd = np.array(rows["temperature_sd_k"])
+    assert np.all(sd > 0.0) and sd[-1] < sd[0]
+    est = client.get("/api/v1/drives/m1/estimate").json()
+    assert rows["t"][-1] == est["t"]
+    assert sd[-1] == pytest.approx(est["temperature_sd_k"], rel=1e-12)
+    five = client.get(url, params={"start": T0, "end": T0 + 30.0, "max_points": 5}).json()
+    first = sd[: five["n"][0]]
+    assert five["temperature_sd_k"][0] == pytest.approx(np.sqrt(np.mean(first**2)), rel=1e-12)
+    rollup = client.get(url, params={"start": T0, "end": T0 + 100.0, "max_points": 1}).json()
+    assert rollup["n"] == [30]  # a 100 s bucket: read from the 10 s rollup
+    assert rollup["temperature_sd_k"] == [pytest.approx(np.sqrt(np.mean(sd**2)), rel=1e-12)]
+    csv = client.get(url, params={"start": T0, "end": T0 + 30.0, "max_points": 5,
+                                  "format": "csv"}).text.splitlines()  # fmt: skip
+    col = csv[0].split(",").index("temperature_sd_k")
+    assert float(csv[1].split(",")[col]) == pytest.approx(five["temperature_sd_k"][0])
+
+
 def test_duplicate_seq_is_not_applied_twice(client: TestClient, run: SyntheticRun) -> None:
     _create(client)
     first = client.post("/api/v1/drives/m1/samples", json=run.batch(0)).json()

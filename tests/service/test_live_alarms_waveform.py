@@ -104,3 +104,25 @@ def test_live_coalesces_a_burst_into_few_messages(
     assert all(len(m["estimates"]) == 1 for m in messages)
     assert messages[-1]["estimates"][0] == acks[-1]["estimate"]
     assert len(messages) <= 2 + burst_s / 0.5  # the default live interval, s
+
+
+def test_live_estimates_carry_the_temperature_standard_deviation(
+    live_server: ServeProcess, run: SyntheticRun
+) -> None:
+    """In the pushed updates and in the first message's snapshot, as the REST estimate."""
+    live_server.http.post("/api/v1/drives", json={"id": "a"})
+    ws_url = live_server.ws_url + "/api/v1/live?drives=a"
+    with connect(ws_url, additional_headers=live_server.headers) as ws:
+        assert json.loads(ws.recv(timeout=20))["estimates"] == []
+        acks = [live_server.http.post("/api/v1/drives/a/samples", json=run.batch(seq)).json()
+                for seq in range(3)]  # fmt: skip
+        pushed: list[dict[str, Any]] = []
+        while not pushed or pushed[-1]["t"] < acks[-1]["estimate"]["t"]:
+            pushed.extend(json.loads(ws.recv(timeout=20))["estimates"])
+    sd = [e["temperature_sd_k"] for e in pushed]
+    assert all(s > 0.0 for s in sd) and sd == sorted(sd, reverse=True)  # current flows
+    assert sd[-1] == acks[-1]["estimate"]["temperature_sd_k"]
+    rest = live_server.http.get("/api/v1/drives/a/estimate").json()
+    with connect(ws_url, additional_headers=live_server.headers) as ws:
+        (snapshot,) = json.loads(ws.recv(timeout=20))["estimates"]
+    assert snapshot["temperature_sd_k"] == rest["temperature_sd_k"] == sd[-1]

@@ -38,7 +38,7 @@ def backend(request: pytest.FixtureRequest, tmp_path: Path) -> Any:
 
 
 def _row(t: float) -> HistoryRow:
-    return HistoryRow(t, 20.0 + t, t, 80.0, 7.5, True)
+    return HistoryRow(t, 20.0 + t, t, 80.0, 7.5, True, 1.5)
 
 
 def test_concurrent_batches_all_land(backend: Backend) -> None:
@@ -106,11 +106,23 @@ def test_sql_buckets_agree_with_the_numpy_reference(backend: Backend) -> None:
 
 
 def _random_rows(rng: Any, t: Any) -> list[HistoryRow]:
+    """Random rows; one in ten without a temperature standard deviation, as rows stored by
+    a version before it was recorded."""
     n = t.size
-    return [HistoryRow(float(x), float(20 + v), float(v), float(w), float(i), bool(o))
-            for x, v, w, i, o in zip(t, rng.normal(40, 5, n), rng.normal(80, 3, n),
-                                     rng.uniform(0, 9, n), rng.random(n) > 0.2,
-                                     strict=True)]  # fmt: skip
+    sd = [
+        float(s) if keep else None
+        for s, keep in zip(rng.uniform(0.1, 10.0, n), rng.random(n) > 0.1, strict=True)
+    ]
+    return [HistoryRow(float(x), float(20 + v), float(v), float(w), float(i), bool(o), s)
+            for x, v, w, i, o, s in zip(t, rng.normal(40, 5, n), rng.normal(80, 3, n),
+                                        rng.uniform(0, 9, n), rng.random(n) > 0.2, sd,
+                                        strict=True)]  # fmt: skip
+
+
+def _floats(values: list[Any]) -> Any:
+    import numpy as np
+
+    return np.array([np.nan if v is None else v for v in values], dtype=np.float64)
 
 
 def _assert_columns_equal(got: dict[str, Any], want: dict[str, Any]) -> None:
@@ -119,7 +131,9 @@ def _assert_columns_equal(got: dict[str, Any], want: dict[str, Any]) -> None:
     assert got.keys() == want.keys()
     assert len(got["t"]) == len(want["t"]) > 0
     for key in want:
-        np.testing.assert_allclose(got[key], want[key], rtol=1e-12, err_msg=key)
+        # None (no row of the bucket has the value) must be None on both sides.
+        np.testing.assert_allclose(_floats(got[key]), _floats(want[key]), rtol=1e-12,
+                                   err_msg=key)  # fmt: skip
 
 
 def test_wide_buckets_come_from_the_rollup_and_agree_with_the_reference(
@@ -138,7 +152,7 @@ def test_wide_buckets_come_from_the_rollup_and_agree_with_the_reference(
     store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
     for seq, k in enumerate(range(0, len(rows), 37)):  # 37 rows: never block-aligned
         store.commit_batch("a", seq, rows[k : k + 37], {})
-    rows[500] = HistoryRow(rows[500].t, 999.0, 979.0, -5.0, 99.0, False)  # a new maximum
+    rows[500] = HistoryRow(rows[500].t, 999.0, 979.0, -5.0, 99.0, False, 0.5)  # a new maximum
     store.commit_batch("a", 10_000, [rows[500]], {})
     start, end = float(t[10]) + 3.3, float(t[-10]) - 1.7
     for max_points in (7, 100, int((end - start) / ROLLUP_MIN_BUCKET_S)):
@@ -235,3 +249,134 @@ def test_postgresql_store_recovers_from_lost_connections() -> None:
         stats = store.ingest_stats("a")
         assert stats is not None and (stats.last_seq, stats.batches) == (2, 2)
         store.close()
+
+
+def test_a_bucket_reports_the_rms_of_its_rows_standard_deviations(backend: Backend) -> None:
+    """sqrt of the mean variance, not the mean standard deviation; rows without one (stored
+    by an older version) left out, and None for a bucket that has none, from the rows and
+    from the rollup alike."""
+    import math
+
+    store = backend.open()
+    store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+    sd = [None if k == 5 else (3.0 if k % 2 == 0 else 4.0) for k in range(80)]
+    rows = [HistoryRow(1000.0 + k, 60.0, 40.0, 80.0, 7.5, True, s) for k, s in enumerate(sd)]
+    rows += [HistoryRow(2000.0 + k, 60.0, 40.0, 80.0, 7.5, True) for k in range(80)]  # no sd
+    store.commit_batch("a", 1, rows, {})
+    # 40 rows of 3 K and 39 of 4 K: sqrt((40*9 + 39*16)/79) = 3.53 K, the mean is 3.49 K.
+    rms = math.sqrt((40 * 9.0 + 39 * 16.0) / 79)
+    assert rms != pytest.approx((40 * 3.0 + 39 * 4.0) / 79)
+    narrow = store.history_buckets("a", 1000.0, 1039.0, 1)  # 39 s: from the rows
+    assert narrow["temperature_sd_k"] == [pytest.approx(math.sqrt((20 * 9.0 + 19 * 16.0) / 39),
+                                                        rel=1e-12)]  # fmt: skip
+    assert narrow["n"] == [40]
+    wide = store.history_buckets("a", 1000.0, 1079.9, 1)  # 80 s: from the rollup
+    assert wide["n"] == [80]
+    assert wide["temperature_sd_k"] == [pytest.approx(rms, rel=1e-12)]
+    assert store.history_buckets("a", 2000.0, 2039.0, 1)["temperature_sd_k"] == [None]
+    assert store.history_buckets("a", 2000.0, 2079.9, 1)["temperature_sd_k"] == [None]
+    assert [r.temperature_sd_k for r in store.history("a", 1000.0, 1006.0)] == sd[:7]
+    store.close()
+
+
+def _schema_2_tables(kind: str) -> list[str]:
+    """The history tables as schema 2 (the version before the temperature's standard
+    deviation) created them, word for word but for the float type."""
+    f, suffix = ("REAL", " WITHOUT ROWID") if kind == "sqlite" else ("DOUBLE PRECISION", "")
+    i = "INTEGER" if kind == "sqlite" else "BIGINT"
+    stats = ", ".join(
+        f"{q}_{s} {f}"
+        for q in ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
+        for s in ("sum", "min", "max")
+    )
+    return [
+        f"CREATE TABLE history (drive_id TEXT NOT NULL, t {f} NOT NULL, temperature_c {f} NOT"
+        f" NULL, rise_k {f} NOT NULL, speed_rad_s {f} NOT NULL, current_rms_a {f} NOT NULL,"
+        f" observable INTEGER NOT NULL, PRIMARY KEY (drive_id, t)){suffix}",
+        f"CREATE TABLE history_rollup (drive_id TEXT NOT NULL, b {i} NOT NULL, t_last {f} NOT"
+        f" NULL, n {i} NOT NULL, {stats}, observable_sum {i} NOT NULL,"
+        f" PRIMARY KEY (drive_id, b)){suffix}",
+    ]  # fmt: skip
+
+
+def _fill_schema_2(kind: str, execute: Any, executemany: Any, rows: list[HistoryRow]) -> None:
+    """Old rows and their rollup blocks, with the statements of schema 2 (positional)."""
+    p = "?" if kind == "sqlite" else "%s"
+    executemany(f"INSERT INTO history VALUES ({', '.join([p] * 7)})",
+                [("a", r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
+                  int(r.observable)) for r in rows])  # fmt: skip
+    block = "CAST(t / 10.0 AS INTEGER)" if kind == "sqlite" else "CAST(floor(t / 10.0) AS BIGINT)"
+    stats = ", ".join(
+        f"SUM({q}), MIN({q}), MAX({q})"
+        for q in ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
+    )
+    execute(f"INSERT INTO history_rollup SELECT drive_id, {block} AS b, MAX(t), COUNT(*),"
+            f" {stats}, SUM(observable) FROM history GROUP BY drive_id, b")  # fmt: skip
+
+
+def test_a_database_of_schema_2_is_upgraded_in_place(backend: Backend) -> None:
+    """A SQLite file or PostgreSQL database made by the version before the temperature's
+    standard deviation: the store opens it, adds the columns, keeps every old row (without
+    a standard deviation) and stores new rows with one; reopening changes nothing more."""
+    import numpy as np
+    import psycopg
+
+    from dcmonitor.service.history import downsample
+    from dcmonitor.service.store import ROLLUP_S
+
+    rng = np.random.default_rng(6)
+    t0 = 1.7e9
+    old = [HistoryRow(r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
+                      r.observable) for r in _random_rows(rng, t0 + np.arange(305.0))]  # fmt: skip
+    new = _random_rows(rng, t0 + 305.5 + np.arange(300.0))  # block 30 holds old and new rows
+    new = [r if r.temperature_sd_k is not None else HistoryRow(
+        r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a, r.observable, 2.0)
+        for r in new]  # fmt: skip
+    if backend.kind == "sqlite":
+        path = Path(backend.url.removeprefix("sqlite:///"))
+        conn: Any = sqlite3.connect(path, isolation_level=None)
+        for statement in _schema_2_tables("sqlite"):
+            conn.execute(statement)
+        _fill_schema_2("sqlite", conn.execute, conn.executemany, old)
+        conn.execute("PRAGMA user_version = 2")
+    else:
+        conn = psycopg.connect(backend.url, autocommit=True)
+        for statement in _schema_2_tables("postgresql"):
+            conn.execute(statement)
+        _fill_schema_2("postgresql", conn.execute, conn.cursor().executemany, old)
+        conn.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+        conn.execute("INSERT INTO schema_version VALUES (2)")
+    conn.close()
+
+    store = backend.open()
+    assert store.history("a", 0.0, 2e9) == old
+    span = (t0, t0 + 305.0)
+    for got, want in ((store.history_buckets("a", *span, 30), downsample(old, *span, 30)),
+                      (store.history_buckets("a", *span, 3),
+                       downsample(old, *span, 3, block_s=ROLLUP_S))):  # fmt: skip
+        _assert_columns_equal(got, want)
+        assert set(got["temperature_sd_k"]) == {None}
+    store.commit_batch("a", 1, new, {})
+    store.close()
+
+    store = backend.open()  # again: nothing left to upgrade, nothing lost
+    rows = old + new
+    assert store.history("a", 0.0, 2e9) == rows
+    span = (t0, t0 + 605.5)
+    _assert_columns_equal(store.history_buckets("a", *span, 60), downsample(rows, *span, 60))
+    wide = store.history_buckets("a", *span, 6)
+    _assert_columns_equal(wide, downsample(rows, *span, 6, block_s=ROLLUP_S))
+    assert wide["temperature_sd_k"][0] is None and None not in wide["temperature_sd_k"][3:]
+    store.close()
+    if backend.kind == "sqlite":
+        conn = sqlite3.connect(path)
+        assert conn.execute("PRAGMA user_version").fetchone() == (3,)
+        columns = {r[1] for r in conn.execute("PRAGMA table_info(history_rollup)").fetchall()}
+    else:
+        conn = psycopg.connect(backend.url, autocommit=True)
+        assert conn.execute("SELECT version FROM schema_version").fetchall() == [(3,)]
+        columns = {r[0] for r in conn.execute(
+            "SELECT column_name FROM information_schema.columns WHERE table_name ="
+            " 'history_rollup' AND table_schema = current_schema()").fetchall()}  # fmt: skip
+    conn.close()
+    assert {"temperature_var_sum", "temperature_var_n"} <= columns

@@ -144,6 +144,9 @@ class DriveRuntime:
             speed_rpm=float(x[1]) * RPM_PER_RAD_S,
             temperature_c=est.ambient_c + rise,
             temperature_rise_k=rise,
+            # Temperature is state 2 whatever the model order; a variance is >= 0 but for
+            # rounding.
+            temperature_sd_k=math.sqrt(max(float(est.covariance[2, 2]), 0.0)),
             current_a=float(x[0]),
             current_rms_a=current_rms,
             # Over the last ~1 s, not at the last sample: in discontinuous conduction the
@@ -182,11 +185,13 @@ class DriveRuntime:
         # Observed: the interval's RMS current reached the threshold, as for the estimate
         # (in discontinuous conduction most samples of a loaded drive have no current).
         obs_a = self.config.estimator.observable_current_a
+        sd = np.sqrt(np.maximum(rows.var_theta_k2, 0.0))
         history = [
-            HistoryRow(float(r_t), float(temp), float(th), float(w), float(i), bool(i >= obs_a))
-            for r_t, temp, th, w, i in zip(
+            HistoryRow(float(r_t), float(temp), float(th), float(w), float(i), bool(i >= obs_a),
+                       float(s))
+            for r_t, temp, th, w, i, s in zip(
                 rows.t_s, rows.temperature_c, rows.theta_k, rows.omega_mean_rad_s,
-                rows.ia_rms_a, strict=True,
+                rows.ia_rms_a, sd, strict=True,
             )
         ]  # fmt: skip
         return history, self.estimator.snapshot()

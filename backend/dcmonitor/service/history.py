@@ -25,6 +25,9 @@ def downsample(
 
     Buckets split ``[start, end]`` evenly; empty buckets are left out, so gaps
     stay gaps. ``observable_fraction`` tells how much of a bucket was observed.
+    ``temperature_sd_k`` is the RMS of the rows' temperature standard deviations,
+    the square root of their mean variance, K (rows without one left out; None if
+    none has one).
     With ``block_s`` (s), as read from the store's rollup: rows go whole blocks
     ``[b*block_s, (b+1)*block_s)`` at a time, each to the bucket holding its start.
     """
@@ -35,7 +38,7 @@ def downsample(
         rows = [r for r in rows if start <= r.t <= end]
     if not rows:
         empty: dict[str, Any] = {f"{f}_{s}": [] for f in FIELDS for s in ("mean", "min", "max")}
-        return {"t": [], "n": [], **empty, "observable_fraction": []}
+        return {"t": [], "n": [], **empty, "observable_fraction": [], "temperature_sd_k": []}
     t = np.array([r.t for r in rows])
     at = t if block_s is None else np.maximum(np.floor(t / block_s) * block_s, start)
     width = (end - start) / max_points
@@ -55,6 +58,13 @@ def downsample(
         out[f"{f}_max"] = np.maximum.reduceat(v, first).tolist()
     obs = np.array([r.observable for r in rows], dtype=np.float64)
     out["observable_fraction"] = (np.add.reduceat(obs, first) / np.diff(bounds)).tolist()
+    has_sd = np.array([r.temperature_sd_k is not None for r in rows])
+    var = np.array([r.temperature_sd_k**2 if r.temperature_sd_k is not None else 0.0
+                    for r in rows])  # fmt: skip
+    var_sum = np.add.reduceat(var, first)
+    var_n = np.add.reduceat(has_sd.astype(np.int64), first)
+    out["temperature_sd_k"] = [math.sqrt(s / k) if k else None
+                               for s, k in zip(var_sum, var_n, strict=True)]  # fmt: skip
     return out
 
 

@@ -101,6 +101,13 @@ class DriveBatch(SampleBatch):
     drive_id: DriveId
 
 
+#: What ``temperature_sd_k`` means, wherever it appears (estimate, live push, history, replay).
+TEMPERATURE_SD_DESCRIPTION = (
+    "standard deviation of the armature temperature estimate from the filter's covariance, K "
+    "— the same for the rise and the absolute temperature"
+)
+
+
 class Limits(BaseModel):
     continuous_current_a: float
     short_time_current_60s_a: float
@@ -115,6 +122,10 @@ class Estimate(BaseModel):
     speed_rpm: float
     temperature_c: float = Field(description="armature temperature, degC")
     temperature_rise_k: float = Field(description="above ambient, K")
+    temperature_sd_k: float = Field(
+        ge=0,
+        description=TEMPERATURE_SD_DESCRIPTION,
+    )
     current_a: float = Field(description="filtered armature current, A")
     current_rms_a: float = Field(description="RMS current over the last ~1 s, A")
     observable: bool = Field(description="false: the temperature is a model prediction only")

@@ -31,14 +31,26 @@ function hline(y, color, label) {
   };
 }
 
-/** Temperature (observed / model only) against warning and trip, speed, and current with limits. */
+/** Half-width of the temperature band, in standard deviations of the estimate. */
+export const BAND_SIGMAS = 2;
+/** Legend name of the band's upper edge (tests look the trace up by it). */
+export const BAND_NAME = `±${BAND_SIGMAS}σ of the estimate (°C)`;
+// Temperature chart traces: the band's two edges first, drawn under the estimate.
+const T_BAND_LO = 0, T_BAND_HI = 1, T_OBSERVED = 2, T_MODEL = 3;
+
+/** Temperature (observed / model only, in a ±2σ band) against warning and trip, speed, and
+ * current with limits. */
 export class LiveCharts {
   constructor(tempEl, speedEl, currentEl) {
     this.els = [tempEl, speedEl, currentEl];
     this.queue = [];
     const line = (name, color, extra = {}) => ({ x: [], y: [], name, type: "scatter",
                                                   mode: "lines", line: { color }, ...extra });
+    const band = { line: { width: 0 }, connectgaps: false, hoverinfo: "skip" };
     Plotly.newPlot(tempEl, [
+      line(`−${BAND_SIGMAS}σ (°C)`, "rgba(0,0,0,0)", { ...band, showlegend: false }),
+      line(BAND_NAME, "rgba(0,0,0,0)", { ...band, fill: "tonexty",
+                                         fillcolor: "rgba(31,95,168,0.15)" }),
       line("armature, observed (°C)", "#1f5fa8", { connectgaps: false }),
       line("model prediction only, no current (°C)", "#888",
            { line: { color: "#888", dash: "dot" }, connectgaps: false }),
@@ -78,6 +90,7 @@ export class LiveCharts {
         short_time_current_600s_a: h.short_time_current_600s_a[k],
       } : null;
       this.queue.push({ t: h.t[k], temperature_c: h.temperature_c_mean[k],
+                        temperature_sd_k: h.temperature_sd_k ? h.temperature_sd_k[k] : null,
                         observable: h.observable_fraction[k] >= 0.5,
                         speed_rad_s: h.speed_rad_s_mean[k], current_rms_a: h.current_rms_a_mean[k],
                         limits });
@@ -91,8 +104,12 @@ export class LiveCharts {
     const x = q.map((e) => localIso(e.t));
     const obs = q.map((e) => (e.observable ? e.temperature_c : null));
     const model = q.map((e) => (e.observable ? null : e.temperature_c));
+    // A bucket stored without a standard deviation (an older version) leaves a gap.
+    const edge = (sign) => q.map((e) => (Number.isFinite(e.temperature_sd_k)
+      ? e.temperature_c + sign * BAND_SIGMAS * e.temperature_sd_k : null));
     const n = LIVE_WINDOW_POINTS;
-    Plotly.extendTraces(this.els[0], { x: [x, x], y: [obs, model] }, [0, 1], n);
+    Plotly.extendTraces(this.els[0], { x: [x, x, x, x], y: [edge(-1), edge(1), obs, model] },
+                        [T_BAND_LO, T_BAND_HI, T_OBSERVED, T_MODEL], n);
     const w = q.map((e) => e.speed_rad_s);
     Plotly.extendTraces(this.els[1], { x: [x, x], y: [w, w.map((v) => v * RPM_PER_RAD_S)] },
                         [0, 1], n);
@@ -107,7 +124,7 @@ export class LiveCharts {
 
   /** Points drawn on the temperature chart (tests read this). */
   pointCount() {
-    return this.els[0].data[0].x.length;
+    return this.els[0].data[T_OBSERVED].x.length;
   }
 
   destroy() {
@@ -141,18 +158,32 @@ export const HISTORY_QUANTITIES = {
   current_rms_a: { label: "RMS current", unit: "A" },
 };
 
-/** Downsampled history: the mean with a min-max band, of one quantity. */
+/**
+ * Downsampled history: the mean with a min-max band, of one quantity; the temperature also
+ * with the ±2σ of its estimate around the mean (σ: the bucket's RMS standard deviation).
+ */
 export function drawHistory(el, h, quantity, range) {
   const q = HISTORY_QUANTITIES[quantity];
   const x = h.t.map(localIso);
-  Plotly.react(el, [
+  const traces = [
     { x, y: h[`${quantity}_min`], name: "min", type: "scatter", mode: "lines",
       line: { width: 0 }, showlegend: false, hoverinfo: "skip" },
     { x, y: h[`${quantity}_max`], name: `min–max (${q.unit})`, type: "scatter", mode: "lines",
       line: { width: 0 }, fill: "tonexty", fillcolor: "rgba(31,95,168,0.2)" },
     { x, y: h[`${quantity}_mean`], name: `mean (${q.unit})`, type: "scatter", mode: "lines",
       line: { color: "#1f5fa8" } },
-  ], {
+  ];
+  if (quantity === "temperature_c" && h.temperature_sd_k) {
+    const edge = (sign) => h.temperature_c_mean.map((m, k) => {
+      const sd = h.temperature_sd_k[k];
+      return Number.isFinite(sd) ? m + sign * BAND_SIGMAS * sd : null;
+    });
+    const dotted = { type: "scatter", mode: "lines", connectgaps: false,
+                     line: { color: "#1f5fa8", width: 1, dash: "dot" } };
+    traces.push({ x, y: edge(-1), name: `−${BAND_SIGMAS}σ`, showlegend: false, ...dotted },
+                { x, y: edge(1), name: `mean ±${BAND_SIGMAS}σ of the estimate (°C)`, ...dotted });
+  }
+  Plotly.react(el, traces, {
     title: { text: `History: ${q.label} (${h.t.length} buckets)`, font: { size: 14 } },
     margin: MARGIN, height: 300, legend: { orientation: "h", y: -0.25 },
     xaxis: { type: "date", range: range.map(localIso) },

@@ -29,3 +29,8 @@ export function setClass(node, name) {
 export function clear(node) {
   while (node.firstChild) node.removeChild(node.firstChild);
 }
+
+/** Set a tooltip only when it changed. */
+export function setTitle(node, text) {
+  if (node.title !== text) node.title = text;
+}

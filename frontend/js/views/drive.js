@@ -105,6 +105,11 @@ export class DrivePage {
       short: card("short-time limits", "card-short"),
       ttl: card("time to trip at this current", "card-ttl"),
     };
+    // One standard deviation of the estimate, under the temperature (the chart's band is ±2σ).
+    this.cards.temp.sd = el("div", { class: "spread", id: "card-temperature-sd",
+      title: "one standard deviation (σ) of the temperature estimate, from the filter's " +
+             "covariance; the same for the rise. The chart's band is ±2σ." });
+    this.cards.temp.value.after(this.cards.temp.sd);
     this.tempChart = el("div", { class: "chart", id: "chart-temperature" });
     this.speedChart = el("div", { class: "chart", id: "chart-speed" });
     this.currentChart = el("div", { class: "chart", id: "chart-current" });
@@ -167,6 +172,7 @@ export class DrivePage {
     const c = this.cards;
     const { tripC } = thresholdsC(this.drive);
     setText(c.temp.value, fmt.degC(est.temperature_c));
+    setText(c.temp.sd, `${fmt.plusMinusK(est.temperature_sd_k)} (1σ)`);
     const origin = { checkpoint: " · resumed after a restart", hot: " · hot start (no usable " +
                      "checkpoint)" }[est.start] || "";
     setText(c.temp.sub, `rise ${fmt.kelvin(est.temperature_rise_k)}, trip at ${fmt.degC(tripC)}` +

@@ -5,7 +5,7 @@ import * as fmt from "../format.js";
 import {
   EstimateAge, RPM_PER_RAD_S, driveState, fleetRows, fraction, thresholdsC,
 } from "../model.js";
-import { clear, el, setClass, setText } from "./dom.js";
+import { clear, el, setClass, setText, setTitle } from "./dom.js";
 
 const COLUMNS = ["drive", "state", "armature temperature", "speed", "current / continuous limit",
                  "time to trip", "observability", "alarms"];
@@ -161,11 +161,12 @@ class FleetRow {
     this.obs = el("span", {});
     this.alarmCell = el("td", { class: "alarms" });
     this.alarmKey = "";
+    this.tempCell = el("td", { class: "temp" }, this.temp, this.rise,
+      el("div", { class: "bar", title: "0 K rise … trip" }, this.tempFill, this.warnMark));
     this.tr = el("tr", {},
       el("td", { class: "name" }, this.link, this.id),
       el("td", {}, this.state),
-      el("td", { class: "temp" }, this.temp, this.rise,
-        el("div", { class: "bar", title: "0 K rise … trip" }, this.tempFill, this.warnMark)),
+      this.tempCell,
       el("td", {}, this.speed, this.rpm),
       el("td", {}, this.current, el("div", { class: "bar" }, this.currentFill)),
       el("td", {}, this.ttl),
@@ -187,6 +188,8 @@ class FleetRow {
 
     const { warningC, tripC } = thresholdsC(drive);
     setText(this.temp, est ? fmt.degC(est.temperature_c) : "—");
+    setTitle(this.tempCell, est ? `${fmt.plusMinusK(est.temperature_sd_k)}: one standard ` +
+      "deviation of the estimate (filter covariance)" : "");
     setText(this.rise, est ? `+${fmt.kelvin(est.temperature_rise_k)} · trip ${fmt.degC(tripC)}` : "");
     const trip = drive.limits.trip_rise_k;
     this.tempFill.style.width = `${100 * fraction(est ? est.temperature_rise_k : 0, trip)}%`;

@@ -1,7 +1,8 @@
 """Live push to browsers: ``WS /api/v1/live?drives=a,b`` (all drives without the parameter).
 
 Each message is ``{"type": "estimates", "estimates": [...], "alarms_changed": bool}``:
-the newest estimate of every drive that changed since the last message, at most
+the newest estimate (as ``GET …/estimate`` returns it, ``temperature_sd_k`` included) of
+every drive that changed since the last message, at most
 one message per ``live_interval_s``. The first message holds every subscribed
 drive's present estimate, so a page is complete before the next update.
 ``{"type": "heartbeat"}`` comes when there has been nothing to send for 5 s. Every

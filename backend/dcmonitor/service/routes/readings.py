@@ -67,6 +67,13 @@ async def get_history(
         ),
     ] = False,
 ) -> dict[str, Any] | Response:
+    """The history of ``[start, end]`` in at most ``max_points`` buckets, as columns: ``t``
+    (the bucket's last row, epoch s), ``n`` (rows), ``temperature_c`` (degC), ``rise_k``
+    (K), ``speed_rad_s`` and ``current_rms_a`` (A) each as ``_mean``, ``_min`` and ``_max``,
+    ``observable_fraction`` (share of rows observed), and ``temperature_sd_k``: the RMS
+    of the rows' standard deviations of the temperature estimate (from the filter's
+    covariance, the square root of their mean variance), K, the same for the rise and the
+    absolute temperature; null for rows stored before it was recorded."""
     t_end = _epoch("end", end, time.time())
     t_start = _epoch("start", start, t_end - 3600.0)
     if not (math.isfinite(t_start) and math.isfinite(t_end)) or t_start >= t_end:

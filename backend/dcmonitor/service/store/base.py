@@ -28,6 +28,9 @@ class HistoryRow:
     speed_rad_s: float
     current_rms_a: float  # over the interval, A
     observable: bool
+    #: Standard deviation of the temperature estimate (rise and absolute alike) from the
+    #: filter's covariance, K; None for rows stored before it was recorded.
+    temperature_sd_k: float | None = None
 
 
 @dataclass(frozen=True)
@@ -139,5 +142,7 @@ class Store(Protocol):
     def history_buckets(
         self, drive_id: str, start: float, end: float, max_points: int
     ) -> dict[str, list[Any]]:
-        """Columns ``t``, ``n``, ``<field>_mean|_min|_max``, ``observable_fraction``."""
+        """Columns ``t``, ``n``, ``<field>_mean|_min|_max``, ``observable_fraction`` and
+        ``temperature_sd_k``: the RMS of the rows' standard deviations, i.e. the square root
+        of their mean variance, K (None for a bucket of rows stored without one)."""
         ...

@@ -17,7 +17,7 @@ from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 POSTGRES = Dialect("postgresql", (psycopg.Error,), begin="BEGIN", least="LEAST",
                    greatest="GREATEST", double="DOUBLE PRECISION")  # fmt: skip
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 _F = "DOUBLE PRECISION"
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
@@ -27,6 +27,7 @@ CREATE TABLE IF NOT EXISTS drives (
 CREATE TABLE IF NOT EXISTS history (
     drive_id TEXT NOT NULL, t {_F} NOT NULL, temperature_c {_F} NOT NULL, rise_k {_F} NOT NULL,
     speed_rad_s {_F} NOT NULL, current_rms_a {_F} NOT NULL, observable INTEGER NOT NULL,
+    temperature_sd_k {_F},
     PRIMARY KEY (drive_id, t)
 );
 CREATE TABLE IF NOT EXISTS checkpoints (
@@ -55,8 +56,14 @@ CREATE TABLE IF NOT EXISTS history_rollup (
     speed_rad_s_sum {_F}, speed_rad_s_min {_F}, speed_rad_s_max {_F},
     current_rms_a_sum {_F}, current_rms_a_min {_F}, current_rms_a_max {_F},
     observable_sum BIGINT NOT NULL,
+    temperature_var_sum {_F} NOT NULL DEFAULT 0, temperature_var_n BIGINT NOT NULL DEFAULT 0,
     PRIMARY KEY (drive_id, b)
 );
+-- Schema 3 on a database of an older version: the temperature's standard deviation (NULL
+-- in older rows) and its rollup (older blocks have no rows with one: 0 and 0).
+ALTER TABLE history ADD COLUMN IF NOT EXISTS temperature_sd_k {_F};
+ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS temperature_var_sum {_F} NOT NULL DEFAULT 0;
+ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS temperature_var_n BIGINT NOT NULL DEFAULT 0;
 """
 
 
@@ -101,4 +108,6 @@ class PostgresStore(SqlStore):
         row = c.execute("SELECT version FROM schema_version").fetchone()
         if row is None:
             c.execute("INSERT INTO schema_version VALUES (?)", (SCHEMA_VERSION,))
+        elif row[0] < SCHEMA_VERSION:
+            c.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
         c.execute("COMMIT")

@@ -40,11 +40,19 @@ _TABLES = ("history", "history_rollup", "checkpoints", "alarms", "events")  # ro
 ROLLUP_S = 10.0
 #: Buckets at least this wide (s) are served from the rollup, their edges rounded to its blocks.
 ROLLUP_MIN_BUCKET_S = 4 * ROLLUP_S
+# The temperature's standard deviation (K) is rolled up as the sum of its squares over the
+# rows that have one, and their count (rows stored by older versions have none): a bucket
+# reports the RMS of its rows' standard deviations, the square root of their mean variance.
 _ROLLUP_COLS = ["t_last", "n"] + [f"{f}_{s}" for f in HISTORY_FIELDS
-                                   for s in ("sum", "min", "max")] + ["observable_sum"]  # fmt: skip
-_HISTORY_COLS = ["temperature_c", "rise_k", "speed_rad_s", "current_rms_a", "observable"]
+                                   for s in ("sum", "min", "max")] + [
+    "observable_sum", "temperature_var_sum", "temperature_var_n"]  # fmt: skip
+_HISTORY_COLS = ["temperature_c", "rise_k", "speed_rad_s", "current_rms_a", "observable",
+                 "temperature_sd_k"]  # fmt: skip
+# Columns named, not positional: an upgraded table has its added columns at the end.
 _INSERT_HISTORY = (
-    "INSERT INTO history VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (drive_id, t) DO UPDATE SET "
+    f"INSERT INTO history (drive_id, t, {', '.join(_HISTORY_COLS)})"
+    f" VALUES ({', '.join('?' * (len(_HISTORY_COLS) + 2))})"
+    " ON CONFLICT (drive_id, t) DO UPDATE SET "
     + ", ".join(f"{k} = excluded.{k}" for k in _HISTORY_COLS)
 )
 
@@ -111,9 +119,11 @@ class SqlStore:
         d = self.dialect
         block = d.floor_int(f"t / {ROLLUP_S!r}")
         self._rollup_sql = (
-            f"INSERT INTO history_rollup SELECT drive_id, {block} AS b, MAX(t), COUNT(*), "
+            f"INSERT INTO history_rollup (drive_id, b, {', '.join(_ROLLUP_COLS)})"
+            f" SELECT drive_id, {block} AS b, MAX(t), COUNT(*), "
             + ", ".join(f"SUM({f}), MIN({f}), MAX({f})" for f in HISTORY_FIELDS)
-            + ", SUM(observable) FROM history WHERE drive_id = ? AND t >= ? AND t < ?"
+            + ", SUM(observable), COALESCE(SUM(temperature_sd_k * temperature_sd_k), 0),"
+            " COUNT(temperature_sd_k) FROM history WHERE drive_id = ? AND t >= ? AND t < ?"
             " GROUP BY drive_id, b ON CONFLICT (drive_id, b) DO UPDATE SET "
             + ", ".join(f"{c} = excluded.{c}" for c in _ROLLUP_COLS)
         )
@@ -280,7 +290,7 @@ class SqlStore:
     ) -> None:
         data = [
             (drive_id, r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
-             int(r.observable))
+             int(r.observable), r.temperature_sd_k)
             for r in rows
         ]  # fmt: skip
         snap = json.dumps(checkpoint)
@@ -382,7 +392,9 @@ class SqlStore:
 
         Buckets of ``ROLLUP_MIN_BUCKET_S`` or wider come from the 10 s rollup: a block
         counts whole in the bucket holding its start (or the first, if it starts before
-        ``start``), so the outer edges widen by less than one block.
+        ``start``), so the outer edges widen by less than one block. ``temperature_sd_k``
+        is the RMS of the rows' standard deviations (the square root of their mean
+        variance), K; None where no row of the bucket has one.
         """
         width = (end - start) / max_points
         d = self.dialect
@@ -391,10 +403,12 @@ class SqlStore:
             n = f"CAST(SUM(n) AS {d.double})"  # PostgreSQL's SUM of BIGINT is NUMERIC
             aggs = ", ".join(f"SUM({f}_sum) / {n}, MIN({f}_min), MAX({f}_max)"
                              for f in HISTORY_FIELDS)  # fmt: skip
+            var = (f"SUM(temperature_var_sum) /"
+                   f" NULLIF(CAST(SUM(temperature_var_n) AS {d.double}), 0)")  # fmt: skip
             sql = (
                 f"SELECT {d.least}({d.floor_int(f'({edge} - ?) / ?')}, ?) AS k, MAX(t_last),"
-                f" CAST(SUM(n) AS BIGINT), {aggs}, CAST(SUM(observable_sum) AS {d.double}) / {n}"
-                " FROM history_rollup WHERE drive_id = ? AND b >= ? AND b <= ?"
+                f" CAST(SUM(n) AS BIGINT), {aggs}, CAST(SUM(observable_sum) AS {d.double}) / {n},"
+                f" {var} FROM history_rollup WHERE drive_id = ? AND b >= ? AND b <= ?"
                 " GROUP BY k ORDER BY k"
             )
             args: tuple[Any, ...] = (start, start, width, max_points - 1, drive_id,
@@ -404,7 +418,8 @@ class SqlStore:
             aggs = ", ".join(f"AVG({f}), MIN({f}), MAX({f})" for f in HISTORY_FIELDS)
             sql = (
                 f"SELECT {d.least}({d.floor_int('(t - ?) / ?')}, ?) AS k, MAX(t), COUNT(*),"
-                f" {aggs}, AVG(CAST(observable AS {d.double})) FROM history"
+                f" {aggs}, AVG(CAST(observable AS {d.double})),"
+                " AVG(temperature_sd_k * temperature_sd_k) FROM history"
                 " WHERE drive_id = ? AND t >= ? AND t <= ? GROUP BY k ORDER BY k"
             )
             args = (start, width, max_points - 1, drive_id, start, end)
@@ -413,7 +428,9 @@ class SqlStore:
         for k, f in enumerate(HISTORY_FIELDS):
             for j, stat in enumerate(("mean", "min", "max")):
                 out[f"{f}_{stat}"] = [r[3 + 3 * k + j] for r in rows]
-        out["observable_fraction"] = [r[-1] for r in rows]
+        out["observable_fraction"] = [r[-2] for r in rows]
+        out["temperature_sd_k"] = [None if r[-1] is None else math.sqrt(max(r[-1], 0.0))
+                                   for r in rows]  # fmt: skip
         return out
 
     # -- tokens ------------------------------------------------------------------------
@@ -445,13 +462,14 @@ class SqlStore:
         rows = (
             self._reader()
             .execute(
-                "SELECT t, temperature_c, rise_k, speed_rad_s, current_rms_a, observable"
-                " FROM history WHERE drive_id = ? AND t >= ? AND t <= ? ORDER BY t",
+                "SELECT t, temperature_c, rise_k, speed_rad_s, current_rms_a, observable,"
+                " temperature_sd_k FROM history WHERE drive_id = ? AND t >= ? AND t <= ?"
+                " ORDER BY t",
                 (drive_id, start, end),
             )
             .fetchall()
         )
-        return [HistoryRow(r[0], r[1], r[2], r[3], r[4], bool(r[5])) for r in rows]
+        return [HistoryRow(r[0], r[1], r[2], r[3], r[4], bool(r[5]), r[6]) for r in rows]
 
 
 _TOKEN_COLS = "id, digest, role, drives, label, created_at, revoked_at"

@@ -10,7 +10,7 @@ from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 SQLITE = Dialect("sqlite", (sqlite3.Error,), begin="BEGIN IMMEDIATE", least="MIN",
                  greatest="MAX", double="REAL")  # fmt: skip
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS drives (
     id TEXT PRIMARY KEY, config TEXT NOT NULL, created_at REAL NOT NULL, updated_at REAL NOT NULL
@@ -18,6 +18,7 @@ CREATE TABLE IF NOT EXISTS drives (
 CREATE TABLE IF NOT EXISTS history (
     drive_id TEXT NOT NULL, t REAL NOT NULL, temperature_c REAL NOT NULL, rise_k REAL NOT NULL,
     speed_rad_s REAL NOT NULL, current_rms_a REAL NOT NULL, observable INTEGER NOT NULL,
+    temperature_sd_k REAL,
     PRIMARY KEY (drive_id, t)
 ) WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS checkpoints (
@@ -46,9 +47,20 @@ CREATE TABLE IF NOT EXISTS history_rollup (
     speed_rad_s_sum REAL, speed_rad_s_min REAL, speed_rad_s_max REAL,
     current_rms_a_sum REAL, current_rms_a_min REAL, current_rms_a_max REAL,
     observable_sum INTEGER NOT NULL,
+    temperature_var_sum REAL NOT NULL DEFAULT 0, temperature_var_n INTEGER NOT NULL DEFAULT 0,
     PRIMARY KEY (drive_id, b)
 ) WITHOUT ROWID;
 """
+#: Columns added to tables of an older file, and the schema version that brought them:
+#: 2 the ingest counters, 3 the temperature's standard deviation (NULL in older rows) and
+#: its rollup (older blocks have no rows with one: 0 and 0).
+_ADDED_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("checkpoints", "batches", "INTEGER NOT NULL DEFAULT 0"),
+    ("checkpoints", "samples", "INTEGER NOT NULL DEFAULT 0"),
+    ("history", "temperature_sd_k", "REAL"),
+    ("history_rollup", "temperature_var_sum", "REAL NOT NULL DEFAULT 0"),
+    ("history_rollup", "temperature_var_n", "INTEGER NOT NULL DEFAULT 0"),
+)
 
 
 class SqliteStore(SqlStore):
@@ -71,19 +83,18 @@ class SqliteStore(SqlStore):
         assert isinstance(c, sqlite3.Connection)
         c.executescript(_SCHEMA)
         (version,) = c.execute("PRAGMA user_version").fetchone()
+        if version >= SCHEMA_VERSION:
+            return
+        # One transaction, under the write lock: another process opening the file at the
+        # same time (`dcmonitor token`) waits, then finds it done.
+        c.execute("BEGIN IMMEDIATE")
+        (version,) = c.execute("PRAGMA user_version").fetchone()
+        # Columns first: the rollup below is built from the history's present columns.
+        for table, column, decl in _ADDED_COLUMNS:
+            present = {r[1] for r in c.execute(f"PRAGMA table_info({table})").fetchall()}
+            if column not in present:
+                c.execute(f"ALTER TABLE {table} ADD COLUMN {column} {decl}")
         if version < 1:  # 1: the history rollup, filled from the history already stored
-            c.execute("BEGIN IMMEDIATE")
             self.rollup_all(c)
-            c.execute("PRAGMA user_version = 1")
-            c.execute("COMMIT")
-            version = 1
-        if version < 2:  # 2: ingest counters on the checkpoint (the events table is new)
-            cols = {r[1] for r in c.execute("PRAGMA table_info(checkpoints)").fetchall()}
-            c.execute("BEGIN IMMEDIATE")
-            for col in ("batches", "samples"):
-                if col not in cols:
-                    c.execute(
-                        f"ALTER TABLE checkpoints ADD COLUMN {col} INTEGER NOT NULL DEFAULT 0"
-                    )
-            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-            c.execute("COMMIT")
+        c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        c.execute("COMMIT")
