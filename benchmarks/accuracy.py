@@ -1,6 +1,12 @@
-"""`make accuracy`: every scenario through the estimators and the baselines, one table.
+"""`make accuracy`: the estimator on the held-out plant family (and ``--scenarios``, named runs).
 
-Samples come from the thyristor drive simulator (1 kHz interval means,
+``python -m benchmarks.accuracy`` runs the held-out half of the plant family
+(:mod:`benchmarks.family_study`) at 1 kHz in parallel worker processes and
+prints its table; ``--quick`` a small family for a first look, ``--split
+tuning`` the half the defaults were tuned on, ``--fs 2000`` a faster
+gateway, ``--scenarios`` also the named scenarios below.
+
+Named scenarios: samples come from the thyristor drive simulator (1 kHz interval means,
 gateway noise, 12-bit, clipping); each EKF runs through ``dcmonitor.replay``,
 the engine of ``dcmonitor replay`` (only the CSV parsing is skipped).
 Speed error: RMS of the relative error while running (> 5 rad/s), after the
@@ -11,19 +17,23 @@ bundled plotly.js, works offline).
 
 from __future__ import annotations
 
+import argparse
 import math
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from benchmarks import baselines, report
+from benchmarks import baselines, family_study, report
 from dcmonitor.estimation.calibration import calibrate_cold_start
 from dcmonitor.estimation.settings import PAPER_SAMPLE_INTERVAL_S, PAPER_TUNING, EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.replay import replay
+from dcmonitor.simulation import family
 from dcmonitor.simulation.runner import run_scenario, scenario
 from dcmonitor.simulation.scenarios import SCENARIOS
 from dcmonitor.simulation.simulator import Simulation
@@ -162,7 +172,8 @@ def table(results: list[Result]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+def scenario_study() -> None:
+    """The named scenarios (our own plant, the paper's runs) with Figs. 5-12 as a report."""
     OUT.mkdir(parents=True, exist_ok=True)
     results: list[Result] = []
     sims: dict[str, Simulation] = {}
@@ -186,6 +197,48 @@ def main() -> None:
     report.write(OUT / "report.html", results, sens)
     print(f"\nwrote {OUT / 'table.md'} and {OUT / 'report.html'} "
           f"in {time.perf_counter() - t_all:.0f} s")  # fmt: skip
+
+
+def _evaluate(args: tuple[int, str, float]) -> family_study.MemberResult:
+    seed, duty, fs_hz = args  # a member's duty schedule is a closure: not picklable
+    return family_study.evaluate(family.member(seed, duty), fs_hz)
+
+
+def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int) -> None:
+    """The plant family's ``split`` at ``fs_hz``: every member in a pool of ``workers``."""
+    OUT.mkdir(parents=True, exist_ok=True)
+    members = [m for m in family.members() if m.split == split]
+    if quick:  # two plants per duty
+        members = [m for d in family.DUTIES for m in [x for x in members if x.duty_name == d][:2]]
+    t0 = time.perf_counter()
+    print(f"{len(members)} runs of the {split} family at {fs_hz:g} Hz on {workers} workers",
+          flush=True)  # fmt: skip
+    with ProcessPoolExecutor(workers) as pool:
+        results = []
+        for r in pool.map(_evaluate, [(m.seed, m.duty_name, fs_hz) for m in members]):
+            print(f"  {r.name}: {r.temp_rms_k[family_study.PRODUCT]:.2f} K, "
+                  f"{r.speed_rms_pct[family_study.PRODUCT]:.2f} %", flush=True)  # fmt: skip
+            results.append(r)
+    text = family_study.table(results)
+    text += f"\n\n{len(members)} runs, {time.perf_counter() - t0:.0f} s"
+    print()
+    print(text)
+    name = f"family-{split}-{int(fs_hz)}hz{'-quick' if quick else ''}.md"
+    (OUT / name).write_text(text + "\n")
+    print(f"\nwrote {OUT / name}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.accuracy", description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="two plants per duty")
+    ap.add_argument("--split", choices=["held-out", "tuning"], default="held-out")
+    ap.add_argument("--fs", type=float, default=FS_HZ, help="gateway sample rate, Hz")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--scenarios", action="store_true", help="also the named scenarios")
+    args = ap.parse_args()
+    family_main(args.split, args.fs, args.quick, args.workers)
+    if args.scenarios:
+        scenario_study()
 
 
 if __name__ == "__main__":

@@ -219,7 +219,7 @@ def test_replay_cold_start_calibrates_the_resistance(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out_dir = tmp_path / "sim"
-    args = ["simulate", "parameter-mismatch", "--duration", "3", "--out", str(out_dir)]
+    args = ["simulate", "parameter-mismatch", "--duration", "5", "--out", str(out_dir)]
     assert main([*args, "--no-progress"]) == 0
     src = str(out_dir / "samples.csv")
     assert (

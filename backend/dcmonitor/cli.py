@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 from tqdm import tqdm
 
-from dcmonitor.estimation.calibration import calibrate_cold_start
+from dcmonitor.estimation.calibration import CALIBRATED_RA0_RELATIVE_SD, calibrate_cold_start
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.replay import COLUMNS, ReplayResult, replay
@@ -126,6 +126,7 @@ def cmd_replay(args: argparse.Namespace) -> None:
         except ValueError as e:
             raise CliError(f"--cold-start: {e}") from e
         motor = cal.motor
+        settings = settings.model_copy(update={"ra0_relative_sd": CALIBRATED_RA0_RELATIVE_SD})
         print(
             f"cold start: Ra0 calibrated x {cal.ratio:.4f} to {motor.Ra0:.4f} ohm "
             f"from {cal.rows_used} s of running",
@@ -361,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument(
         "--cold-start",
         action="store_true",
-        help="the motor is at ambient at the first sample: calibrate Ra0 from the first 120 s",
+        help="the motor is at ambient at the first sample: calibrate Ra0 from 300 s of running",
     )
     rp.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
     rp.set_defaults(func=cmd_replay)

@@ -38,7 +38,7 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     (
         "temperature_sd_k",
         "K, standard deviation of the armature temperature estimate from the "
-        "filter's covariance (the same for theta and temperature_c)",
+        "filter's covariance and the uncertainty of Ra0 (the same for theta and temperature_c)",
     ),
 )
 
@@ -158,5 +158,5 @@ def _rows(
         cols["time_to_limit_s"].append(t_lim)
         cols["innovation_rms_a"].append(e.innovation_rms_a)
         cols["ambient_c"].append(np.full(len(e), e.ambient_c))
-        cols["temperature_sd_k"].append(np.sqrt(np.maximum(e.var_theta_k2, 0.0)))
+        cols["temperature_sd_k"].append(e.temperature_sd_k)
     return {name: np.concatenate(v) for name, v in cols.items()}

@@ -30,8 +30,8 @@ def test_calibration_recovers_the_cold_resistance(resistance_off: Simulation) ->
     cal = calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)
     assert cal.ratio == pytest.approx(1.06, abs=0.005)
     assert cal.motor.Ra0 == pytest.approx(3.43 * cal.ratio)
-    assert cal.rows_used == 60  # 120 s window less 60 s of settling
-    assert 0.5 < cal.model_rise_k < 3.0  # the winding warmed a little meanwhile
+    assert cal.rows_used == 270  # 300 s window less 30 s of settling
+    assert 3.0 < cal.model_rise_k < 8.0  # the winding warmed a little meanwhile
 
 
 def test_calibrated_motor_reads_the_true_temperature(resistance_off: Simulation) -> None:
@@ -59,15 +59,15 @@ def test_calibration_starts_when_the_drive_does() -> None:
         Segment(0.0, enabled=False),
         Segment(90.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S),
     ]
-    s = simulate(plant, segs, 300.0)
+    s = simulate(plant, segs, 400.0)
     cal = calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)
-    assert cal.ratio == pytest.approx(1.06, abs=0.012)  # 1.069 measured (0.997 before the fix)
+    assert cal.ratio == pytest.approx(1.06, abs=0.005)
 
 
 def test_calibration_refuses_a_warm_motor() -> None:
     # "Cold" start declared on a motor 40 K above ambient: ~16 % too much resistance.
     plant = PlantParameters(converter=Converter(choke_h=0.15))
     segs = [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
-    s = simulate(plant, segs, 200.0, initial_rise_k=40.0)
+    s = simulate(plant, segs, 300.0, initial_rise_k=40.0)
     with pytest.raises(InvalidSamplesError, match=r"^Ra0: the cold start reads 1\.1"):
         calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)

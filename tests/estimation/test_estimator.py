@@ -134,7 +134,7 @@ def test_snapshot_restore_resumes_exactly(short_run: SyntheticRun) -> None:
 
 def test_restore_refuses_other_model_order(short_run: SyntheticRun) -> None:
     snap = DriveEstimator(settings=EstimatorSettings(states=3)).snapshot()
-    with pytest.raises(ValueError, match="^states: snapshot has 3, estimator has 4$"):
+    with pytest.raises(ValueError, match="^states: snapshot has 3, estimator has 5$"):
         DriveEstimator().restore(snap)
 
 
@@ -241,8 +241,8 @@ def test_thermal_limits_survive_restore(short_run: SyntheticRun) -> None:
 @pytest.mark.parametrize(
     ("field", "value", "message"),
     [
-        ("P", (np.eye(4) + np.triu(np.ones((4, 4)), 1)).tolist(), "P: not symmetric"),
-        ("P", np.diag([-1.0, 1.0, 1.0, 1.0]).tolist(), "P: not positive definite"),
+        ("P", (np.eye(5) + np.triu(np.ones((5, 5)), 1)).tolist(), "P: not symmetric"),
+        ("P", np.diag([-1.0, 1.0, 1.0, 1.0, 1.0]).tolist(), "P: not positive definite"),
         ("parameters", "0123456789abcdef", "parameters: snapshot was taken with other"),
         ("ambient_c", float("nan"), "ambient_c: nan degC is outside -60..100 degC"),
         ("bucket", "x", "snapshot: malformed"),

@@ -12,7 +12,7 @@ from dcmonitor.simulation.ripple_plant import SyntheticRun
 
 
 def _states(out: Estimates, n: int) -> np.ndarray:
-    cols = [out.ia_hat_a, out.omega_rad_s, out.theta_k, out.load_torque_nm]
+    cols = [out.ia_hat_a, out.omega_rad_s, out.theta_k, out.load_torque_nm, out.inductance_ratio]
     return np.column_stack(cols[:n])
 
 
@@ -22,17 +22,18 @@ def _max_relative_error(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(a - b) / scale))
 
 
+@pytest.mark.parametrize("states", [3, 5])
 def test_zoh_kernel_agrees_with_filterpy(
-    paper_motor: MotorParameters, short_run: SyntheticRun
+    paper_motor: MotorParameters, short_run: SyntheticRun, states: int
 ) -> None:
-    settings = EstimatorSettings(**PAPER_TUNING, discretisation="zoh")
+    settings = EstimatorSettings(**{**PAPER_TUNING, "states": states}, discretisation="zoh")
     out = DriveEstimator(paper_motor, settings).process(short_run.t, short_run.va, short_run.ia)
     expected = run_filterpy(short_run.t, short_run.va, short_run.ia, paper_motor, settings)
     assert len(out) == 10_000
-    assert _max_relative_error(_states(out, 3), expected) < 1e-9
+    assert _max_relative_error(_states(out, states), expected) < 1e-9
 
 
-@pytest.mark.parametrize("states", [3, 4])
+@pytest.mark.parametrize("states", [3, 4, 5])
 @pytest.mark.parametrize("discretisation", ["crank_nicolson", "trapezoid", "zoh"])
 def test_kernel_agrees_with_reference(
     paper_motor: MotorParameters, short_run: SyntheticRun, states: int, discretisation: str
@@ -66,7 +67,10 @@ def test_nonuniform_intervals_agree_with_reference(paper_motor: MotorParameters)
 
 
 @pytest.mark.parametrize("discretisation", ["crank_nicolson", "trapezoid"])
-@pytest.mark.parametrize("x", [[7.75, 86.0, 51.96], [-2.0, 30.0, 5.0], [3.0, 50.0, 20.0, 1.5]])
+@pytest.mark.parametrize(
+    "x",
+    [[7.75, 86.0, 51.96], [-2.0, 30.0, 5.0], [3.0, 50.0, 20.0, 1.5], [3.0, 50.0, 20.0, 1.5, 0.8]],
+)
 def test_transition_jacobian_matches_central_differences(
     paper_motor: MotorParameters, discretisation: str, x: list[float]
 ) -> None:

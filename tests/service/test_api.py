@@ -31,7 +31,7 @@ def test_create_list_get_delete(client: TestClient) -> None:
     d = client.get("/api/v1/drives/m1").json()
     assert d["name"] == "mill 1"
     assert d["motor"]["Ra0"] == 3.43
-    assert d["estimator"]["states"] == 4
+    assert d["estimator"]["states"] == 5
     assert client.delete("/api/v1/drives/m1").status_code == 204
     r = client.get("/api/v1/drives/m1")
     assert r.status_code == 404
@@ -82,8 +82,8 @@ def test_ingest_converges_on_the_speed(client: TestClient, run: SyntheticRun) ->
 def test_estimate_carries_the_temperature_standard_deviation(
     client: TestClient, run: SyntheticRun
 ) -> None:
-    """sqrt of the filter's temperature variance: the same as an estimator fed the same
-    samples gives, and it shrinks from its initial value while current flows."""
+    """The filter's temperature variance with the Ra0 uncertainty: the same as an estimator
+    fed the same samples gives, and it shrinks from its initial value while current flows."""
     from dcmonitor.estimation.estimator import DriveEstimator
 
     _create(client)
@@ -95,24 +95,28 @@ def test_estimate_carries_the_temperature_standard_deviation(
         est = client.post("/api/v1/drives/m1/samples", json=batch).json()["estimate"]
         t = batch["t0"] + batch["dt"] * np.arange(len(batch["va"]))
         rows = reference.process(t, batch["va"], batch["ia"])
-        assert est["temperature_sd_k"] == pytest.approx(np.sqrt(rows.var_theta_k2[-1]), rel=1e-12)
+        assert est["temperature_sd_k"] == pytest.approx(rows.temperature_sd_k[-1], rel=1e-12)
         sds.append(est["temperature_sd_k"])
     est = client.get("/api/v1/drives/m1/estimate").json()
-    variance = client.app.state.fleet.runtime("m1").estimator.covariance[2, 2]  # type: ignore[attr-defined]
-    assert est["temperature_sd_k"] == np.sqrt(variance) > 0.0
+    estimator = client.app.state.fleet.runtime("m1").estimator  # type: ignore[attr-defined]
+    assert est["temperature_sd_k"] == estimator.temperature_sd_k
     assert est["temperature_sd_k"] == sds[-1]
-    # 7-8 A through the winding for 30 s: the resistance, hence the temperature, is observed.
-    assert sds[0] < initial_sd == 10.0
-    assert est["temperature_sd_k"] < 0.5 * initial_sd
-    assert est["temperature_sd_k"] < sds[4]
+    # 7-8 A through the winding for 30 s: the resistance, hence the temperature, is observed:
+    # the filter's own sd shrinks well below its initial 10 K; Ra0 known to 2 % keeps 5 K.
+    filter_sd = np.sqrt(estimator.covariance[2, 2])
+    assert initial_sd == 10.0 and filter_sd < 0.5 * initial_sd
+    ra0_sd = (1.0 + 0.004 * estimator.state[2]) * 0.02 / 0.004
+    assert est["temperature_sd_k"] == pytest.approx(np.hypot(filter_sd, ra0_sd), rel=1e-12)
+    assert est["temperature_sd_k"] < sds[4] < sds[0]
 
 
 def test_temperature_standard_deviation_is_documented_with_its_unit(client: TestClient) -> None:
     schema = client.get("/openapi.json").json()["components"]["schemas"]["Estimate"]
     assert "temperature_sd_k" in schema["required"]
     assert schema["properties"]["temperature_sd_k"]["description"] == (
-        "standard deviation of the armature temperature estimate from the filter's covariance, "
-        "K — the same for the rise and the absolute temperature"
+        "standard deviation of the armature temperature estimate, K: the filter's covariance "
+        "combined with the uncertainty of the configured cold resistance Ra0 "
+        "— the same for the rise and the absolute temperature"
     )
     history = client.get("/openapi.json").json()["paths"]["/api/v1/drives/{drive_id}/history"]
     assert "temperature_sd_k" in history["get"]["description"]

@@ -2,19 +2,23 @@
 
 A cold-resistance error maps one-to-one onto temperature: with ``Ra0`` 6 %
 off, the EKF reads the winding 15 K off for ever. At a cold start the winding
-temperature is known: the ambient plus the little the model says it has
-warmed since. Over the first minutes the filter runs with its temperature set
-free (large initial and process variance), so that it follows the measured
-resistance; the single-node model, fed with the filter's own RMS current and
-speed, says what the temperature should be. Their ratio corrects ``Ra0``::
+temperature is known: the ambient plus the little it has warmed since. Over
+the first minutes the filter runs with its temperature set free (large
+initial and process variance), so that it follows the measured resistance;
+a typical two-node model (:mod:`dcmonitor.physics.warmup`), fed with the
+filter's own RMS current and speed, says how much the winding has warmed.
+Their ratio corrects ``Ra0``::
 
     Ra_measured = Ra0_cfg (1 + alpha theta_ekf) = Ra0_true (1 + alpha theta_model)
-    Ra0_true    = Ra0_cfg * (1 + alpha theta_ekf) / (1 + alpha theta_model)
+    Ra0_true    = Ra0_cfg * mean[(1 + alpha theta_ekf) / (1 + alpha theta_model)]
 
-The ratio is taken over the window after ``settle_s`` (while the filter
-converges) and extrapolated back to the start by a straight line: the real
-winding warms faster than the single-node model at first (the winding's own
-capacity is a fraction of ``H``), which would otherwise read as resistance.
+averaged over the window after ``settle_s`` (while the filter converges).
+The single node would under-state the first minutes' warming several times
+over (the winding's own capacity is a fraction of ``H``) and read it as
+resistance; an extrapolation of the ratio back to the start, tried before,
+amplified the filter's noise into errors of several per cent. Measured on
+the tuning half of the plant family (``benchmarks/accuracy.py``): median
+0.35 %, worst 0.7 % of ``Ra0`` (about 1-2 K).
 """
 
 from __future__ import annotations
@@ -26,12 +30,16 @@ from numpy.typing import ArrayLike
 
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
-from dcmonitor.physics import thermal
 from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.physics.warmup import winding_rise_k
 
 #: The temperature set free during the window: variances in K^2 and K^2/s.
 FREE_P0_K2 = 400.0
-FREE_Q_K2_PER_S = 0.05
+FREE_Q_K2_PER_S = 0.01
+#: Relative standard uncertainty of Ra0 after a calibration, 1: the tuning half of the
+#: plant family gave errors of median 0.35 %, worst 0.7 % (set it as the settings'
+#: ``ra0_relative_sd`` with the calibrated motor).
+CALIBRATED_RA0_RELATIVE_SD = 0.005
 #: A cold resistance further off than this is not a calibration but a wrong
 #: motor or a motor that was not cold: refused.
 MAX_CORRECTION = 0.15
@@ -56,8 +64,8 @@ def calibrate_cold_start(
     ia: ArrayLike,
     *,
     ambient_c: float = 20.0,
-    window_s: float = 120.0,
-    settle_s: float = 60.0,
+    window_s: float = 300.0,
+    settle_s: float = 30.0,
 ) -> ColdCalibration:
     """Correct ``Ra0`` from the first ``window_s`` of samples after a cold start.
 
@@ -102,15 +110,6 @@ def calibrate_cold_start(
     est = DriveEstimator(motor, free, ambient_c=ambient_c)
     rows = est.process(ts[:end], vs[:end], cs[:end], every_s=1.0)
     m = motor.at_ambient(ambient_c)
-    model = np.empty(len(rows))
-    theta, t_prev = 0.0, float(ts[0]) if ts.size else 0.0
-    for k in range(len(rows)):
-        dt = float(rows.t_s[k]) - t_prev
-        theta = thermal.rise_after_k(
-            m, float(rows.ia_rms_a[k]), float(rows.omega_mean_rad_s[k]), theta, dt
-        )
-        model[k] = theta
-        t_prev = float(rows.t_s[k])
     use = (rows.t_s - ts[0] > settle_s) & rows.observable
     needed = int(0.8 * (window_s - settle_s))
     if int(use.sum()) < needed:
@@ -118,11 +117,12 @@ def calibrate_cold_start(
             f"window_s: {int(use.sum())} s of observed running after {settle_s:g} s of "
             f"settling; a cold-start calibration needs {needed} s with current"
         )
-    # The winding warms faster than the single node (its own capacity is a fraction of
-    # H), so the ratio drifts with time; at the cold start itself both are at ambient:
-    # take the straight line through the ratios back to t[0].
-    ratios = (1.0 + m.alpha * rows.theta_k[use]) / (1.0 + m.alpha * model[use])
-    ratio = float(np.polyfit(rows.t_s[use] - ts[0], ratios, 1)[1])
+    try:
+        model = winding_rise_k(m, rows.t_s, rows.ia_rms_a, rows.omega_mean_rad_s,
+                               t0_s=float(ts[0]))  # fmt: skip
+    except ValueError as e:
+        raise InvalidSamplesError(f"window_s: {e}") from e
+    ratio = float(np.mean((1.0 + m.alpha * rows.theta_k[use]) / (1.0 + m.alpha * model[use])))
     if abs(ratio - 1.0) > MAX_CORRECTION:
         raise InvalidSamplesError(
             f"Ra0: the cold start reads {ratio:.3f} x the configured {motor.Ra0} ohm; more than "

@@ -93,6 +93,8 @@ class DriveEstimator:
         self._x = np.zeros(n)
         self._x[1] = initial_speed_rad_s
         self._x[2] = initial_rise_k
+        if n == 5:
+            self._x[4] = 1.0  # the configured inductance, until the ripple says otherwise
         self._P = np.diag(self._p0)
         self._carry = np.zeros(kn.N_CARRY)
         self._carry[kn.CARRY_W_AVG] = initial_speed_rad_s
@@ -117,7 +119,8 @@ class DriveEstimator:
 
     @property
     def state(self) -> FloatArray:
-        """Present state ``[ia (A), omega (rad/s), theta (K)(, TL (N*m))]`` (a copy)."""
+        """Present state ``[ia (A), omega (rad/s), theta (K)(, TL (N*m)(, La_cfg/La (1)))]``
+        (a copy)."""
         return self._x.copy()
 
     @property
@@ -248,7 +251,27 @@ class DriveEstimator:
             self._interval_s = float(np.median(np.diff(ts)))
         if ts.size and every_s is not None:
             self._bucket = float(np.floor(ts[-1] / every_s + 1e-9))
-        return Estimates.from_kernel(out, self._ambient_c)
+        return Estimates.from_kernel(out, self._ambient_c,
+                                     self._ra0_variance_k2(out[:, kn.OUT_THETA]))  # fmt: skip
+
+    def _ra0_variance_k2(self, theta_k: FloatArray) -> FloatArray:
+        """Variance of the temperature from the Ra0 uncertainty at rises ``theta_k``, K^2.
+
+        ``R = Ra0 (1 + alpha theta)``: a relative error ``e`` of Ra0 reads as a rise error
+        ``(1 + alpha theta) e / alpha``.
+        """
+        alpha = float(self._params[kn.ALPHA])
+        if alpha <= 0.0:
+            return np.zeros_like(theta_k)
+        sd = (1.0 + alpha * theta_k) * self._settings.ra0_relative_sd / alpha
+        return sd * sd
+
+    @property
+    def temperature_sd_k(self) -> float:
+        """Standard deviation of the present temperature estimate, K: the filter's own
+        combined with the uncertainty of the configured Ra0 (see ``ra0_relative_sd``)."""
+        extra = float(self._ra0_variance_k2(self._x[2:3])[0])
+        return math.sqrt(max(float(self._P[2, 2]), 0.0) + extra)
 
     # -- thermal limits ----------------------------------------------------------
     def thermal_limits(self, theta_max_k: float) -> thermal.ThermalLimits:
@@ -278,10 +301,16 @@ class DriveEstimator:
         motor = self._motor.at_ambient(self._ambient_c)
         theta = thermal.rise_after_k(motor, 0.0, 0.0, float(self._x[2]), h)
         var_theta = float(self._P[2, 2]) + float(self._qc[2]) * h
+        n = self._settings.states
+        lam = float(self._x[4]) if n == 5 else 0.0
+        var_lam = float(self._P[4, 4]) + float(self._qc[4]) * h if n == 5 else 0.0
         self._x[:] = 0.0
         self._x[2] = theta
         self._P = np.diag(self._p0)
         self._P[2, 2] = var_theta
+        if n == 5:  # the motor's inductance did not change while the monitor was down
+            self._x[4] = lam
+            self._P[4, 4] = var_lam
         self._carry[kn.CARRY_T] = t_s
         self._carry[kn.CARRY_VA] = 0.0
         self._carry[kn.CARRY_I2_AVG] = 0.0

@@ -1,7 +1,12 @@
 """The EKF kernel: Acarnley & Al-Tayie's filter in numba (model.md §4, §6, §9).
 
 State ``x = [ia, omega, theta]`` (A, rad/s, K above ambient), optionally
-``TL`` (N*m) as a random walk. Output ``y = ia``, so ``C = [1, 0, 0(, 0)]``.
+``TL`` (N*m) as a random walk, and optionally (5 states) ``lam = La/La_true``
+(1), the configured armature inductance over the motor's, as a random walk:
+the electrical equation becomes ``La dia/dt = lam (va - Ra ia - ke omega)``.
+A 20 % error in ``La`` otherwise biases the resistance read from the ripple,
+hence the temperature, by tens of kelvin. Output ``y = ia``, so
+``C = [1, 0, ..., 0]``.
 Each step ``k`` goes from ``t[k-1]`` to ``t[k]`` with ``h = t[k] - t[k-1]``::
 
     u      = va[k-1]                  (ZOH, the paper's eqn. 5)
@@ -22,7 +27,9 @@ implicit trapezoidal rule instead, second order in ``h`` like the input::
     F[0,:] = d * [1 - a h/2,  -h ke/La,  -(h/2) (Ra0 alpha/La) (ia + ia-)]
 
 (speed, temperature and load torque keep the Euler step: their time constants
-are seconds to an hour). Measured on the smooth-ripple plant, 1 kHz interval
+are seconds to an hour). With 5 states ``1/La`` reads ``lam/La`` throughout, and
+``F[0, 4] = d * h * ((u - ke*omega) - (a/2) ((2 - i) ia + i ia-)) / La`` with
+``i`` 1 for Crank-Nicolson and 0 for Euler. Measured on the smooth-ripple plant, 1 kHz interval
 means, 10-20 min: Euler 4.8 K and 0.57 % RMS error, Crank-Nicolson 0.7 K and
 0.09 % (0.2 K and 0.02 % at 2 kHz).
 
@@ -60,6 +67,11 @@ MAX_CURRENT_A = 1e6
 MAX_SPEED_RAD_S = 1e5
 MIN_RISE_K = -200.0  # below ambient: a winding cannot be colder than about this
 MAX_RISE_K = 2000.0
+#: Range of the inductance ratio ``lam`` (5 states): a factor 5 either way is not a motor.
+MIN_INDUCTANCE_RATIO = 0.2
+MAX_INDUCTANCE_RATIO = 5.0
+#: Largest state vector.
+N_MAX = 5
 
 ZOH = 0
 TRAPEZOID = 1
@@ -79,7 +91,9 @@ OUT_OMEGA_MEAN = 12  # mean omega over the interval, rad/s
 OUT_OBSERVABLE = 13  # fraction of the interval's samples corrected with |ia_hat| >= obs_a
 OUT_COUNT = 14  # samples in the interval
 OUT_UNTRUSTED = 15  # samples in the interval without a correction (clipped / non-finite)
-N_OUT = 16
+OUT_LAM = 16  # inductance ratio La_configured / La (1; 1 when not estimated)
+OUT_VAR_LAM = 17  # its variance (1; 0 when not estimated)
+N_OUT = 18
 
 # Counters returned by the kernel.
 CNT_CLIPPED, CNT_NONFINITE, CNT_RESETS, CNT_GAPS = range(4)
@@ -118,6 +132,7 @@ def _bridge_gap(x, pm, n, p, p0, qc, h, ia_k):  # type: ignore[no-untyped-def]
     What the drive did during the gap is unknown, so the state says so:
 
     - current: re-seeded from the new sample (its dynamics last milliseconds);
+    - inductance ratio (5 states) kept, with its variance grown by ``Qc h``;
     - speed (and load torque) kept, as a speed controller would hold it, with a
       variance that also covers a coast-down, ``(omega (1 - exp(-h b/J)))^2``;
     - temperature: midway between cooling with no current and holding the mean
@@ -139,10 +154,11 @@ def _bridge_gap(x, pm, n, p, p0, qc, h, ia_k):  # type: ignore[no-untyped-def]
     var_th = pm[2, 2] + qc[2] * h + spread * spread
     coast = w * -math.expm1(-h * p[BF] / p[JM])
     var_w = max(pm[1, 1] + qc[1] * h, p0[1]) + coast * coast
-    var_tl = max(pm[3, 3] + qc[3] * h, p0[3]) if n == 4 else 0.0
+    var_tl = max(pm[3, 3] + qc[3] * h, p0[3]) if n >= 4 else 0.0
+    var_lam = pm[4, 4] + qc[4] * h if n == 5 else 0.0  # the motor's inductance is the same
     if not (math.isfinite(th_new) and math.isfinite(var_th) and math.isfinite(var_w)):
         return False
-    if not math.isfinite(var_tl):
+    if not (math.isfinite(var_tl) and math.isfinite(var_lam)):
         return False
     x[0] = ia_k
     x[2] = th_new
@@ -152,15 +168,17 @@ def _bridge_gap(x, pm, n, p, p0, qc, h, ia_k):  # type: ignore[no-untyped-def]
     pm[0, 0] = p0[0]
     pm[1, 1] = var_w
     pm[2, 2] = var_th
-    if n == 4:
+    if n >= 4:
         pm[3, 3] = var_tl
+    if n == 5:
+        pm[4, 4] = var_lam
     return True
 
 
 @njit(cache=True, error_model="numpy")
 def _coefficients(p):  # type: ignore[no-untyped-def]
     """Loop-invariant coefficients of the 3-state step (divisions done once per batch)."""
-    c = np.empty(11)
+    c = np.empty(12)
     c[0] = 1.0 / p[LA]
     c[1] = p[KE] / p[LA]
     c[2] = p[KT] / p[JM]
@@ -172,6 +190,7 @@ def _coefficients(p):  # type: ignore[no-untyped-def]
     c[8] = p[K0] * p[KTF]
     c[9] = p[KIR]
     c[10] = 1.0 / p[JM]
+    c[11] = p[KE]
     return c
 
 
@@ -315,6 +334,156 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     return innov, True
 
 
+@njit(cache=True, error_model="numpy")
+def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-untyped-def]
+    """:func:`_step4` with the inductance ratio ``lam = x[4]`` as a fifth, random-walk state.
+
+    ``F`` has the rows ``[f00 f01 f02 0 f04]``, ``[f10 f11 0 f13 0]``,
+    ``[f20 f21 f22 0 0]``, ``e3``, ``e4``; the fifteen distinct entries of ``P``
+    are kept in scalars. Same contract as :func:`_step4`.
+    """
+    ia = x[0]
+    w = x[1]
+    th = x[2]
+    tl = x[3]
+    lam = x[4]
+    inv_la = c[0] * lam
+    ra = c[5] + c[6] * th
+    cool = c[7] + c[8] * abs(w)
+    half = 0.5 * h * ra * inv_la
+    d = 1.0 / (1.0 + implicit * half)
+    drive = u - c[11] * w  # u - ke omega
+    x0 = (ia * (1.0 - (2.0 - implicit) * half) + h * inv_la * drive) * d
+    f00 = (1.0 - (2.0 - implicit) * half) * d
+    f01 = -h * c[1] * lam * d
+    mix = (2.0 - implicit) * ia + implicit * x0
+    f02 = -0.5 * h * c[6] * inv_la * mix * d
+    f04 = h * c[0] * (drive - 0.5 * ra * mix) * d
+    x1 = w + h * (c[2] * ia - c[3] * w - c[10] * tl)
+    x2 = th + h * (ia * ia * ra + c[9] * w * w - cool * th) * c[4]
+    f10 = h * c[2]
+    f11 = 1.0 - h * c[3]
+    f13 = -h * c[10]
+    f20 = 2.0 * h * ia * ra * c[4]
+    f21 = -h * (c[8] * th * np.sign(w) - 2.0 * c[9] * w) * c[4]
+    f22 = 1.0 + h * (ia * ia * c[6] - cool) * c[4]
+    x3 = tl
+    x4 = lam
+    p00 = pm[0, 0]
+    p01 = pm[0, 1]
+    p02 = pm[0, 2]
+    p03 = pm[0, 3]
+    p04 = pm[0, 4]
+    p11 = pm[1, 1]
+    p12 = pm[1, 2]
+    p13 = pm[1, 3]
+    p14 = pm[1, 4]
+    p22 = pm[2, 2]
+    p23 = pm[2, 3]
+    p24 = pm[2, 4]
+    p33 = pm[3, 3]
+    p34 = pm[3, 4]
+    p44 = pm[4, 4]
+    # M = F P (rows 0-2; rows 3 and 4 of M are those of P)
+    m00 = f00 * p00 + f01 * p01 + f02 * p02 + f04 * p04
+    m01 = f00 * p01 + f01 * p11 + f02 * p12 + f04 * p14
+    m02 = f00 * p02 + f01 * p12 + f02 * p22 + f04 * p24
+    m03 = f00 * p03 + f01 * p13 + f02 * p23 + f04 * p34
+    m04 = f00 * p04 + f01 * p14 + f02 * p24 + f04 * p44
+    m10 = f10 * p00 + f11 * p01 + f13 * p03
+    m11 = f10 * p01 + f11 * p11 + f13 * p13
+    m12 = f10 * p02 + f11 * p12 + f13 * p23
+    m13 = f10 * p03 + f11 * p13 + f13 * p33
+    m14 = f10 * p04 + f11 * p14 + f13 * p34
+    m20 = f20 * p00 + f21 * p01 + f22 * p02
+    m21 = f20 * p01 + f21 * p11 + f22 * p12
+    m22 = f20 * p02 + f21 * p12 + f22 * p22
+    m23 = f20 * p03 + f21 * p13 + f22 * p23
+    m24 = f20 * p04 + f21 * p14 + f22 * p24
+    # P- = M F^T + Qc h (upper triangle)
+    q00 = m00 * f00 + m01 * f01 + m02 * f02 + m04 * f04 + qc[0] * h
+    q01 = m00 * f10 + m01 * f11 + m03 * f13
+    q02 = m00 * f20 + m01 * f21 + m02 * f22
+    q03 = m03
+    q04 = m04
+    q11 = m10 * f10 + m11 * f11 + m13 * f13 + qc[1] * h
+    q12 = m10 * f20 + m11 * f21 + m12 * f22
+    q13 = m13
+    q14 = m14
+    q22 = m20 * f20 + m21 * f21 + m22 * f22 + qc[2] * h
+    q23 = m23
+    q24 = m24
+    q33 = p33 + qc[3] * h
+    q34 = p34
+    q44 = p44 + qc[4] * h
+    innov = math.nan
+    if trusted:
+        s_inv = 1.0 / (q00 + rd)
+        k0 = q00 * s_inv
+        k1 = q01 * s_inv
+        k2 = q02 * s_inv
+        k3 = q03 * s_inv
+        k4 = q04 * s_inv
+        innov = ik - x0
+        x0 += k0 * innov
+        x1 += k1 * innov
+        x2 += k2 * innov
+        x3 += k3 * innov
+        x4 += k4 * innov
+        # Joseph form, P_ij = q_ij - K_i q_0j - (q_i0 - K_i q_00) K_j + rd K_i K_j.
+        t0 = q00 - k0 * q00
+        t1 = q01 - k1 * q00
+        t2 = q02 - k2 * q00
+        t3 = q03 - k3 * q00
+        t4 = q04 - k4 * q00
+        n00 = q00 - k0 * q00 - t0 * k0 + rd * k0 * k0
+        n01 = q01 - k0 * q01 - t0 * k1 + rd * k0 * k1
+        n02 = q02 - k0 * q02 - t0 * k2 + rd * k0 * k2
+        n03 = q03 - k0 * q03 - t0 * k3 + rd * k0 * k3
+        n04 = q04 - k0 * q04 - t0 * k4 + rd * k0 * k4
+        n11 = q11 - k1 * q01 - t1 * k1 + rd * k1 * k1
+        n12 = q12 - k1 * q02 - t1 * k2 + rd * k1 * k2
+        n13 = q13 - k1 * q03 - t1 * k3 + rd * k1 * k3
+        n14 = q14 - k1 * q04 - t1 * k4 + rd * k1 * k4
+        n22 = q22 - k2 * q02 - t2 * k2 + rd * k2 * k2
+        n23 = q23 - k2 * q03 - t2 * k3 + rd * k2 * k3
+        n24 = q24 - k2 * q04 - t2 * k4 + rd * k2 * k4
+        n33 = q33 - k3 * q03 - t3 * k3 + rd * k3 * k3
+        n34 = q34 - k3 * q04 - t3 * k4 + rd * k3 * k4
+        n44 = q44 - k4 * q04 - t4 * k4 + rd * k4 * k4
+        q00, q01, q02, q03, q04 = n00, n01, n02, n03, n04
+        q11, q12, q13, q14, q22 = n11, n12, n13, n14, n22
+        q23, q24, q33, q34, q44 = n23, n24, n33, n34, n44
+    total = (x0 + x1 + x2 + x3 + x4 + q00 + q01 + q02 + q03 + q04 + q11 + q12 + q13 + q14
+             + q22 + q23 + q24 + q33 + q34 + q44)  # fmt: skip
+    sane = (abs(x0) < MAX_CURRENT_A and abs(x1) < MAX_SPEED_RAD_S and MIN_RISE_K < x2 < MAX_RISE_K
+            and MIN_INDUCTANCE_RATIO < x4 < MAX_INDUCTANCE_RATIO)  # fmt: skip
+    if not (math.isfinite(total) and sane and q00 > 0.0 and q11 > 0.0 and q22 > 0.0
+            and q33 > 0.0 and q44 > 0.0):  # fmt: skip
+        return math.nan, False
+    x[0] = x0
+    x[1] = x1
+    x[2] = x2
+    x[3] = x3
+    x[4] = x4
+    pm[0, 0] = q00
+    pm[0, 1] = pm[1, 0] = q01
+    pm[0, 2] = pm[2, 0] = q02
+    pm[0, 3] = pm[3, 0] = q03
+    pm[0, 4] = pm[4, 0] = q04
+    pm[1, 1] = q11
+    pm[1, 2] = pm[2, 1] = q12
+    pm[1, 3] = pm[3, 1] = q13
+    pm[1, 4] = pm[4, 1] = q14
+    pm[2, 2] = q22
+    pm[2, 3] = pm[3, 2] = q23
+    pm[2, 4] = pm[4, 2] = q24
+    pm[3, 3] = q33
+    pm[3, 4] = pm[4, 3] = q34
+    pm[4, 4] = q44
+    return innov, True
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def ekf_run(  # type: ignore[no-untyped-def]
     t, va, ia, x, pm, carry, p, qc, rc, p0, mode, gap_s, clip_a, obs_a, rec_idx, out
@@ -324,10 +493,10 @@ def ekf_run(  # type: ignore[no-untyped-def]
     Parameters
     ----------
     t, va, ia : (N,) float64, time (s, strictly increasing), voltage (V), current (A).
-    x : (n,) float64 state, updated in place. pm : (n, n) covariance, in place.
+    x : (n,) float64 state (n = 3, 4 or 5), updated in place. pm : (n, n) covariance, in place.
     carry : (N_CARRY,) float64 ``[t_last (s), va_last (V), initialised (0/1), sums...]``.
     p : (11,) float64 parameter vector. qc : (n,) process-noise densities
-        (A^2/s, (rad/s)^2/s, K^2/s, (N*m)^2/s). rc : current-noise density, A^2*s.
+        (A^2/s, (rad/s)^2/s, K^2/s, (N*m)^2/s, 1/s). rc : current-noise density, A^2*s.
     p0 : (n,) initial variances used when a state is (re)seeded.
     mode : ZOH, TRAPEZOID or CRANK_NICOLSON. gap_s : longest step integrated, s.
     clip_a : currents with ``|ia| >= clip_a`` are not trusted, A (inf: off).
@@ -340,19 +509,20 @@ def ekf_run(  # type: ignore[no-untyped-def]
     (N_COUNTERS,) int64 counters: clipped, non-finite, numeric resets, gaps.
     """
     n = x.shape[0]
-    # Work on 4 states; with 3, TL and its variance stay exactly zero (see _step4).
+    # Work on N_MAX states; with 3, TL and its variance stay exactly zero (see _step4),
+    # and below 5 the inductance ratio is not used.
     x_out = x
     pm_out = pm
-    x = np.zeros(4)
-    pm = np.zeros((4, 4))
+    x = np.zeros(N_MAX)
+    pm = np.zeros((N_MAX, N_MAX))
     x[:n] = x_out
     pm[:n, :n] = pm_out
-    qc4 = np.zeros(4)
-    qc4[:n] = qc
-    qc = qc4
-    p04 = np.zeros(4)
-    p04[:n] = p0
-    p0 = p04
+    qc5 = np.zeros(N_MAX)
+    qc5[:n] = qc
+    qc = qc5
+    p05 = np.zeros(N_MAX)
+    p05[:n] = p0
+    p0 = p05
     counters = np.zeros(N_COUNTERS, dtype=np.int64)
     cf = _coefficients(p)
     implicit = 1.0 if mode == CRANK_NICOLSON else 0.0
@@ -405,7 +575,10 @@ def ekf_run(  # type: ignore[no-untyped-def]
                     counters[CNT_RESETS] += 1
             else:
                 u = va_last if mode == ZOH else 0.5 * (va_last + vk)
-                innov, ok = _step4(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
+                if n == 5:
+                    innov, ok = _step5(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
+                else:
+                    innov, ok = _step4(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
                 if not ok:
                     counters[CNT_RESETS] += 1
         t_last = tk
@@ -438,6 +611,8 @@ def ekf_run(  # type: ignore[no-untyped-def]
             row[OUT_OBSERVABLE] = n_obs / n_cnt
             row[OUT_COUNT] = n_cnt
             row[OUT_UNTRUSTED] = n_untrusted
+            row[OUT_LAM] = x[4] if n == 5 else 1.0
+            row[OUT_VAR_LAM] = pm[4, 4] if n == 5 else 0.0
             r += 1
             s_i2 = 0.0
             s_w = 0.0

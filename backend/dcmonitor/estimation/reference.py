@@ -30,6 +30,8 @@ def _initial(
     """Initial state (the first sample's current taken as measured), P(0) and Qc."""
     n = settings.states
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=np.float64).copy()
+    if n == 5 and x0 is None:
+        x[4] = 1.0
     x[0] = ia0
     p0 = np.diag(np.array(settings.initial_variances(), dtype=np.float64))
     return x, p0, np.diag(np.array(settings.process_noise(), dtype=np.float64))
@@ -42,21 +44,26 @@ def discrete_step(
 
     Forward Euler, ``x- = x + h f(x, u)``, ``F = I + h A``; for
     ``crank_nicolson`` the current row solves the implicit trapezoidal rule
-    ``ia- = ia + (h/2) (g(ia) + g(ia-))`` with ``g(i) = (u - Ra(theta) i - ke omega)/La``.
+    ``ia- = ia + (h/2) (g(ia) + g(ia-))`` with
+    ``g(i) = lam (u - Ra(theta) i - ke omega)/La`` (``lam`` = 1 below 5 states).
     """
     n = x.shape[0]
     xn = x + h * model_rhs(x, u, motor)
-    f = np.eye(n) + h * jacobian(x, motor)
+    f = np.eye(n) + h * jacobian(x, motor, u)
     if discretisation == "crank_nicolson":
-        a = motor.resistance_ohm(float(x[2])) / motor.La
-        b = (u - motor.ke * x[1]) / motor.La
-        xn[0] = (x[0] + 0.5 * h * (-a * x[0] + 2.0 * b)) / (1.0 + 0.5 * h * a)
-        da_dtheta = motor.Ra0 * motor.alpha / motor.La
+        lam = float(x[4]) if n == 5 else 1.0
+        a = lam * motor.resistance_ohm(float(x[2])) / motor.La
+        b = lam * (u - motor.ke * x[1]) / motor.La
+        d = 1.0 + 0.5 * h * a
+        xn[0] = (x[0] + 0.5 * h * (-a * x[0] + 2.0 * b)) / d
+        da_dtheta = lam * motor.Ra0 * motor.alpha / motor.La
         f[0, :] = 0.0
-        f[0, 0] = (1.0 - 0.5 * h * a) / (1.0 + 0.5 * h * a)
-        f[0, 1] = -h * motor.ke / motor.La / (1.0 + 0.5 * h * a)
+        f[0, 0] = (1.0 - 0.5 * h * a) / d
+        f[0, 1] = -h * lam * motor.ke / motor.La / d
         # d/dtheta of N/D with N = ia (1 - a h/2) + h b and D = 1 + a h/2
-        f[0, 2] = -0.5 * h * da_dtheta * (x[0] + xn[0]) / (1.0 + 0.5 * h * a)
+        f[0, 2] = -0.5 * h * da_dtheta * (x[0] + xn[0]) / d
+        if n == 5:  # a and b are proportional to lam: d/dlam of N/D
+            f[0, 4] = (h * b - 0.5 * h * a * (x[0] + xn[0])) / (lam * d)
     return xn, f
 
 
@@ -133,7 +140,7 @@ def run_filterpy(
     for k in range(1, t.size):
         h = t[k] - t[k - 1]
         ekf.h = h
-        ekf.F = np.eye(n) + h * jacobian(ekf.x[:, 0], motor)
+        ekf.F = np.eye(n) + h * jacobian(ekf.x[:, 0], motor, va[k - 1])
         ekf.Q = qc * h
         ekf.predict(u=va[k - 1])
         ekf.update(np.array([[ia[k]]]), h_jacobian, h_x, R=settings.r_current_a2_s / h)

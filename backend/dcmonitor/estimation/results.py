@@ -38,9 +38,14 @@ class Estimates:
     n_samples: NDArray[np.int64]
     n_untrusted: NDArray[np.int64]
     ambient_c: float
+    temperature_sd_k: FloatArray  # the filter's sd combined with the Ra0 uncertainty, K
+    inductance_ratio: FloatArray  # La_configured / La estimated, 1 (1 with fewer than 5 states)
+    var_inductance_ratio: FloatArray  # its variance, 1 (0 with fewer than 5 states)
 
     @classmethod
-    def from_kernel(cls, out: FloatArray, ambient_c: float) -> Estimates:
+    def from_kernel(cls, out: FloatArray, ambient_c: float, ra0_var_k2: FloatArray) -> Estimates:
+        """Columns of the kernel's output; ``ra0_var_k2`` is the Ra0 uncertainty's variance
+        of the temperature per row, K^2 (added to the filter's for ``temperature_sd_k``)."""
         return cls(
             t_s=out[:, kn.OUT_T].copy(),
             ia_hat_a=out[:, kn.OUT_IA].copy(),
@@ -58,6 +63,9 @@ class Estimates:
             n_samples=out[:, kn.OUT_COUNT].astype(np.int64),
             n_untrusted=out[:, kn.OUT_UNTRUSTED].astype(np.int64),
             ambient_c=ambient_c,
+            temperature_sd_k=np.sqrt(np.maximum(out[:, kn.OUT_VAR + 2], 0.0) + ra0_var_k2),
+            inductance_ratio=out[:, kn.OUT_LAM].copy(),
+            var_inductance_ratio=out[:, kn.OUT_VAR_LAM].copy(),
         )
 
     def __len__(self) -> int:

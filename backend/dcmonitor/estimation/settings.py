@@ -8,11 +8,20 @@ The current, speed and measurement noise restate the paper's per-sample
 tuning (R = 0.65, Q00 = 0.2, Q11 = 1e-3, P(0) = diag(1, 10, .)) at a
 reference sample interval of 1 ms. The model order, the temperature noise,
 the initial temperature variance and the load-torque noise were chosen by the
-accuracy study (``make accuracy``, README): the 4-state filter with load
-torque is the only one that holds under erratic duty and at low speed; a
-temperature density of 1e-4 K^2/s (the paper's Q22 = 1e-6 per sample is
-1e-3) halves the error of steady runs; an initial temperature variance of
-100 K^2 says honestly that a monitor switched on may find the motor warm.
+accuracy study (``make accuracy``, README), on the tuning half of a family
+of randomised plants (``simulation/family.py``):
+
+- load torque as a state: the only filter that holds under erratic duty and
+  at low speed;
+- the inductance ratio as a state: with ``La`` 20 % off, a filter that
+  trusts it reads the resistance from the ripple 5-10 % off, 20-40 K;
+- a temperature density of 3e-3 K^2/s: the filter follows the resistance
+  within minutes rather than its single-node thermal model, which a real
+  motor (two nodes, parameters 30 % off, a blocked vent) never obeys; 1e-4,
+  the previous default, left 5-9 K after a ventilation fault, 1e-2 is noisier;
+- an initial temperature variance of 100 K^2: a monitor switched on may
+  find the motor warm.
+
 :data:`PAPER_TUNING` restores the paper's filter.
 """
 
@@ -37,15 +46,18 @@ class EstimatorSettings(BaseModel):
     Examples
     --------
     >>> EstimatorSettings().states
-    4
+    5
     >>> EstimatorSettings(**PAPER_TUNING).q_temperature_k2_per_s
     0.001
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    states: Literal[3, 4] = Field(
-        4, description="3: the paper's [ia, omega, theta]; 4: adds load torque TL as a random walk"
+    states: Literal[3, 4, 5] = Field(
+        5,
+        description="3: the paper's [ia, omega, theta]; 4: adds load torque TL as a random walk; "
+        "5: adds the inductance ratio La_configured/La as a random walk (a motor's La is "
+        "rarely known to 20 %, and its error biases the temperature read from the ripple)",
     )
     discretisation: Discretisation = Field(
         "crank_nicolson",
@@ -63,8 +75,11 @@ class EstimatorSettings(BaseModel):
     q_speed_rad2_per_s3: float = Field(
         1e-3 / PAPER_SAMPLE_INTERVAL_S, gt=0, description="(rad/s)^2/s"
     )
-    q_temperature_k2_per_s: float = Field(1e-4, gt=0, description="K^2/s")
-    q_load_torque_nm2_per_s: float = Field(10.0, gt=0, description="(N*m)^2/s, 4-state model only")
+    q_temperature_k2_per_s: float = Field(3e-3, gt=0, description="K^2/s")
+    q_load_torque_nm2_per_s: float = Field(10.0, gt=0, description="(N*m)^2/s, 4 and 5 states")
+    q_inductance_ratio_per_s: float = Field(
+        1e-6, gt=0, description="inductance ratio La_configured/La (its variance per s), 1/s"
+    )
     r_current_a2_s: float = Field(
         0.65 * PAPER_SAMPLE_INTERVAL_S, gt=0, description="current measurement noise, A^2*s"
     )
@@ -72,6 +87,9 @@ class EstimatorSettings(BaseModel):
     p0_speed_rad2_per_s2: float = Field(10.0, gt=0, description="initial variance of omega")
     p0_temperature_k2: float = Field(100.0, gt=0, description="initial variance of theta, K^2")
     p0_load_torque_nm2: float = Field(1.0, gt=0, description="initial variance of TL, (N*m)^2")
+    p0_inductance_ratio: float = Field(
+        0.0625, gt=0, description="initial variance of the inductance ratio, 1 (0.25^2: La to 25 %)"
+    )
     max_step_s: float = Field(
         0.05,
         gt=0,
@@ -85,6 +103,16 @@ class EstimatorSettings(BaseModel):
         description="current at or above which a sample is taken as clipped and not used for "
         "correction, A (None: the front end never clips)",
     )
+    ra0_relative_sd: float = Field(
+        0.02,
+        ge=0,
+        le=0.5,
+        description="standard uncertainty of the configured Ra0 relative to its value, 1 (0.02: "
+        "a datasheet value; about 0.005 after a cold-start calibration). The filter cannot see "
+        "it (Ra0 and the temperature read from the resistance are one product), so the "
+        "reported temperature standard deviation adds (1 + alpha theta) sd / alpha in "
+        "quadrature",
+    )
     observable_current_a: float = Field(
         0.1,
         ge=0,
@@ -94,13 +122,15 @@ class EstimatorSettings(BaseModel):
 
     def process_noise(self) -> tuple[float, ...]:
         """Process-noise densities per state, in the state order."""
-        q = (self.q_current_a2_per_s, self.q_speed_rad2_per_s3, self.q_temperature_k2_per_s)
-        return q + ((self.q_load_torque_nm2_per_s,) if self.states == 4 else ())
+        q = (self.q_current_a2_per_s, self.q_speed_rad2_per_s3, self.q_temperature_k2_per_s,
+             self.q_load_torque_nm2_per_s, self.q_inductance_ratio_per_s)  # fmt: skip
+        return q[: self.states]
 
     def initial_variances(self) -> tuple[float, ...]:
         """Initial variances per state, in the state order."""
-        p0 = (self.p0_current_a2, self.p0_speed_rad2_per_s2, self.p0_temperature_k2)
-        return p0 + ((self.p0_load_torque_nm2,) if self.states == 4 else ())
+        p0 = (self.p0_current_a2, self.p0_speed_rad2_per_s2, self.p0_temperature_k2,
+              self.p0_load_torque_nm2, self.p0_inductance_ratio)  # fmt: skip
+        return p0[: self.states]
 
 
 #: The paper's filter restated as densities at 1 ms: 3 states, Q22 = 1e-6 and

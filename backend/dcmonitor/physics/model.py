@@ -2,13 +2,15 @@
 
 State ``x = [ia, omega, theta]`` (A, rad/s, K above ambient) or, for the
 4-state model, ``x = [ia, omega, theta, TL]`` with the load torque TL (N*m) as a
-random-walk state. Input ``u = va`` (V); output ``y = ia`` (A)::
+random-walk state, or, for 5 states, ``[ia, omega, theta, TL, lam]`` with the
+inductance ratio ``lam = La/La_true`` (1) as a random walk too (``lam = 1``
+with fewer states). Input ``u = va`` (V); output ``y = ia`` (A)::
 
     Ra(theta)      = Ra0 * (1 + alpha*theta)
-    La  dia/dt     = va - Ra(theta)*ia - ke*omega
+    La  dia/dt     = lam * (va - Ra(theta)*ia - ke*omega)
     J   domega/dt  = kt*ia - b*omega - TL
     H   dtheta/dt  = ia^2*Ra(theta) + k_ir*omega^2 - k0*(1 + kT*|omega|)*theta
-        dTL/dt     = 0
+        dTL/dt     = 0,   dlam/dt = 0
 
 The shaft fan cools in either direction of rotation, hence ``|omega|`` (the
 paper's drive runs one way only, where this is its equation).
@@ -36,8 +38,9 @@ def model_rhs(
 
     Parameters
     ----------
-    x : (3,) or (4,) array
-        ``[ia (A), omega (rad/s), theta (K)]`` and, for 4 states, ``TL (N*m)``.
+    x : (3,), (4,) or (5,) array
+        ``[ia (A), omega (rad/s), theta (K)]`` and, for 4 states, ``TL (N*m)``,
+        for 5 also the inductance ratio ``lam`` (1).
     va : float
         Armature voltage, V.
     p : MotorParameters
@@ -46,26 +49,28 @@ def model_rhs(
 
     Returns
     -------
-    (n,) array of ``[dia/dt (A/s), domega/dt (rad/s^2), dtheta/dt (K/s)(, 0)]``.
+    (n,) array of ``[dia/dt (A/s), domega/dt (rad/s^2), dtheta/dt (K/s)(, 0(, 0))]``.
     """
     ia, omega, theta = float(x[0]), float(x[1]), float(x[2])
-    tl = float(x[3]) if x.shape[0] == 4 else load_torque_nm
+    tl = float(x[3]) if x.shape[0] >= 4 else load_torque_nm
+    lam = float(x[4]) if x.shape[0] == 5 else 1.0
     ra = p.Ra0 * (1.0 + p.alpha * theta)
     dx = np.zeros(x.shape[0])
-    dx[0] = (va - ra * ia - p.ke * omega) / p.La
+    dx[0] = lam * (va - ra * ia - p.ke * omega) / p.La
     dx[1] = (p.kt * ia - p.b * omega - tl) / p.J
     cool = p.k0 * (1.0 + p.kT * abs(omega))
     dx[2] = (ia * ia * ra + p.k_ir * omega * omega - cool * theta) / p.H
     return dx
 
 
-def jacobian(x: FloatArray, p: MotorParameters) -> FloatArray:
-    """Jacobian ``A = df/dx`` at ``x`` (paper eqn. 41; one extra column for TL).
+def jacobian(x: FloatArray, p: MotorParameters, va: float | None = None) -> FloatArray:
+    """Jacobian ``A = df/dx`` at ``x`` (paper eqn. 41; extra columns for TL and lam).
 
     Parameters
     ----------
-    x : (3,) or (4,) array, state as in :func:`model_rhs`.
+    x : (3,), (4,) or (5,) array, state as in :func:`model_rhs`.
     p : MotorParameters
+    va : armature voltage, V; needed for 5 states only (``df0/dlam`` depends on it).
 
     Returns
     -------
@@ -73,18 +78,23 @@ def jacobian(x: FloatArray, p: MotorParameters) -> FloatArray:
     """
     ia, omega, theta = float(x[0]), float(x[1]), float(x[2])
     n = x.shape[0]
+    lam = float(x[4]) if n == 5 else 1.0
     ra = p.Ra0 * (1.0 + p.alpha * theta)
     a = np.zeros((n, n))
-    a[0, 0] = -ra / p.La
-    a[0, 1] = -p.ke / p.La
-    a[0, 2] = -p.Ra0 * p.alpha * ia / p.La
+    a[0, 0] = -lam * ra / p.La
+    a[0, 1] = -lam * p.ke / p.La
+    a[0, 2] = -lam * p.Ra0 * p.alpha * ia / p.La
     a[1, 0] = p.kt / p.J
     a[1, 1] = -p.b / p.J
     a[2, 0] = 2.0 * ia * ra / p.H
     a[2, 1] = -(p.k0 * p.kT * theta * np.sign(omega) - 2.0 * p.k_ir * omega) / p.H
     a[2, 2] = (-p.k0 * (1.0 + p.kT * abs(omega)) + ia * ia * p.Ra0 * p.alpha) / p.H
-    if n == 4:
+    if n >= 4:
         a[1, 3] = -1.0 / p.J
+    if n == 5:
+        if va is None:
+            raise ValueError("va: the 5-state Jacobian needs the armature voltage")
+        a[0, 4] = (va - ra * ia - p.ke * omega) / p.La
     return a
 
 

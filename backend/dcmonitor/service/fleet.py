@@ -146,7 +146,7 @@ class DriveRuntime:
             temperature_rise_k=rise,
             # Temperature is state 2 whatever the model order; a variance is >= 0 but for
             # rounding.
-            temperature_sd_k=math.sqrt(max(float(est.covariance[2, 2]), 0.0)),
+            temperature_sd_k=est.temperature_sd_k,
             current_a=float(x[0]),
             current_rms_a=current_rms,
             # Over the last ~1 s, not at the last sample: in discontinuous conduction the
@@ -185,7 +185,7 @@ class DriveRuntime:
         # Observed: the interval's RMS current reached the threshold, as for the estimate
         # (in discontinuous conduction most samples of a loaded drive have no current).
         obs_a = self.config.estimator.observable_current_a
-        sd = np.sqrt(np.maximum(rows.var_theta_k2, 0.0))
+        sd = rows.temperature_sd_k
         history = [
             HistoryRow(float(r_t), float(temp), float(th), float(w), float(i), bool(i >= obs_a),
                        float(s))

@@ -103,7 +103,8 @@ class DriveBatch(SampleBatch):
 
 #: What ``temperature_sd_k`` means, wherever it appears (estimate, live push, history, replay).
 TEMPERATURE_SD_DESCRIPTION = (
-    "standard deviation of the armature temperature estimate from the filter's covariance, K "
+    "standard deviation of the armature temperature estimate, K: the filter's covariance "
+    "combined with the uncertainty of the configured cold resistance Ra0 "
     "— the same for the rise and the absolute temperature"
 )
 

@@ -1,0 +1,222 @@
+"""The accuracy study on the plant family: estimators and baselines on plants not built for them.
+
+Each member of :mod:`dcmonitor.simulation.family` (a randomised plant and a
+duty) is simulated at ``fs_hz`` with the gateway's ADC chain; every method
+gets the nominal motor only. The product's method is the default EKF after
+the automatic cold-start calibration of ``Ra0`` on the plant's first run (a
+6-min full-load run from cold, with its own noise: what the service does
+when a drive is created); the others show what each part earns:
+
+- ``EKF, nominal Ra0``: the default filter without that calibration;
+- ``previous default``: the 4-state filter (no inductance state, Q_theta
+  1e-4 K^2/s), calibrated the same way;
+- ``EMF speed``: the drive's EMF feedback with the cold nominal ``Ra0``;
+- ``I^2t on RMS current``: the nominal single-node thermal model open loop
+  from ambient, fed with the 1 s RMS of the samples (the best an open-loop
+  model can do with the same data).
+
+Errors: temperature RMS after 20 min (K), speed RMS while running after the
+first minute (%), and for the filters the share of seconds after 20 min with
+the truth inside +-2 sd and the median 2 sd while current flows (K); for the
+ventilation failure, the error 10 min after the fault (K).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from benchmarks import baselines
+from dcmonitor.estimation.calibration import CALIBRATED_RA0_RELATIVE_SD, calibrate_cold_start
+from dcmonitor.estimation.estimator import DriveEstimator
+from dcmonitor.estimation.settings import EstimatorSettings
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.simulation import family
+from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S, PAPER_SPEED
+from dcmonitor.simulation.schedule import Segment
+from dcmonitor.simulation.simulator import Simulation, simulate
+
+FloatArray = NDArray[np.float64]
+
+PRODUCT = "EKF (default, cold-calibrated)"
+UNCALIBRATED = "EKF, nominal Ra0"
+PREVIOUS = "previous default (4-state, Q_theta 1e-4), cold-calibrated"
+EMF = "EMF speed"
+I2T = "I^2t on RMS current"
+FILTERS = (PRODUCT, UNCALIBRATED, PREVIOUS)
+COMMISSIONING_S = 360.0
+LATE_S = 1200.0  # errors count after 20 min
+
+
+@dataclass
+class MemberResult:
+    """One member's errors per method (NaN where a method has no such output)."""
+
+    name: str
+    duty: str
+    seed: int
+    temp_rms_k: dict[str, float] = field(default_factory=dict)
+    speed_rms_pct: dict[str, float] = field(default_factory=dict)
+    coverage: dict[str, float] = field(default_factory=dict)
+    two_sd_k: dict[str, float] = field(default_factory=dict)
+    fault_err_k: dict[str, float] = field(default_factory=dict)
+    calibration_error_pct: float = math.nan
+    la_ratio_error_pct: float = math.nan
+
+
+def _settings(sim_clip_a: float, **update: object) -> EstimatorSettings:
+    return EstimatorSettings(current_clip_a=sim_clip_a, **update)  # type: ignore[arg-type]
+
+
+def _clip_a(plant_gateway_range_a: float, bits: int) -> float:
+    step = 2.0 * plant_gateway_range_a / 2.0**bits
+    return plant_gateway_range_a - 1.5 * step
+
+
+def commission(seed: int, fs_hz: float, settings: EstimatorSettings) -> MotorParameters:
+    """The plant's first run from cold and the automatic Ra0 calibration on it."""
+    segs = [Segment(0.0, speed_ref_rad_s=PAPER_SPEED, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
+    sim = simulate(family.plant(seed), segs, COMMISSIONING_S, fs_hz, seed=seed + 10_000)
+    cal = calibrate_cold_start(family.NOMINAL, settings, sim.t, sim.va, sim.ia)
+    return cal.motor
+
+
+def simulate_member(member: family.Member, fs_hz: float) -> Simulation:
+    return simulate(member.plant_for_run(), member.segments(), member.duty.duration_s, fs_hz,
+                    seed=member.seed, initial_rise_k=member.duty.initial_rise_k)  # fmt: skip
+
+
+def evaluate(member: family.Member, fs_hz: float) -> MemberResult:
+    """Simulate ``member`` and run every method on it."""
+    gw = member.plant.gateway
+    clip = _clip_a(gw.current_range_a, gw.adc_bits)
+    product = _settings(clip, ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)
+    previous = _settings(clip, states=4, q_temperature_k2_per_s=1e-4,
+                         ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)  # fmt: skip
+    calibrated = commission(member.seed, fs_hz, product)
+    sim = simulate_member(member, fs_hz)
+    tr_t = sim.truth_column("t")
+    n = tr_t.size
+    omega = sim.truth_column("omega")
+    theta = sim.truth_column("theta_w")
+    i_rms = sim.truth_column("ia_rms")
+    late = tr_t > LATE_S
+    run = (tr_t > 60.0) & (omega > 5.0)
+    res = MemberResult(member.name, member.duty_name, member.seed)
+    true_ra0 = member.plant.motor.Ra0
+    res.calibration_error_pct = 100.0 * (calibrated.Ra0 / true_ra0 - 1.0)
+
+    def speed_err(est: FloatArray) -> float:
+        rel = est[run] / omega[run] - 1.0
+        return 100.0 * float(np.sqrt(np.mean(rel**2))) if run.any() else math.nan
+
+    def temp_err(est: FloatArray) -> FloatArray:
+        return est - theta
+
+    fault_k = None
+    if member.duty.fault is not None:
+        fault_k = int(np.searchsorted(tr_t, member.duty.fault.start_s + 600.0))
+    cases = ((PRODUCT, calibrated, product), (UNCALIBRATED, family.NOMINAL, _settings(clip)),
+             (PREVIOUS, calibrated, previous))  # fmt: skip
+    for label, motor, settings in cases:
+        rows = DriveEstimator(motor, settings).process(sim.t, sim.va, sim.ia, every_s=1.0)
+        th, w, sd = rows.theta_k[:n], rows.omega_rad_s[:n], rows.temperature_sd_k[:n]
+        err = temp_err(th)
+        res.temp_rms_k[label] = float(np.sqrt(np.mean(err[late] ** 2)))
+        res.speed_rms_pct[label] = speed_err(w)
+        res.coverage[label] = float(np.mean(np.abs(err[late]) <= 2.0 * sd[late]))
+        flowing = late & (i_rms > 1.0)
+        res.two_sd_k[label] = float(np.median(2.0 * sd[flowing])) if flowing.any() else math.nan
+        if fault_k is not None:
+            res.fault_err_k[label] = float(err[fault_k])
+        if label == PRODUCT:
+            lam = float(rows.inductance_ratio[n - 1])
+            res.la_ratio_error_pct = 100.0 * (lam * member.plant.motor.La / family.NOMINAL.La - 1)
+    per_s = int(round(fs_hz))
+    ends = np.arange(per_s - 1, n * per_s, per_s)
+    speed = baselines.emf_speed(sim.va, sim.ia, fs_hz, family.NOMINAL)
+    res.speed_rms_pct[EMF] = speed_err(speed[ends])
+    rise = baselines.i2t_rise(sim.ia, speed, fs_hz, family.NOMINAL, rms=True)[ends]
+    res.temp_rms_k[I2T] = float(np.sqrt(np.mean(temp_err(rise)[late] ** 2)))
+    if fault_k is not None:
+        res.fault_err_k[I2T] = float(temp_err(rise)[fault_k])
+    return res
+
+
+def _stat(values: list[float]) -> tuple[float, float]:
+    a = np.array([v for v in values if not math.isnan(v)])
+    if a.size == 0:
+        return math.nan, math.nan
+    return float(np.median(a)), float(np.percentile(a, 95))
+
+
+def _f(v: float, digits: int = 2) -> str:
+    return "—" if math.isnan(v) else f"{v:.{digits}f}"
+
+
+def table(results: list[MemberResult]) -> str:
+    """Per duty: median and 95th percentile of every method's errors, and the filters' sd."""
+    duties = [d for d in family.DUTIES if any(r.duty == d for r in results)]
+    methods = (*FILTERS, I2T)
+    lines = [
+        "Temperature RMS after 20 min, K: median / p95 over the duty's plants",
+        "",
+        "| duty | plants | " + " | ".join(methods) + " |",
+        "|---|---|" + "---|" * len(methods),
+    ]
+    for d in duties:
+        rs = [r for r in results if r.duty == d]
+        cells = []
+        for m in methods:
+            med, p95 = _stat([r.temp_rms_k.get(m, math.nan) for r in rs])
+            cells.append(f"{_f(med, 1)} / {_f(p95, 1)}")
+        lines.append(f"| {d} | {len(rs)} | " + " | ".join(cells) + " |")
+    speed_methods = (PRODUCT, UNCALIBRATED, EMF)
+    lines += [
+        "",
+        "Speed RMS while running, %: median / p95",
+        "",
+        "| duty | " + " | ".join(speed_methods) + " |",
+        "|---|" + "---|" * len(speed_methods),
+    ]
+    for d in duties:
+        rs = [r for r in results if r.duty == d]
+        cells = []
+        for m in speed_methods:
+            med, p95 = _stat([r.speed_rms_pct.get(m, math.nan) for r in rs])
+            cells.append(f"{_f(med)} / {_f(p95)}")
+        lines.append(f"| {d} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"{PRODUCT}: calibration of the uncertainty after 20 min",
+        "",
+        "| duty | truth within +-2 sd (median / worst plant) | 2 sd while current flows, K "
+        "(median / p95) |",
+        "|---|---|---|",
+    ]
+    for d in duties:
+        rs = [r for r in results if r.duty == d]
+        cov = [r.coverage[PRODUCT] for r in rs]
+        sd_med, sd_p95 = _stat([r.two_sd_k[PRODUCT] for r in rs])
+        lines.append(f"| {d} | {np.median(cov):.0%} / {min(cov):.0%} | {_f(sd_med, 1)} / "
+                     f"{_f(sd_p95, 1)} |")  # fmt: skip
+    all_cov = [r.coverage[PRODUCT] for r in results]
+    lines.append(f"| all | {np.mean(all_cov):.0%} of all seconds (mean over plants) | |")
+    faults = [r for r in results if r.fault_err_k]
+    if faults:
+        lines += ["", "Ventilation failure: error 10 min after the fault, K (each plant)", ""]
+        for m in (PRODUCT, PREVIOUS, I2T):
+            vals = " ".join(f"{r.fault_err_k[m]:+.1f}" for r in faults)
+            lines.append(f"- {m}: {vals}")
+    cal = [abs(r.calibration_error_pct) for r in results]
+    la = [abs(r.la_ratio_error_pct) for r in results]
+    lines += [
+        "",
+        f"Cold-start calibration of Ra0: |error| median {np.median(cal):.2f} %, max "
+        f"{max(cal):.2f} %; inductance ratio at the end: |error| median {np.median(la):.1f} %, "
+        f"max {max(la):.1f} % (a discrete-time La, biased a few % by the 1 ms step).",
+    ]
+    return "\n".join(lines)
