@@ -84,20 +84,22 @@ def commission(seed: int, fs_hz: float, settings: EstimatorSettings) -> MotorPar
     return cal.motor
 
 
-def simulate_member(member: family.Member, fs_hz: float) -> Simulation:
-    return simulate(member.plant_for_run(), member.segments(), member.duty.duration_s, fs_hz,
+def simulate_member(member: family.Member, fs_hz: float,
+                    duration_s: float | None = None) -> Simulation:  # fmt: skip
+    duration = member.duty.duration_s if duration_s is None else duration_s
+    return simulate(member.plant_for_run(), member.segments(), duration, fs_hz,
                     seed=member.seed, initial_rise_k=member.duty.initial_rise_k)  # fmt: skip
 
 
-def evaluate(member: family.Member, fs_hz: float) -> MemberResult:
-    """Simulate ``member`` and run every method on it."""
+def evaluate(member: family.Member, fs_hz: float, duration_s: float | None = None) -> MemberResult:
+    """Simulate ``member`` (for its duty's duration unless ``duration_s``) and run every method."""
     gw = member.plant.gateway
     clip = _clip_a(gw.current_range_a, gw.adc_bits)
     product = _settings(clip, ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)
     previous = _settings(clip, states=4, q_temperature_k2_per_s=1e-4,
                          ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)  # fmt: skip
     calibrated = commission(member.seed, fs_hz, product)
-    sim = simulate_member(member, fs_hz)
+    sim = simulate_member(member, fs_hz, duration_s)
     tr_t = sim.truth_column("t")
     n = tr_t.size
     omega = sim.truth_column("omega")
