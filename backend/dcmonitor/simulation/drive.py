@@ -28,16 +28,19 @@ import math
 import numpy as np
 from numba import njit
 
-# Plant vector layout.
+# Plant vector layout. The PWM chopper's entries (chopper.py) follow the bridge's: DC link
+# voltage (V), carrier frequency (Hz), dead time (s), carrier phase at t = 0 (fraction of a
+# period) and the converter kind (0: thyristor bridge, 1: chopper).
 (RA0, LA, KE, KT, ALPHA, JM, BM, LCH, VM, WM, AMIN, AMAX, KPW, KIW, ILIM, KPI, KII, RAMP,
  HW, HC, GWC, K0C, KTF, KIR, SINGLE, FAULT_T, FAULT_K0, FAULT_FAN, AMB_RATE, AMB_SWING,
- AMB_PERIOD) = range(31)  # fmt: skip
-N_PLANT = 31
+ AMB_PERIOD, VDC, FPWM, TDEAD, PHASE, CONV_KIND) = range(36)  # fmt: skip
+N_PLANT = 36
 
 # Schedule columns: from time (s): speed reference (rad/s), viscous load c (N*m*s/rad),
-# constant load T0 (N*m), enabled (0/1), open-loop firing angle (deg; NaN: closed loop).
-S_T, S_WREF, S_VISC, S_CONST, S_ON, S_ALPHA = range(6)
-N_SCHED = 6
+# constant load T0 (N*m), enabled (0/1), open-loop firing angle (deg; NaN: closed loop),
+# open-loop modulation index of the chopper (-1..1; NaN: closed loop; the bridge ignores it).
+S_T, S_WREF, S_VISC, S_CONST, S_ON, S_ALPHA, S_DUTY = range(7)
+N_SCHED = 7
 
 # Truth row columns.
 (TR_T, TR_OMEGA, TR_THETA_W, TR_THETA_C, TR_IA_MEAN, TR_IA_RMS, TR_TL, TR_VA_MEAN,

@@ -3,16 +3,17 @@
 The simulator shares *parameters* with the estimator (``MotorParameters``),
 never its functions: the plant has its own equations, its own thermal
 network (a two-node winding/core model by default, which is not the
-estimator's single node) and a thyristor converter the estimator knows
-nothing about.
+estimator's single node) and a converter the estimator knows nothing about:
+a thyristor bridge on the mains (:class:`Converter`) or a PWM chopper on a
+DC link (:class:`Chopper`), told apart by their ``kind``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from dcmonitor.physics.parameters import MotorParameters
 
@@ -68,6 +69,7 @@ class Converter(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
+    kind: Literal["thyristor"] = Field("thyristor", description="converter type (no unit)")
     mains_v_rms: float = Field(280.0, gt=0, description="mains voltage, V rms")
     mains_hz: float = Field(50.0, gt=0, description="mains frequency, Hz")
     choke_h: float = Field(0.0, ge=0, description="series smoothing choke outside the motor, H")
@@ -79,11 +81,48 @@ class Converter(BaseModel):
         return math.sqrt(2.0) * self.mains_v_rms
 
 
+class Chopper(BaseModel):
+    """Four-quadrant PWM chopper (H-bridge) on a stiff DC link (see ``chopper.py``).
+
+    Unipolar (three-level) modulation against a symmetric triangle carrier
+    running on true time, never locked to the gateway's sample clock; each
+    leg transition waits ``dead_time_s`` with both switches of the leg off.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    kind: Literal["chopper"] = Field("chopper", description="converter type (no unit)")
+    dc_link_v: float = Field(300.0, gt=0, description="DC link voltage, V")
+    carrier_hz: float = Field(
+        10_000.0, ge=1_000, le=20_000, description="triangle carrier frequency, Hz"
+    )
+    dead_time_s: float = Field(
+        2e-6, ge=0, description="both switches of a leg off at each transition, s"
+    )
+    carrier_phase: float = Field(
+        0.0, ge=0, le=1, description="carrier phase at t = 0, fraction of a period (1)"
+    )
+    choke_h: float = Field(0.0, ge=0, description="series smoothing choke outside the motor, H")
+
+    @field_validator("dead_time_s")
+    @classmethod
+    def _dead_time_fits_the_carrier(cls, value: float, info: ValidationInfo) -> float:
+        carrier_hz = info.data.get("carrier_hz")
+        if carrier_hz is not None and value > 0.05 / carrier_hz:
+            raise ValueError(
+                f"dead_time_s: {value:g} s is more than 5 % of the carrier period "
+                f"({1.0 / carrier_hz:g} s)"
+            )
+        return value
+
+
 class Controller(BaseModel):
     """Cascaded speed and current PI acting on the true speed and mean current.
 
     Executed once per mains half-cycle (at each firing decision); cosine
-    firing control: ``cos(alpha) = v_ref / (2 Vm / pi)``.
+    firing control: ``cos(alpha) = v_ref / (2 Vm / pi)``. A :class:`Chopper`
+    runs it once per carrier period with a current reference within
+    ``+-current_limit_a`` (it can brake) and modulation index ``v_ref / Vdc``.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -128,7 +167,9 @@ class PlantParameters(BaseModel):
         0.005, ge=0, description="the motor's own viscous friction, N*m*s/rad (load is separate)"
     )
     thermal: ThermalNetwork = Field(default_factory=ThermalNetwork)
-    converter: Converter = Field(default_factory=Converter)
+    converter: Annotated[Converter | Chopper, Field(discriminator="kind")] = Field(
+        default_factory=Converter
+    )
     controller: Controller = Field(default_factory=Controller)
     gateway: Gateway = Field(default_factory=Gateway)
     ambient_c: float = Field(

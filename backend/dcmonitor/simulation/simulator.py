@@ -1,6 +1,8 @@
 """Run the drive plant and the gateway: samples a gateway sends, and the truth.
 
-``simulate(plant, segments, duration_s, fs_hz, seed)`` returns the gateway's
+``simulate(plant, segments, duration_s, fs_hz, seed)`` runs the plant's
+converter (the thyristor kernel of ``drive.py`` or the PWM chopper kernel of
+``chopper.py``, chosen by ``plant.converter.kind``) and returns the gateway's
 samples (``t`` s, ``va`` V, ``ia`` A: interval means stamped at each
 interval's end, or instantaneous, with noise, quantisation and clipping) and
 one truth row per second.
@@ -14,8 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from dcmonitor.simulation import chopper as ck
 from dcmonitor.simulation import drive as dk
-from dcmonitor.simulation.plant import Gateway, PlantParameters
+from dcmonitor.simulation.plant import Chopper, Gateway, PlantParameters
 from dcmonitor.simulation.schedule import Segment, schedule_array
 
 FloatArray = NDArray[np.float64]
@@ -28,7 +31,11 @@ TRUTH_UNITS = ("s", "rad/s", "K", "K", "A", "A", "N*m", "V", "deg", "fraction of
 
 @dataclass(frozen=True)
 class Simulation:
-    """Gateway samples and the plant's truth (columns of :data:`TRUTH_COLUMNS`)."""
+    """Gateway samples and the plant's truth (columns of :data:`TRUTH_COLUMNS`).
+
+    On a chopper plant ``alpha_deg`` is NaN and ``conducting`` is the fraction
+    of time the bridge is not blocked.
+    """
 
     t: FloatArray
     va: FloatArray
@@ -49,8 +56,12 @@ def plant_vector(plant: PlantParameters) -> FloatArray:
     pv = np.zeros(dk.N_PLANT)
     pv[dk.RA0], pv[dk.LA], pv[dk.KE], pv[dk.KT], pv[dk.ALPHA] = m.Ra0, m.La, m.ke, m.kt, m.alpha
     pv[dk.JM], pv[dk.BM], pv[dk.LCH] = m.J, plant.motor_friction_nm_s, cv.choke_h
-    pv[dk.VM], pv[dk.WM] = cv.peak_v, 2.0 * np.pi * cv.mains_hz
-    pv[dk.AMIN], pv[dk.AMAX] = np.radians(cv.alpha_min_deg), np.radians(cv.alpha_max_deg)
+    if isinstance(cv, Chopper):
+        pv[dk.VDC], pv[dk.FPWM], pv[dk.TDEAD] = cv.dc_link_v, cv.carrier_hz, cv.dead_time_s
+        pv[dk.PHASE], pv[dk.CONV_KIND] = cv.carrier_phase, 1.0
+    else:
+        pv[dk.VM], pv[dk.WM] = cv.peak_v, 2.0 * np.pi * cv.mains_hz
+        pv[dk.AMIN], pv[dk.AMAX] = np.radians(cv.alpha_min_deg), np.radians(cv.alpha_max_deg)
     pv[dk.KPW], pv[dk.KIW], pv[dk.ILIM] = (
         ct.speed_kp_a_per_rad_s,
         ct.speed_ki_a_per_rad,
@@ -107,19 +118,23 @@ class PlantStream:
         self.sched = schedule_array(segments)
         # The gateway counts per_s samples per second of its own clock.
         self.true_fs = per_s * (1.0 + plant.gateway.clock_error_ppm * 1e-6)
-        self.carry = np.zeros(dk.N_CARRY)
+        self.chopper = plant.converter.kind == "chopper"
+        self.carry = np.zeros(ck.N_CARRY if self.chopper else dk.N_CARRY)
         self.carry[dk.C_W] = initial_speed_rad_s
         self.carry[dk.C_WREF] = initial_speed_rad_s
         self.carry[dk.C_THW] = initial_rise_k
         self.carry[dk.C_THC] = initial_rise_k
         self.carry[dk.C_HC_IDX] = -1.0
         self.carry[dk.C_TFIRE] = np.inf
+        if self.chopper:
+            ck.init_carry(self.carry, self.pv)
         self.energy = np.zeros(dk.N_ENERGY)
         self.k = 0  # samples done
 
     def advance_into(self, n: int, va: FloatArray, ia: FloatArray, va_i: FloatArray,
                      ia_i: FloatArray, truth: FloatArray) -> None:  # fmt: skip
-        dk.simulate_kernel(
+        kernel = ck.simulate_chopper_kernel if self.chopper else dk.simulate_kernel
+        kernel(
             self.pv, self.sched, self.k, self.k + n, self.true_fs, self.substeps,
             self.carry, self.per_s, va, ia, va_i, ia_i, truth, self.energy,
         )  # fmt: skip
