@@ -10,7 +10,9 @@ network, not the estimator's single node:
 - thermal: ``H``, ``k0``, ``kT``, ``k_ir`` +-30 % each, the winding's share
   of the capacity 0.25-0.5, the winding-core conductance 35-100 W/K, a slow
   ambient drift;
-- converter: thyristor bridge with a choke of 0-150 mH (or none), mains 50 Hz;
+- converter: a thyristor bridge with a choke of 0-150 mH (or none), mains 50 Hz,
+  or (one plant in four) a PWM chopper at 2-10 kHz with 1-3 us dead time, its
+  carrier at a random phase and never locked to the gateway's clock;
 - gateway: a sample clock 5-60 ppm off true time, either sign.
 
 Each plant runs some of the :data:`DUTIES`; a member is ``(plant seed, duty)``.
@@ -30,6 +32,7 @@ import numpy as np
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.plant import (
     AmbientDrift,
+    Chopper,
     Converter,
     Gateway,
     PlantParameters,
@@ -135,11 +138,19 @@ def plant(seed: int) -> PlantParameters:
     choke = float(rng.choice([0.0, 0.0, 0.05, 0.1, 0.15]))
     ppm = float(rng.uniform(5.0, 60.0) * rng.choice([-1.0, 1.0]))
     drift = AmbientDrift(rate_k_per_h=float(rng.uniform(-1.0, 1.0)))
+    # Drawn after the rest, so that adding the chopper left the other draws as they were.
+    converter: Converter | Chopper = Converter(choke_h=choke)
+    if rng.random() < 0.25:
+        converter = Chopper(
+            carrier_hz=float(rng.uniform(2000.0, 10000.0)),
+            dead_time_s=float(rng.uniform(1e-6, 3e-6)),
+            carrier_phase=float(rng.random()),
+        )
     return PlantParameters(
         motor=motor,
         motor_friction_nm_s=0.005 * spread(0.5),
         thermal=thermal,
-        converter=Converter(choke_h=choke),
+        converter=converter,
         gateway=Gateway(clock_error_ppm=ppm),
         ambient_drift=drift,
     )
