@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from benchmarks import baselines
 from dcmonitor.estimation.calibration import CALIBRATED_RA0_RELATIVE_SD, calibrate_cold_start
+from dcmonitor.estimation.cooling import CoolingMonitor
 from dcmonitor.estimation.estimator import DriveEstimator
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
@@ -65,6 +66,9 @@ class MemberResult:
     fault_err_k: dict[str, float] = field(default_factory=dict)
     calibration_error_pct: float = math.nan
     la_ratio_error_pct: float = math.nan
+    #: First cooling alarm, s after the fault (or after the start on a healthy run); NaN: none.
+    cooling_alarm_s: float = math.nan
+    converter: str = "thyristor"
 
 
 def _settings(sim_clip_a: float, **update: object) -> EstimatorSettings:
@@ -107,7 +111,8 @@ def evaluate(member: family.Member, fs_hz: float, duration_s: float | None = Non
     i_rms = sim.truth_column("ia_rms")
     late = tr_t > LATE_S
     run = (tr_t > 60.0) & (omega > 5.0)
-    res = MemberResult(member.name, member.duty_name, member.seed)
+    res = MemberResult(member.name, member.duty_name, member.seed,
+                       converter=member.plant.converter.kind)  # fmt: skip
     true_ra0 = member.plant.motor.Ra0
     res.calibration_error_pct = 100.0 * (calibrated.Ra0 / true_ra0 - 1.0)
 
@@ -137,6 +142,11 @@ def evaluate(member: family.Member, fs_hz: float, duration_s: float | None = Non
         if label == PRODUCT:
             lam = float(rows.inductance_ratio[n - 1])
             res.la_ratio_error_pct = 100.0 * (lam * member.plant.motor.La / family.NOMINAL.La - 1)
+            statuses = CoolingMonitor(motor).update(rows)
+            since = next((st.since_s for st in statuses if st.alarm), None)
+            if since is not None:
+                fault = member.duty.fault
+                res.cooling_alarm_s = since - (fault.start_s if fault is not None else 0.0)
     per_s = int(round(fs_hz))
     ends = np.arange(per_s - 1, n * per_s, per_s)
     speed = baselines.emf_speed(sim.va, sim.ia, fs_hz, family.NOMINAL)
@@ -213,6 +223,24 @@ def table(results: list[MemberResult]) -> str:
         for m in (PRODUCT, PREVIOUS, I2T):
             vals = " ".join(f"{r.fault_err_k[m]:+.1f}" for r in faults)
             lines.append(f"- {m}: {vals}")
+    lines += ["", "Cooling alarm", ""]
+    if faults:
+        mins = [r.cooling_alarm_s / 60.0 for r in faults]
+        lines.append("- ventilation failure, minutes from the fault to the alarm: "
+                     + " ".join("none" if math.isnan(v) else f"{v:.0f}" for v in mins))  # fmt: skip
+    healthy = [r for r in results if not r.fault_err_k]
+    false = [r.name for r in healthy if not math.isnan(r.cooling_alarm_s)]
+    lines.append(f"- false alarms on {len(healthy)} healthy runs: {len(false)}"
+                 + (f" ({', '.join(false)})" if false else ""))  # fmt: skip
+    lines += ["", f"{PRODUCT} by converter: temperature RMS after 20 min, K, median / p95", "",
+              "| converter | runs | temperature | speed % |", "|---|---|---|---|"]  # fmt: skip
+    for kind in ("thyristor", "chopper"):
+        rs = [r for r in results if r.converter == kind]
+        if rs:
+            tm, tp = _stat([r.temp_rms_k[PRODUCT] for r in rs])
+            sm, sp = _stat([r.speed_rms_pct[PRODUCT] for r in rs])
+            lines.append(f"| {kind} | {len(rs)} | {_f(tm, 1)} / {_f(tp, 1)} | "
+                         f"{_f(sm)} / {_f(sp)} |")  # fmt: skip
     cal = [abs(r.calibration_error_pct) for r in results]
     la = [abs(r.la_ratio_error_pct) for r in results]
     lines += [
