@@ -45,6 +45,14 @@ CALIBRATED_RA0_RELATIVE_SD = 0.005
 MAX_CORRECTION = 0.15
 
 
+class CalibrationRefused(InvalidSamplesError):
+    """The cold start reads a factor beyond ``MAX_CORRECTION``: ``ratio`` (1) says which."""
+
+    def __init__(self, message: str, ratio: float) -> None:
+        super().__init__(message)
+        self.ratio = ratio
+
+
 @dataclass(frozen=True)
 class ColdCalibration:
     """Outcome of a cold-start calibration."""
@@ -85,8 +93,9 @@ def calibrate_cold_start(
     Raises
     ------
     InvalidSamplesError
-        If the window holds too little observed running, or the correction is
-        larger than ``MAX_CORRECTION`` (not a cold motor, or the wrong motor).
+        If the window holds too little observed running; :class:`CalibrationRefused`
+        (a subclass) if the correction is larger than ``MAX_CORRECTION`` (not a cold
+        motor, or the wrong motor).
     """
     ts = np.asarray(t, dtype=np.float64)
     cs = np.asarray(ia, dtype=np.float64)
@@ -124,9 +133,10 @@ def calibrate_cold_start(
         raise InvalidSamplesError(f"window_s: {e}") from e
     ratio = float(np.mean((1.0 + m.alpha * rows.theta_k[use]) / (1.0 + m.alpha * model[use])))
     if abs(ratio - 1.0) > MAX_CORRECTION:
-        raise InvalidSamplesError(
+        raise CalibrationRefused(
             f"Ra0: the cold start reads {ratio:.3f} x the configured {motor.Ra0} ohm; more than "
-            f"{MAX_CORRECTION:.0%} off means the motor was not cold or is not this motor"
+            f"{MAX_CORRECTION:.0%} off means the motor was not cold or is not this motor",
+            ratio,
         )
     corrected = MotorParameters.model_validate({**motor.model_dump(), "Ra0": motor.Ra0 * ratio})
     return ColdCalibration(ratio, corrected, float(ts[end - 1] - ts[0]), int(use.sum()),
