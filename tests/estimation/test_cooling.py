@@ -111,3 +111,17 @@ def test_a_malformed_snapshot_is_refused_and_changes_nothing() -> None:
 def test_settings_are_validated() -> None:
     with pytest.raises(ValueError, match="fit_blocks"):
         CoolingSettings(fit_blocks=1)
+
+
+def test_rows_at_another_resolution_and_a_downtime() -> None:
+    n = 110 * 60
+    rows = _rows(np.full(n, 7.75), np.full(n, 86.0), FAULT_S)
+    every5 = tuple(c[4::5] for c in rows)  # 5 s rows: blocks are by time, not by rows
+    since = _first_alarm(every5)  # type: ignore[arg-type]
+    assert since is not None and 0.0 < since - FAULT_S <= 15 * 60
+    mon = CoolingMonitor(NOMINAL)
+    _feed(mon, rows)
+    assert mon.status.alarm
+    later = (rows[0][-600:] + 7200.0, *rows[1:])  # two hours down, then the same heat
+    statuses = mon.update_arrays(later[0], *(c[-600:] for c in later[1:]))
+    assert statuses and all(st.alarm for st in statuses)  # the verdict stands

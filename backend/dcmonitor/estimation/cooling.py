@@ -101,6 +101,7 @@ class _Block:
 @dataclass
 class _Accumulator:
     n: int = 0
+    dur: float = 0.0  # s covered
     rise: float = 0.0
     i2: float = 0.0
     w2: float = 0.0
@@ -123,6 +124,8 @@ class _State:
     frozen: tuple[float, float] | None = None
     predicted_k: float = math.nan
     reference: tuple[float, float] = (math.nan, math.nan)  # losses W, cooling W/K frozen at
+    prev: _Block | None = None  # the block before the last, for the frozen prediction
+    last_end_s: float | None = None
 
 
 class CoolingMonitor:
@@ -171,33 +174,53 @@ class CoolingMonitor:
         """Take 1 s rows as columns: time (s), the filter's rise (K), RMS current (A), mean
         speed (rad/s), observed share (1); the status after each block they completed."""
         out = []
-        block_rows = max(1, int(round(self._s.block_s)))
         for k in range(t_s.shape[0]):
+            tk = float(t_s[k])
+            prev = self._acc.t_end if self._acc.n else self._st.last_end_s
+            dur = 1.0 if prev is None or math.isnan(prev) else tk - prev
+            if dur > 2.0 * self._s.block_s:
+                self._break(dur)
+                dur = 1.0
             acc = self._acc  # a new one after each block
             acc.n += 1
-            acc.rise += float(rise_k[k])
-            acc.i2 += float(current_rms_a[k]) ** 2
+            acc.dur += dur
+            acc.rise += float(rise_k[k]) * dur
+            acc.i2 += float(current_rms_a[k]) ** 2 * dur
             w = float(speed_rad_s[k])
-            acc.w2 += w * w
-            acc.aw += abs(w)
-            acc.observed += float(observed_fraction[k])
-            acc.t_end = float(t_s[k])
-            if acc.n >= block_rows:
+            acc.w2 += w * w * dur
+            acc.aw += abs(w) * dur
+            acc.observed += float(observed_fraction[k]) * dur
+            acc.t_end = tk
+            if acc.dur >= self._s.block_s - 1e-9:
                 self._close_block()
                 out.append(self.status)
         return out
 
+    def _break(self, gap_s: float) -> None:
+        """A gap in the rows (the monitor was down): the operating point starts anew. An
+        alarm stands; its frozen prediction cools over the gap at rest, as the filter's."""
+        st = self._st
+        self._acc = _Accumulator()
+        st.blocks.clear()
+        if st.frozen is not None and math.isfinite(st.predicted_k):
+            st.predicted_k *= math.exp(-st.frozen[1] * self._m.k0 * gap_s)
+            st.prev = None
+
     # -- one block ----------------------------------------------------------------
     def _close_block(self) -> None:
         acc, m, s = self._acc, self._m, self._s
-        rise = acc.rise / acc.n
-        power = acc.i2 / acc.n * m.Ra0 * (1.0 + m.alpha * rise) + m.k_ir * acc.w2 / acc.n
-        cooling = m.k0 * (1.0 + m.kT * acc.aw / acc.n)
-        ok = acc.observed / acc.n >= s.min_observed_fraction
+        d = acc.dur
+        rise = acc.rise / d
+        power = acc.i2 / d * m.Ra0 * (1.0 + m.alpha * rise) + m.k_ir * acc.w2 / d
+        cooling = m.k0 * (1.0 + m.kT * acc.aw / d)
+        ok = acc.observed / d >= s.min_observed_fraction
         st = self._st
-        st.blocks.append(_Block(power, cooling, rise, ok, acc.t_end))
+        block = _Block(power, cooling, rise, ok, acc.t_end)
+        st.blocks.append(block)
+        st.last_end_s = acc.t_end
         self._acc = _Accumulator()
         self._judge()
+        st.prev = block
         keep = s.settle_blocks + s.fit_blocks + s.test_blocks + 1
         if len(st.blocks) > keep:
             del st.blocks[: len(st.blocks) - keep]
@@ -245,7 +268,7 @@ class CoolingMonitor:
     def _judge(self) -> None:
         s, st = self._s, self._st
         n_fit, n_test = s.fit_blocks, s.test_blocks
-        if st.frozen is not None and len(st.blocks) >= 2:
+        if st.frozen is not None:
             self._judge_frozen()
             return
         n_all = s.settle_blocks + n_fit + n_test + 1
@@ -282,8 +305,11 @@ class CoolingMonitor:
         s, st = self._s, self._st
         assert st.frozen is not None
         a, c = st.frozen
-        prev, last = st.blocks[-2], st.blocks[-1]
-        st.predicted_k = self._predict(a, c, st.predicted_k, [prev])
+        last = st.blocks[-1]
+        if st.prev is None:  # just after a break: run on from here
+            st.predicted_k = last.rise_k if not st.alarm else st.predicted_k
+            return
+        st.predicted_k = self._predict(a, c, st.predicted_k, [st.prev])
         if not last.ok:
             return  # unobserved: the verdict stands until the motor is observed again
         p_ref, g_ref = st.reference
@@ -321,7 +347,10 @@ class CoolingMonitor:
         return {
             "blocks": [[b.power_w, b.cooling_w_per_k, b.rise_k, b.ok, b.t_end_s]
                        for b in st.blocks],  # fmt: skip
-            "acc": [acc.n, acc.rise, acc.i2, acc.w2, acc.aw, acc.observed, acc.t_end],
+            "acc": [acc.n, acc.dur, acc.rise, acc.i2, acc.w2, acc.aw, acc.observed, acc.t_end],
+            "prev": None if st.prev is None else [st.prev.power_w, st.prev.cooling_w_per_k,
+                                                  st.prev.rise_k, st.prev.ok, st.prev.t_end_s],
+            "last_end_s": st.last_end_s,
             "over": st.over, "under": st.under, "alarm": st.alarm, "since_s": st.since_s,
             "residual_k": st.residual_k, "threshold_k": st.threshold_k,
             "frozen": None if st.frozen is None else list(st.frozen),
@@ -335,7 +364,11 @@ class CoolingMonitor:
                       for p, g, r, ok, t in snap["blocks"]]  # fmt: skip
             a = snap["acc"]
             acc = _Accumulator(int(a[0]), float(a[1]), float(a[2]), float(a[3]), float(a[4]),
-                               float(a[5]), float(a[6]))  # fmt: skip
+                               float(a[5]), float(a[6]), float(a[7]))  # fmt: skip
+            pv = snap["prev"]
+            prev = None if pv is None else _Block(float(pv[0]), float(pv[1]), float(pv[2]),
+                                                  bool(pv[3]), float(pv[4]))  # fmt: skip
+            last_end = snap["last_end_s"]
             frozen = snap["frozen"]
             st = _State(
                 blocks, int(snap["over"]), int(snap["under"]), bool(snap["alarm"]),
@@ -344,6 +377,7 @@ class CoolingMonitor:
                 None if frozen is None else (float(frozen[0]), float(frozen[1])),
                 float(snap["predicted_k"]),
                 (float(snap["reference"][0]), float(snap["reference"][1])),
+                prev, None if last_end is None else float(last_end),
             )  # fmt: skip
         except (KeyError, TypeError, ValueError, IndexError) as e:
             raise ValueError(f"cooling: malformed snapshot ({e})") from e
