@@ -8,7 +8,8 @@ from collections.abc import Callable
 import numpy as np
 
 from dcmonitor.estimation import kernel as kn
-from dcmonitor.estimation.estimator import DriveEstimator, parameter_vector
+from dcmonitor.estimation import layout as lay
+from dcmonitor.estimation.estimator import DriveEstimator, parameter_vector, plausibility_vector
 from dcmonitor.estimation.reference import run_filterpy
 from dcmonitor.estimation.settings import PAPER_TUNING, EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
@@ -33,17 +34,18 @@ def kernel_seconds(run: SyntheticRun, settings: EstimatorSettings, repeat: int =
     qc = np.array(settings.process_noise())
     p0 = np.array(settings.initial_variances())
     rec = np.arange(999, run.t.size, 1000, dtype=np.int64)
-    mode = {"zoh": kn.ZOH, "trapezoid": kn.TRAPEZOID, "crank_nicolson": kn.CRANK_NICOLSON}[
+    pl = plausibility_vector(settings)
+    mode = {"zoh": lay.ZOH, "trapezoid": lay.TRAPEZOID, "crank_nicolson": lay.CRANK_NICOLSON}[
         settings.discretisation
     ]
 
     def once() -> None:
         x = np.zeros(n)
-        out = np.empty((rec.size, kn.N_OUT))
+        out = np.empty((rec.size, lay.N_OUT))
         kn.ekf_run(
-            run.t, run.va, run.ia, x, np.diag(p0), np.zeros(kn.N_CARRY), p, qc,
+            run.t, run.va, run.ia, x, np.diag(p0), np.zeros(lay.N_CARRY), p, qc,
             settings.r_current_a2_s, p0, mode, settings.max_step_s, np.inf,
-            settings.observable_current_a, rec, out,
+            settings.observable_current_a, rec, out, pl,
         )  # fmt: skip
 
     once()  # compile / load the cache

@@ -152,6 +152,12 @@ def cmd_replay(args: argparse.Namespace) -> None:
             f"{result.numeric_resets} numeric resets",
             file=sys.stderr,
         )
+    if result.episodes:
+        print(
+            f"warning: {result.implausible} samples in {result.episodes} episodes flagged "
+            "implausible and held as a prediction (column implausible_fraction)",
+            file=sys.stderr,
+        )
     if args.out is None:
         _write(result, sys.stdout)
     else:

@@ -40,6 +40,11 @@ COLUMNS: tuple[tuple[str, str], ...] = (
         "K, standard deviation of the armature temperature estimate from the "
         "filter's covariance and the uncertainty of Ra0 (the same for theta and temperature_c)",
     ),
+    (
+        "implausible_fraction",
+        "1, fraction of the interval's samples flagged implausible (a frozen, flat-topped, "
+        "sign-reversed or lost current channel): the estimate was held as a model prediction",
+    ),
 )
 
 #: An ambient reading that moves by less than this is not a change, K.
@@ -55,6 +60,8 @@ class ReplayResult:
     clipped: int
     gaps: int
     numeric_resets: int
+    implausible: int = 0  # samples flagged implausible (held as a prediction)
+    episodes: int = 0  # flagged episodes
 
     def matrix(self) -> FloatArray:
         return np.column_stack([self.columns[name] for name, _ in COLUMNS])
@@ -125,8 +132,9 @@ def replay(
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     c = est.counters
     return ReplayResult(
-        columns, est.warnings(dt) if dt > 0 else [], c.clipped, c.gaps, c.numeric_resets
-    )
+        columns, est.warnings(dt) if dt > 0 else [], c.clipped, c.gaps, c.numeric_resets,
+        c.flagged, c.episodes,
+    )  # fmt: skip
 
 
 def _rows(
@@ -159,4 +167,5 @@ def _rows(
         cols["innovation_rms_a"].append(e.innovation_rms_a)
         cols["ambient_c"].append(np.full(len(e), e.ambient_c))
         cols["temperature_sd_k"].append(e.temperature_sd_k)
+        cols["implausible_fraction"].append(e.flagged_fraction)
     return {name: np.concatenate(v) for name, v in cols.items()}

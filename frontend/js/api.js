@@ -93,6 +93,15 @@ export function listAlarms({ active, driveId } = {}) {
 
 export const ackAlarm = (alarmId, by) => request("POST", `/alarms/${alarmId}/ack`, { by });
 
+/** A drive's data events (gaps, data quality, calibrations) in [startS, endS], epoch s. */
+export function getEvents(id, startS, endS) {
+  const q = new URLSearchParams({ start: String(startS), end: String(endS) });
+  return request("GET", `/drives/${enc(id)}/events?${q}`);
+}
+
+/** An admin's word that the motor is at ambient: the next run calibrates Ra0. */
+export const declareCold = (id) => request("POST", `/drives/${enc(id)}/cold`);
+
 /**
  * The live push, reconnecting with backoff. Callbacks:
  *   onEstimates(list, serverTimeS), onAlarmsChanged(), onStatus("connecting"|"live"|"reconnecting", info),

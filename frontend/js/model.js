@@ -75,3 +75,15 @@ export function fleetRows(drives, estimates, activeAlarms, { sort = "headroom", 
   rows.sort(sort === "name" ? byName : (a, b) => a.headroom - b.headroom || byName(a, b));
   return rows;
 }
+
+/**
+ * The data quality of an estimate, for a badge: `state` "ok" (plausible), "held" (a hold
+ * not yet long enough to be flagged) or "implausible" (flagged: the estimate is a prediction
+ * held from the last good one at `since`, epoch s); `reason` in words, `checks` by name.
+ */
+export function dataQuality(est) {
+  const dq = (est && est.data_quality) || { plausible: true, held: false, checks: [] };
+  const state = !dq.plausible ? "implausible" : dq.held ? "held" : "ok";
+  return { state, reason: dq.reason || null, checks: dq.checks || [], since: dq.since ?? null,
+           prediction: state !== "ok" };
+}

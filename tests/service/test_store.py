@@ -370,13 +370,14 @@ def test_a_database_of_schema_2_is_upgraded_in_place(backend: Backend) -> None:
     store.close()
     if backend.kind == "sqlite":
         conn = sqlite3.connect(path)
-        assert conn.execute("PRAGMA user_version").fetchone() == (3,)
+        assert conn.execute("PRAGMA user_version").fetchone() == (4,)
         columns = {r[1] for r in conn.execute("PRAGMA table_info(history_rollup)").fetchall()}
     else:
         conn = psycopg.connect(backend.url, autocommit=True)
-        assert conn.execute("SELECT version FROM schema_version").fetchall() == [(3,)]
+        assert conn.execute("SELECT version FROM schema_version").fetchall() == [(4,)]
         columns = {r[0] for r in conn.execute(
             "SELECT column_name FROM information_schema.columns WHERE table_name ="
             " 'history_rollup' AND table_schema = current_schema()").fetchall()}  # fmt: skip
     conn.close()
-    assert {"temperature_var_sum", "temperature_var_n"} <= columns
+    added = {"temperature_var_sum", "temperature_var_n", "implausible_sum", "implausible_n"}
+    assert added <= columns

@@ -5,6 +5,10 @@ voltage V, armature current A; interval means stamped at each interval's end
 by default) and returns estimates per sample or at the end of each
 ``every_s`` interval. A batch is validated whole before any of it reaches the
 filter: a bad batch raises :class:`InvalidSamplesError` and changes nothing.
+Finite samples that no state the model allows explains (a frozen, flat-topped,
+sign-reversed or lost current channel) are accepted, flagged and held as a
+prediction by the kernel (:mod:`dcmonitor.estimation.plausibility`); see
+:attr:`DriveEstimator.data_quality`.
 """
 
 from __future__ import annotations
@@ -17,14 +21,24 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dcmonitor.estimation import kernel as kn
-from dcmonitor.estimation.results import Counters, Estimates
-from dcmonitor.estimation.settings import INSTANTANEOUS_MIN_RATE_HZ, EstimatorSettings
+from dcmonitor.estimation import layout as lay
+from dcmonitor.estimation.results import (
+    Counters,
+    DataQuality,
+    Estimates,
+    ImplausibleEpisode,
+)
+from dcmonitor.estimation.settings import (
+    INSTANTANEOUS_MIN_RATE_HZ,
+    PLAUSIBILITY_FIELDS,
+    EstimatorSettings,
+)
 from dcmonitor.physics import thermal
 from dcmonitor.physics.parameters import MotorParameters
 
 FloatArray = NDArray[np.float64]
 SNAPSHOT_VERSION = 1
-_MODES = {"zoh": kn.ZOH, "trapezoid": kn.TRAPEZOID, "crank_nicolson": kn.CRANK_NICOLSON}
+_MODES = {"zoh": lay.ZOH, "trapezoid": lay.TRAPEZOID, "crank_nicolson": lay.CRANK_NICOLSON}
 
 
 class InvalidSamplesError(ValueError):
@@ -34,6 +48,24 @@ class InvalidSamplesError(ValueError):
 def parameter_vector(p: MotorParameters) -> FloatArray:
     """Pack motor parameters in the kernel's order (``kernel.RA0`` ... ``kernel.BF``)."""
     return np.array([p.Ra0, p.La, p.ke, p.kt, p.alpha, p.k0, p.kT, p.k_ir, p.H, p.J, p.b])
+
+
+def plausibility_vector(s: EstimatorSettings) -> FloatArray:
+    """Pack the data-quality settings in the kernel's order (``layout.PL_*``)."""
+    v = np.zeros(lay.N_PL)
+    v[lay.PL_ENABLED] = 1.0 if s.plausibility_checks else 0.0
+    v[lay.PL_WINDOW_S] = s.plausibility_window_s
+    v[lay.PL_NIS_ON] = s.implausible_nis
+    v[lay.PL_NIS_OFF] = s.plausible_nis
+    v[lay.PL_STUCK_STEP_A] = s.stuck_current_step_a
+    v[lay.PL_STUCK_ON] = s.stuck_fraction
+    v[lay.PL_FROZEN_S] = s.frozen_current_s
+    v[lay.PL_FROZEN_V] = s.frozen_voltage_span_v
+    v[lay.PL_DC_A] = s.implausible_dc_current_a
+    v[lay.PL_PERSIST_S] = s.implausible_persist_s
+    v[lay.PL_CLEAR_S] = s.plausible_clear_s
+    v[lay.PL_GRACE_S] = s.plausibility_grace_s
+    return v
 
 
 def _as_samples(name: str, values: ArrayLike) -> FloatArray:
@@ -96,8 +128,9 @@ class DriveEstimator:
         if n == 5:
             self._x[4] = 1.0  # the configured inductance, until the ripple says otherwise
         self._P = np.diag(self._p0)
-        self._carry = np.zeros(kn.N_CARRY)
-        self._carry[kn.CARRY_W_AVG] = initial_speed_rad_s
+        self._pl = plausibility_vector(self._settings)
+        self._carry = np.zeros(lay.N_CARRY)
+        self._carry[lay.CARRY_W_AVG] = initial_speed_rad_s
         self._every: float | None = None  # the every_s the bucket index refers to
         self._bucket = -math.inf  # index of the last every_s boundary passed
         self._interval_s = math.nan  # median sample interval of the last batch, s
@@ -131,14 +164,43 @@ class DriveEstimator:
     @property
     def last_time_s(self) -> float | None:
         """Time stamp of the last sample processed, s (None before the first)."""
-        return float(self._carry[kn.CARRY_T]) if self._carry[kn.CARRY_INIT] else None
+        return float(self._carry[lay.CARRY_T]) if self._carry[lay.CARRY_INIT] else None
 
     @property
     def operating_point(self) -> tuple[float, float]:
         """Heating-equivalent current (A, RMS) and mean speed (rad/s) over the last ~1 s."""
-        if not self._carry[kn.CARRY_INIT]:
+        if not self._carry[lay.CARRY_INIT]:
             return abs(float(self._x[0])), float(self._x[1])
-        return math.sqrt(max(self._carry[kn.CARRY_I2_AVG], 0.0)), float(self._carry[kn.CARRY_W_AVG])
+        c = self._carry
+        return math.sqrt(max(c[lay.CARRY_I2_AVG], 0.0)), float(c[lay.CARRY_W_AVG])
+
+    @property
+    def data_quality(self) -> DataQuality:
+        """Whether the samples are plausible now: flagged or not, since when (the time of
+        the last good state the estimate carries, s) and which checks fired."""
+        c = self._carry
+        if c[lay.DQ_FLAG] == 0.0:
+            return DataQuality(plausible=True)
+        return DataQuality(plausible=False, since_s=float(c[lay.DQ_GOOD_T]),
+                           flagged_at_s=float(c[lay.DQ_FLAG_T]),
+                           checks=int(c[lay.DQ_REASON]))  # fmt: skip
+
+    @property
+    def last_implausible_episode(self) -> ImplausibleEpisode | None:
+        """The last flagged episode that has ended (None if none has since the start)."""
+        c = self._carry
+        if c[lay.DQ_END_T] == 0.0:
+            return None
+        return ImplausibleEpisode(since_s=float(c[lay.DQ_END_GOOD_T]),
+                                  flagged_at_s=float(c[lay.DQ_END_FLAG_T]),
+                                  ended_at_s=float(c[lay.DQ_END_T]),
+                                  checks=int(c[lay.DQ_END_REASON]))  # fmt: skip
+
+    @property
+    def held(self) -> bool:
+        """Whether the estimate is a prediction held for data quality (flagged, or a hold
+        not yet long enough to be)."""
+        return bool(self._carry[lay.DQ_HOLD] != 0.0)
 
     def set_ambient(self, ambient_c: float) -> None:
         """Change the ambient, degC, keeping the absolute winding temperature continuous."""
@@ -235,7 +297,7 @@ class DriveEstimator:
         """
         ts, vs, cs = self._validate(t, va, ia)
         rec = self._record_indices(ts, every_s) if ts.size else np.zeros(0, np.int64)
-        out = np.empty((rec.size, kn.N_OUT))
+        out = np.empty((rec.size, lay.N_OUT))
         s = self._settings
         clip = math.inf if s.current_clip_a is None else s.current_clip_a
         # Overflow inside the kernel is caught and undone there; with NUMBA_DISABLE_JIT
@@ -244,7 +306,7 @@ class DriveEstimator:
             counts = kn.ekf_run(
                 ts, vs, cs, self._x, self._P, self._carry, self._params, self._qc,
                 s.r_current_a2_s, self._p0, _MODES[s.discretisation], s.max_step_s, clip,
-                s.observable_current_a, rec, out,
+                s.observable_current_a, rec, out, self._pl,
             )  # fmt: skip
         self.counters.add(counts)
         if ts.size > 1:
@@ -252,7 +314,7 @@ class DriveEstimator:
         if ts.size and every_s is not None:
             self._bucket = float(np.floor(ts[-1] / every_s + 1e-9))
         return Estimates.from_kernel(out, self._ambient_c,
-                                     self._ra0_variance_k2(out[:, kn.OUT_THETA]))  # fmt: skip
+                                     self._ra0_variance_k2(out[:, lay.OUT_THETA]))  # fmt: skip
 
     def _ra0_variance_k2(self, theta_k: FloatArray) -> FloatArray:
         """Variance of the temperature from the Ra0 uncertainty at rises ``theta_k``, K^2.
@@ -260,7 +322,7 @@ class DriveEstimator:
         ``R = Ra0 (1 + alpha theta)``: a relative error ``e`` of Ra0 reads as a rise error
         ``(1 + alpha theta) e / alpha``.
         """
-        alpha = float(self._params[kn.ALPHA])
+        alpha = float(self._params[lay.ALPHA])
         if alpha <= 0.0:
             return np.zeros_like(theta_k)
         sd = (1.0 + alpha * theta_k) * self._settings.ra0_relative_sd / alpha
@@ -311,15 +373,23 @@ class DriveEstimator:
         if n == 5:  # the motor's inductance did not change while the monitor was down
             self._x[4] = lam
             self._P[4, 4] = var_lam
-        self._carry[kn.CARRY_T] = t_s
-        self._carry[kn.CARRY_VA] = 0.0
-        self._carry[kn.CARRY_I2_AVG] = 0.0
-        self._carry[kn.CARRY_W_AVG] = 0.0
+        self._carry[lay.CARRY_T] = t_s
+        self._carry[lay.CARRY_VA] = 0.0
+        self._carry[lay.CARRY_I2_AVG] = 0.0
+        self._carry[lay.CARRY_W_AVG] = 0.0
+        # A fresh start for the data-quality checks: no hold, no good state from before.
+        self._carry[lay.DQ_HOLD :] = 0.0
+        self._carry[lay.DQ_GRACE_T] = t_s + self._settings.plausibility_grace_s
 
     # -- persistence ---------------------------------------------------------------
     def fingerprint(self) -> str:
-        """Hash of the motor parameters and settings a snapshot was taken with."""
-        text = self._motor.model_dump_json() + self._settings.model_dump_json()
+        """Hash of the motor parameters and settings a snapshot was taken with (the
+        data-quality settings only where they differ from their defaults, so that snapshots
+        of the versions before them still match)."""
+        s = self._settings
+        same = {k for k in PLAUSIBILITY_FIELDS
+                if getattr(s, k) == EstimatorSettings.model_fields[k].default}  # fmt: skip
+        text = self._motor.model_dump_json() + s.model_dump_json(exclude=same)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def snapshot(self) -> dict[str, Any]:
@@ -366,7 +436,9 @@ class DriveEstimator:
             bucket = -math.inf if snap.get("bucket") is None else float(snap["bucket"])
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"snapshot: malformed ({e})") from e
-        if x.shape != (n,) or p.shape != (n, n) or carry.shape != (kn.N_CARRY,):
+        if carry.shape == (lay.N_CARRY_V1,):  # from before the data-quality checks
+            carry = np.concatenate([carry, np.zeros(lay.N_CARRY - lay.N_CARRY_V1)])
+        if x.shape != (n,) or p.shape != (n, n) or carry.shape != (lay.N_CARRY,):
             raise ValueError("x, P, carry: shapes do not match the estimator")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p)) and np.all(np.isfinite(carry))):
             raise ValueError("x, P, carry: snapshot holds non-finite values")

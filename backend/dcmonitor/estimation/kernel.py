@@ -18,6 +18,8 @@ Each step ``k`` goes from ``t[k-1]`` to ``t[k]`` with ``h = t[k] - t[k-1]``::
     K      = P-[:,0] / S
     x      = x- + K (ia[k] - x-[0])
     P      = (I - K C) P- (I - K C)^T + K (Rc/h) K^T     (Joseph form, then symmetrised)
+             (the 5-state step: the equal short form (I - K C) P-, upper triangle only,
+              which makes it 20 % faster; see ``_step5``)
 
 CRANK_NICOLSON (the default) integrates the stiff electrical equation with the
 implicit trapezoidal rule instead, second order in ``h`` like the input::
@@ -33,10 +35,14 @@ are seconds to an hour). With 5 states ``1/La`` reads ``lam/La`` throughout, and
 means, 10-20 min: Euler 4.8 K and 0.57 % RMS error, Crank-Nicolson 0.7 K and
 0.09 % (0.2 K and 0.02 % at 2 kHz).
 
-A step longer than ``gap_s`` is not integrated (see ``_bridge_gap``): the
-current is re-seeded from the new sample, speed is kept with a variance that
+A step longer than ``gap_s`` is not integrated (see ``prediction.bridge_gap``):
+the current is re-seeded from the new sample, speed is kept with a variance that
 covers a coast-down, and the temperature goes midway between cooling and
-holding the losses, with that spread added to its variance. A sample whose
+holding the losses, with that spread added to its variance. Samples that no
+state the model allows can explain (a frozen, flat-topped, sign-reversed or lost
+current channel) are caught from the innovations in windows of ~0.25 s and held
+as a prediction, not believed (see :mod:`.plausibility`): on healthy data those
+checks change nothing, bit for bit. A sample whose
 current is non-finite or at/above ``clip_a`` is not trusted: the filter
 predicts through it without a correction. If the state or covariance would
 become non-finite, or the state leaves what a motor can do (|ia| < 1e6 A,
@@ -53,14 +59,124 @@ public wrapper (:mod:`dcmonitor.estimation.estimator`).
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import numpy as np
 from numba import njit
 
-# Layout of the parameter vector (see ``parameter_vector``).
-RA0, LA, KE, KT, ALPHA, K0, KTF, KIR, HTH, JM, BF = range(11)
-N_PARAMS = 11
+from dcmonitor.estimation.layout import (
+    ALPHA,
+    AVG_TAU_S,
+    BF,
+    CARRY_FROZEN_MAX,
+    CARRY_I2_AVG,
+    CARRY_INIT,
+    CARRY_N,
+    CARRY_N_FLAGGED,
+    CARRY_N_HELD,
+    CARRY_N_OBS,
+    CARRY_N_UNTRUSTED,
+    CARRY_N_Y,
+    CARRY_NIS_MAX,
+    CARRY_STUCK_MAX,
+    CARRY_SUM_I2,
+    CARRY_SUM_W,
+    CARRY_SUM_Y2,
+    CARRY_T,
+    CARRY_VA,
+    CARRY_W_AVG,
+    CNT_CLIPPED,
+    CNT_EPISODES,
+    CNT_FLAGGED,
+    CNT_GAPS,
+    CNT_HELD,
+    CNT_NONFINITE,
+    CNT_RESETS,
+    CRANK_NICOLSON,
+    DQ_FLAG,
+    DQ_FROZEN,
+    DQ_GRACE_T,
+    DQ_HOLD,
+    DQ_IA_PREV,
+    DQ_NIS_N,
+    DQ_NIS_SUM,
+    DQ_NSNAP,
+    DQ_PREV_OK,
+    DQ_REASON,
+    DQ_RUN_T,
+    DQ_STUCK_N,
+    DQ_SUM_I,
+    DQ_SUM_U,
+    DQ_VMAX,
+    DQ_VMIN,
+    DQ_WIN_END,
+    DQ_WIN_N,
+    HTH,
+    JM,
+    K0,
+    KE,
+    KIR,
+    KT,
+    KTF,
+    LA,
+    N_COUNTERS,
+    N_MAX,
+    OUT_COUNT,
+    OUT_FLAGGED,
+    OUT_FROZEN_MAX,
+    OUT_HELD,
+    OUT_IA,
+    OUT_IA_RMS,
+    OUT_INNOV,
+    OUT_INNOV_RMS,
+    OUT_LAM,
+    OUT_NIS_MAX,
+    OUT_OBSERVABLE,
+    OUT_OMEGA_MEAN,
+    OUT_REASON,
+    OUT_STUCK_MAX,
+    OUT_T,
+    OUT_UNTRUSTED,
+    OUT_VAR,
+    OUT_VAR_LAM,
+    PL_FROZEN_V,
+    PL_GRACE_S,
+    PL_NIS_ON,
+    PL_STUCK_STEP_A,
+    PL_WINDOW_S,
+    RA0,
+    ZOH,
+)
+from dcmonitor.estimation.plausibility import evaluate_window
+from dcmonitor.estimation.prediction import bridge_gap, hold_step
+
+#: The modules whose numba code the kernel compiles in (numba's cache of a function only
+#: notices edits of the function's own file: a cached ekf_run would keep an old layout).
+_COMPILED_TOGETHER = ("kernel", "layout", "prediction", "plausibility")
+
+
+def _drop_stale_numba_cache() -> None:
+    """Remove the cached machine code of those modules when any of their sources changed."""
+    here = Path(__file__).parent
+    digest = hashlib.sha256()
+    for name in _COMPILED_TOGETHER:
+        digest.update((here / f"{name}.py").read_bytes())
+    stamp = here / "__pycache__" / "kernel.sources"
+    try:
+        if stamp.exists() and stamp.read_text() == digest.hexdigest():
+            return
+        for name in _COMPILED_TOGETHER:
+            for f in (here / "__pycache__").glob(f"{name}.*.nb[ic]"):
+                f.unlink()
+        stamp.parent.mkdir(exist_ok=True)
+        stamp.write_text(digest.hexdigest())
+    except OSError:  # a read-only install: numba then caches elsewhere, or not at all
+        pass
+
+
+_drop_stale_numba_cache()
 
 #: A state beyond these is not a motor's: the step is undone like a non-finite one.
 MAX_CURRENT_A = 1e6
@@ -70,109 +186,6 @@ MAX_RISE_K = 2000.0
 #: Range of the inductance ratio ``lam`` (5 states): a factor 5 either way is not a motor.
 MIN_INDUCTANCE_RATIO = 0.2
 MAX_INDUCTANCE_RATIO = 5.0
-#: Largest state vector.
-N_MAX = 5
-
-ZOH = 0
-TRAPEZOID = 1
-CRANK_NICOLSON = 2
-
-# Columns of the output matrix, one row per recorded sample.
-OUT_T = 0  # time of the recorded sample, s
-OUT_IA = 1  # ia_hat, A
-OUT_OMEGA = 2  # omega, rad/s
-OUT_THETA = 3  # theta, K above ambient
-OUT_TL = 4  # load torque, N*m (0 for 3 states)
-OUT_VAR = 5  # 5..8: variances of ia (A^2), omega, theta, TL
-OUT_INNOV = 9  # innovation of the recorded sample, A (NaN when it had no correction)
-OUT_INNOV_RMS = 10  # RMS innovation over the samples since the previous record, A
-OUT_IA_RMS = 11  # RMS of ia_hat over the interval, A (heating-equivalent current)
-OUT_OMEGA_MEAN = 12  # mean omega over the interval, rad/s
-OUT_OBSERVABLE = 13  # fraction of the interval's samples corrected with |ia_hat| >= obs_a
-OUT_COUNT = 14  # samples in the interval
-OUT_UNTRUSTED = 15  # samples in the interval without a correction (clipped / non-finite)
-OUT_LAM = 16  # inductance ratio La_configured / La (1; 1 when not estimated)
-OUT_VAR_LAM = 17  # its variance (1; 0 when not estimated)
-N_OUT = 18
-
-# Counters returned by the kernel.
-CNT_CLIPPED, CNT_NONFINITE, CNT_RESETS, CNT_GAPS = range(4)
-N_COUNTERS = 4
-
-# Carried between batches: last time (s), last va (V), initialised flag, and the
-# running sums of the interval statistics not yet written to a row.
-CARRY_T, CARRY_VA, CARRY_INIT = range(3)
-CARRY_SUM_I2, CARRY_SUM_W, CARRY_SUM_Y2, CARRY_N_Y, CARRY_N_OBS, CARRY_N, CARRY_N_UNTRUSTED = range(
-    3, 10
-)
-# Running means over ~AVG_TAU_S of ia_hat^2 (A^2) and omega (rad/s): the operating
-# point the thermal limits use.
-CARRY_I2_AVG, CARRY_W_AVG = 10, 11
-N_CARRY = 12
-AVG_TAU_S = 1.0
-
-
-@njit(cache=True, error_model="numpy")
-def _thermal_step(theta0, i2, w, p, h):  # type: ignore[no-untyped-def]
-    """Exact single-node rise after ``h`` s at mean square current ``i2`` and speed ``w``."""
-    aw = abs(w)
-    a = i2 * p[RA0] + p[KIR] * w * w
-    c = p[K0] * (1.0 + p[KTF] * aw) - i2 * p[RA0] * p[ALPHA]
-    z = c * h / p[HTH]
-    if abs(z) < 1e-12:
-        return theta0 + a * h / p[HTH]
-    # theta(h) = theta0 + (a/c - theta0) * (1 - exp(-z)), written with expm1.
-    return theta0 - (a / c - theta0) * math.expm1(-z)
-
-
-@njit(cache=True, error_model="numpy")
-def _bridge_gap(x, pm, n, p, p0, qc, h, ia_k):  # type: ignore[no-untyped-def]
-    """Carry the state across a gap of ``h`` s that is too long to integrate.
-
-    What the drive did during the gap is unknown, so the state says so:
-
-    - current: re-seeded from the new sample (its dynamics last milliseconds);
-    - inductance ratio (5 states) kept, with its variance grown by ``Qc h``;
-    - speed (and load torque) kept, as a speed controller would hold it, with a
-      variance that also covers a coast-down, ``(omega (1 - exp(-h b/J)))^2``;
-    - temperature: midway between cooling with no current and holding the mean
-      square current of the gap's two ends (kept below thermal runaway), both by
-      the exact single-node solution; half their spread is added as a standard
-      deviation to the ``Qc h`` growth.
-
-    Writes ``x`` and ``pm`` only if the result is finite; returns ``ok``.
-    """
-    th = x[2]
-    w = x[1]
-    i2 = 0.5 * (x[0] * x[0] + ia_k * ia_k)
-    if p[ALPHA] > 0.0:
-        i2 = min(i2, 0.5 * p[K0] * (1.0 + p[KTF] * abs(w)) / (p[RA0] * p[ALPHA]))
-    th_hold = _thermal_step(th, i2, w, p, h)
-    th_cool = _thermal_step(th, 0.0, w, p, h)
-    spread = 0.5 * (th_hold - th_cool)
-    th_new = 0.5 * (th_hold + th_cool)
-    var_th = pm[2, 2] + qc[2] * h + spread * spread
-    coast = w * -math.expm1(-h * p[BF] / p[JM])
-    var_w = max(pm[1, 1] + qc[1] * h, p0[1]) + coast * coast
-    var_tl = max(pm[3, 3] + qc[3] * h, p0[3]) if n >= 4 else 0.0
-    var_lam = pm[4, 4] + qc[4] * h if n == 5 else 0.0  # the motor's inductance is the same
-    if not (math.isfinite(th_new) and math.isfinite(var_th) and math.isfinite(var_w)):
-        return False
-    if not (math.isfinite(var_tl) and math.isfinite(var_lam)):
-        return False
-    x[0] = ia_k
-    x[2] = th_new
-    for i in range(n):
-        for j in range(n):
-            pm[i, j] = 0.0
-    pm[0, 0] = p0[0]
-    pm[1, 1] = var_w
-    pm[2, 2] = var_th
-    if n >= 4:
-        pm[3, 3] = var_tl
-    if n == 5:
-        pm[4, 4] = var_lam
-    return True
 
 
 @njit(cache=True, error_model="numpy")
@@ -240,7 +253,7 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     results are those of the 3-state algebra, bit for bit.
 
     Writes ``x`` and ``pm`` only if the result is finite with a positive
-    diagonal; returns ``(innovation or NaN, ok)``.
+    diagonal; returns ``(innovation, innovation^2 / S, ok)``, NaN without a correction.
     """
     x0, x1, x2, f00, f01, f02, f10, f11, f20, f21, f22 = _predict(x, c, u, h, implicit)
     tl = x[3]
@@ -282,6 +295,7 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     q23 = m23
     q33 = p33 + qc[3] * h
     innov = math.nan
+    nis = math.nan
     if trusted:
         s_inv = 1.0 / (q00 + rd)
         k0 = q00 * s_inv
@@ -289,6 +303,7 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
         k2 = q02 * s_inv
         k3 = q03 * s_inv
         innov = ik - x0
+        nis = innov * innov * s_inv
         x0 += k0 * innov
         x1 += k1 * innov
         x2 += k2 * innov
@@ -316,7 +331,7 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     sane = abs(x0) < MAX_CURRENT_A and abs(x1) < MAX_SPEED_RAD_S and MIN_RISE_K < x2 < MAX_RISE_K
     if not (math.isfinite(total) and sane and q00 > 0.0 and q11 > 0.0 and q22 > 0.0
             and q33 >= 0.0):  # fmt: skip
-        return math.nan, False
+        return math.nan, math.nan, False
     x[0] = x0
     x[1] = x1
     x[2] = x2
@@ -331,7 +346,7 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     pm[2, 2] = q22
     pm[2, 3] = pm[3, 2] = q23
     pm[3, 3] = q33
-    return innov, True
+    return innov, nis, True
 
 
 @njit(cache=True, error_model="numpy")
@@ -417,6 +432,7 @@ def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     q34 = p34
     q44 = p44 + qc[4] * h
     innov = math.nan
+    nis = math.nan
     if trusted:
         s_inv = 1.0 / (q00 + rd)
         k0 = q00 * s_inv
@@ -425,32 +441,31 @@ def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
         k3 = q03 * s_inv
         k4 = q04 * s_inv
         innov = ik - x0
+        nis = innov * innov * s_inv
         x0 += k0 * innov
         x1 += k1 * innov
         x2 += k2 * innov
         x3 += k3 * innov
         x4 += k4 * innov
-        # Joseph form, P_ij = q_ij - K_i q_0j - (q_i0 - K_i q_00) K_j + rd K_i K_j.
-        t0 = q00 - k0 * q00
-        t1 = q01 - k1 * q00
-        t2 = q02 - k2 * q00
-        t3 = q03 - k3 * q00
-        t4 = q04 - k4 * q00
-        n00 = q00 - k0 * q00 - t0 * k0 + rd * k0 * k0
-        n01 = q01 - k0 * q01 - t0 * k1 + rd * k0 * k1
-        n02 = q02 - k0 * q02 - t0 * k2 + rd * k0 * k2
-        n03 = q03 - k0 * q03 - t0 * k3 + rd * k0 * k3
-        n04 = q04 - k0 * q04 - t0 * k4 + rd * k0 * k4
-        n11 = q11 - k1 * q01 - t1 * k1 + rd * k1 * k1
-        n12 = q12 - k1 * q02 - t1 * k2 + rd * k1 * k2
-        n13 = q13 - k1 * q03 - t1 * k3 + rd * k1 * k3
-        n14 = q14 - k1 * q04 - t1 * k4 + rd * k1 * k4
-        n22 = q22 - k2 * q02 - t2 * k2 + rd * k2 * k2
-        n23 = q23 - k2 * q03 - t2 * k3 + rd * k2 * k3
-        n24 = q24 - k2 * q04 - t2 * k4 + rd * k2 * k4
-        n33 = q33 - k3 * q03 - t3 * k3 + rd * k3 * k3
-        n34 = q34 - k3 * q04 - t3 * k4 + rd * k3 * k4
-        n44 = q44 - k4 * q04 - t4 * k4 + rd * k4 * k4
+        # P = (I - K C) P-, upper triangle only, so symmetric by construction. With the
+        # optimal scalar gain the Joseph form's extra terms cancel exactly,
+        # (q_i0 - K_i q_00) K_j = rd K_i K_j; dropping them saves a third of the step
+        # (and its positivity is checked below like every step's).
+        n00 = q00 - k0 * q00
+        n01 = q01 - k0 * q01
+        n02 = q02 - k0 * q02
+        n03 = q03 - k0 * q03
+        n04 = q04 - k0 * q04
+        n11 = q11 - k1 * q01
+        n12 = q12 - k1 * q02
+        n13 = q13 - k1 * q03
+        n14 = q14 - k1 * q04
+        n22 = q22 - k2 * q02
+        n23 = q23 - k2 * q03
+        n24 = q24 - k2 * q04
+        n33 = q33 - k3 * q03
+        n34 = q34 - k3 * q04
+        n44 = q44 - k4 * q04
         q00, q01, q02, q03, q04 = n00, n01, n02, n03, n04
         q11, q12, q13, q14, q22 = n11, n12, n13, n14, n22
         q23, q24, q33, q34, q44 = n23, n24, n33, n34, n44
@@ -460,7 +475,7 @@ def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
             and MIN_INDUCTANCE_RATIO < x4 < MAX_INDUCTANCE_RATIO)  # fmt: skip
     if not (math.isfinite(total) and sane and q00 > 0.0 and q11 > 0.0 and q22 > 0.0
             and q33 > 0.0 and q44 > 0.0):  # fmt: skip
-        return math.nan, False
+        return math.nan, math.nan, False
     x[0] = x0
     x[1] = x1
     x[2] = x2
@@ -481,12 +496,12 @@ def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     pm[3, 3] = q33
     pm[3, 4] = pm[4, 3] = q34
     pm[4, 4] = q44
-    return innov, True
+    return innov, nis, True
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def ekf_run(  # type: ignore[no-untyped-def]
-    t, va, ia, x, pm, carry, p, qc, rc, p0, mode, gap_s, clip_a, obs_a, rec_idx, out
+    t, va, ia, x, pm, carry, p, qc, rc, p0, mode, gap_s, clip_a, obs_a, rec_idx, out, pl
 ):
     """Run the EKF over one batch, in place on ``x``, ``pm`` and ``carry``.
 
@@ -494,7 +509,8 @@ def ekf_run(  # type: ignore[no-untyped-def]
     ----------
     t, va, ia : (N,) float64, time (s, strictly increasing), voltage (V), current (A).
     x : (n,) float64 state (n = 3, 4 or 5), updated in place. pm : (n, n) covariance, in place.
-    carry : (N_CARRY,) float64 ``[t_last (s), va_last (V), initialised (0/1), sums...]``.
+    carry : (N_CARRY,) float64 ``[t_last (s), va_last (V), initialised (0/1), sums...]``
+        and the data-quality state (``layout.DQ_*``).
     p : (11,) float64 parameter vector. qc : (n,) process-noise densities
         (A^2/s, (rad/s)^2/s, K^2/s, (N*m)^2/s, 1/s). rc : current-noise density, A^2*s.
     p0 : (n,) initial variances used when a state is (re)seeded.
@@ -503,10 +519,12 @@ def ekf_run(  # type: ignore[no-untyped-def]
     obs_a : ``|ia_hat|`` from which the state counts as observable, A.
     rec_idx : (M,) int64, sorted sample indices at which a row of ``out`` is written.
     out : (M, N_OUT) float64, written in place.
+    pl : (N_PL,) float64 data-quality settings (``layout.PL_*``).
 
     Returns
     -------
-    (N_COUNTERS,) int64 counters: clipped, non-finite, numeric resets, gaps.
+    (N_COUNTERS,) int64 counters: clipped, non-finite, numeric resets, gaps, samples
+    held and flagged as implausible, flagged episodes begun.
     """
     n = x.shape[0]
     # Work on N_MAX states; with 3, TL and its variance stay exactly zero (see _step4),
@@ -529,6 +547,8 @@ def ekf_run(  # type: ignore[no-untyped-def]
     h_last = math.nan
     rd = math.nan
     ew = math.nan
+    nis_cap = math.inf
+    tau_e = p[LA] / p[RA0]  # electrical time constant at ambient, s
     i2_avg = carry[CARRY_I2_AVG]
     w_avg = carry[CARRY_W_AVG]
     r = 0
@@ -543,6 +563,31 @@ def ekf_run(  # type: ignore[no-untyped-def]
     t_last = carry[CARRY_T]
     va_last = carry[CARRY_VA]
     initialised = carry[CARRY_INIT] != 0.0
+    # Data quality (see plausibility.py): the window's statistics, and the run of
+    # bit-identical current samples.
+    win_s = pl[PL_WINDOW_S]
+    stuck_a = pl[PL_STUCK_STEP_A]
+    frozen_v = pl[PL_FROZEN_V]
+    held = carry[DQ_HOLD] != 0.0
+    flagged = carry[DQ_FLAG] != 0.0
+    win_end = carry[DQ_WIN_END]
+    win_start = win_end - win_s
+    win_n = int(carry[DQ_WIN_N])
+    nis_sum = carry[DQ_NIS_SUM]
+    nis_n = int(carry[DQ_NIS_N])
+    stuck_n = int(carry[DQ_STUCK_N])
+    frozen_s = carry[DQ_FROZEN]
+    run_t = carry[DQ_RUN_T]
+    vmin = carry[DQ_VMIN]
+    vmax = carry[DQ_VMAX]
+    ia_prev = carry[DQ_IA_PREV]
+    prev_ok = carry[DQ_PREV_OK] != 0.0
+    sum_u = carry[DQ_SUM_U]
+    sum_i = carry[DQ_SUM_I]
+    n_flagged = int(carry[CARRY_N_FLAGGED])
+    n_held = int(carry[CARRY_N_HELD])
+    tot_held = 0
+    tot_flagged = 0
     for k in range(t.shape[0]):
         tk = t[k]
         vk = va[k]
@@ -555,7 +600,10 @@ def ekf_run(  # type: ignore[no-untyped-def]
             counters[CNT_NONFINITE] += 1
         elif not trusted:
             counters[CNT_CLIPPED] += 1
-        innov = math.nan
+        innov = math.nan  # the filter's innovation (NaN: no correction)
+        ci = math.nan  # the one the checks see: the filter's, or the check filter's if held
+        nis = math.nan
+        steady = True  # a step integrated (a run of identical samples may go on)
         if not initialised:
             # First sample ever: the current is measured, so take it as the state.
             if trusted:
@@ -563,34 +611,106 @@ def ekf_run(  # type: ignore[no-untyped-def]
             initialised = True
             i2_avg = x[0] * x[0]
             w_avg = x[1]
+            carry[DQ_GRACE_T] = tk + pl[PL_GRACE_S]
+            win_end = tk + win_s
+            win_start = tk
+            steady = False
         else:
             h = tk - t_last
             if h != h_last:
                 rd = rc / h
                 ew = h / (AVG_TAU_S + h)
+                # A window whose NIS sum passes this can only end above the threshold:
+                # it is judged at once (a gross fault is held within milliseconds).
+                nis_cap = pl[PL_NIS_ON] * win_s / h
                 h_last = h
             if h > gap_s:
                 counters[CNT_GAPS] += 1
-                if not _bridge_gap(x, pm, n, p, p0, qc, h, ik if trusted else x[0]):
-                    counters[CNT_RESETS] += 1
+                steady = False
+                if held:
+                    hold_step(x, pm, n, p, cf, qc, p0, carry, 0.0, h, rd, ik, trusted,
+                              implicit, True)  # fmt: skip
+                else:
+                    if not bridge_gap(x, pm, n, p, p0, qc, h, ik if trusted else x[0]):
+                        counters[CNT_RESETS] += 1
+                    carry[DQ_GRACE_T] = tk + pl[PL_GRACE_S]
+                    carry[DQ_NSNAP] = 0.0  # a good state from before a gap is not kept
             else:
                 u = va_last if mode == ZOH else 0.5 * (va_last + vk)
-                if n == 5:
-                    innov, ok = _step5(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
+                if h > tau_e:
+                    # Longer than the electrical time constant: the current's course within
+                    # the step is not resolved, so its innovations cannot judge the samples.
+                    carry[DQ_GRACE_T] = tk + pl[PL_GRACE_S]
+                if held:
+                    ci, nis = hold_step(x, pm, n, p, cf, qc, p0, carry, u, h, rd, ik, trusted,
+                                        implicit, False)  # fmt: skip
+                    if trusted:
+                        sum_u += u
+                        sum_i += ik
                 else:
-                    innov, ok = _step4(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
-                if not ok:
-                    counters[CNT_RESETS] += 1
+                    if n == 5:
+                        innov, nis, ok = _step5(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
+                    else:
+                        innov, nis, ok = _step4(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
+                    if not ok:
+                        counters[CNT_RESETS] += 1
+                    ci = innov
         t_last = tk
         va_last = vk
-        # Heating-equivalent operating point: ~1 s running means, whatever is recorded.
-        if ew == ew:
+        # Heating-equivalent operating point: ~1 s running means, whatever is recorded
+        # (held at the last good one while the samples are held).
+        if ew == ew and not held:
             i2_avg += ew * (x[0] * x[0] - i2_avg)
             w_avg += ew * (x[1] - w_avg)
+        # Data-quality statistics: innovations, and repeated current samples.
+        win_n += 1
+        if nis == nis:
+            nis_sum += nis
+            nis_n += 1
+        if trusted and prev_ok and steady and ik == ia_prev:
+            vmin = min(vmin, vk)
+            vmax = max(vmax, vk)
+            if abs(ci) > stuck_a:
+                stuck_n += 1  # repeated where the model expected the current to move on
+            if vmax - vmin > frozen_v:
+                frozen_s = max(frozen_s, tk - run_t)
+        else:
+            run_t = tk
+            vmin = vk
+            vmax = vk
+        prev_ok = trusted
+        if trusted:
+            ia_prev = ik
+        if tk >= win_end or (nis_sum > nis_cap and not held):
+            carry[CARRY_I2_AVG] = i2_avg
+            carry[CARRY_W_AVG] = w_avg
+            held = evaluate_window(
+                x, pm, n, p, p0, qc, carry, pl, obs_a, tk, ik, trusted, held,
+                nis_sum, nis_n, stuck_n, win_n, frozen_s, sum_u, sum_i, tk - win_start,
+            )  # fmt: skip
+            i2_avg = carry[CARRY_I2_AVG]
+            w_avg = carry[CARRY_W_AVG]
+            now_flagged = carry[DQ_FLAG] != 0.0
+            if now_flagged and not flagged:
+                counters[CNT_EPISODES] += 1
+            flagged = now_flagged
+            win_end = tk + win_s
+            win_start = tk
+            win_n = 0
+            nis_sum = 0.0
+            nis_n = 0
+            stuck_n = 0
+            frozen_s = 0.0
+            sum_u = 0.0
+            sum_i = 0.0
         # Interval statistics for the next recorded row.
         n_cnt += 1
-        s_i2 += x[0] * x[0]
+        s_i2 += i2_avg if held else x[0] * x[0]
         s_w += x[1]
+        n_held += held
+        n_flagged += flagged
+        tot_held += held
+        tot_flagged += flagged
         if not math.isnan(innov) and abs(x[0]) >= obs_a:
             n_obs += 1  # corrected by a sample with current: observed, not predicted
         if math.isnan(innov):
@@ -613,6 +733,15 @@ def ekf_run(  # type: ignore[no-untyped-def]
             row[OUT_UNTRUSTED] = n_untrusted
             row[OUT_LAM] = x[4] if n == 5 else 1.0
             row[OUT_VAR_LAM] = pm[4, 4] if n == 5 else 0.0
+            row[OUT_FLAGGED] = n_flagged / n_cnt
+            row[OUT_HELD] = n_held / n_cnt
+            row[OUT_NIS_MAX] = carry[CARRY_NIS_MAX]
+            row[OUT_STUCK_MAX] = carry[CARRY_STUCK_MAX]
+            row[OUT_FROZEN_MAX] = carry[CARRY_FROZEN_MAX]
+            row[OUT_REASON] = carry[DQ_REASON] if flagged else 0.0
+            carry[CARRY_NIS_MAX] = 0.0
+            carry[CARRY_STUCK_MAX] = 0.0
+            carry[CARRY_FROZEN_MAX] = 0.0
             r += 1
             s_i2 = 0.0
             s_w = 0.0
@@ -621,6 +750,10 @@ def ekf_run(  # type: ignore[no-untyped-def]
             n_obs = 0
             n_cnt = 0
             n_untrusted = 0
+            n_flagged = 0
+            n_held = 0
+    counters[CNT_HELD] = tot_held
+    counters[CNT_FLAGGED] = tot_flagged
     x_out[:] = x[:n]
     pm_out[:, :] = pm[:n, :n]
     carry[CARRY_T] = t_last
@@ -635,4 +768,19 @@ def ekf_run(  # type: ignore[no-untyped-def]
     carry[CARRY_N_UNTRUSTED] = n_untrusted
     carry[CARRY_I2_AVG] = i2_avg
     carry[CARRY_W_AVG] = w_avg
+    carry[CARRY_N_FLAGGED] = n_flagged
+    carry[CARRY_N_HELD] = n_held
+    carry[DQ_WIN_END] = win_end
+    carry[DQ_WIN_N] = win_n
+    carry[DQ_NIS_SUM] = nis_sum
+    carry[DQ_NIS_N] = nis_n
+    carry[DQ_STUCK_N] = stuck_n
+    carry[DQ_FROZEN] = frozen_s
+    carry[DQ_RUN_T] = run_t
+    carry[DQ_VMIN] = vmin
+    carry[DQ_VMAX] = vmax
+    carry[DQ_IA_PREV] = ia_prev
+    carry[DQ_PREV_OK] = 1.0 if prev_ok else 0.0
+    carry[DQ_SUM_U] = sum_u
+    carry[DQ_SUM_I] = sum_i
     return counters

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from dcmonitor.estimation import kernel as kn
+from dcmonitor.estimation import layout as kn
 
 FloatArray = NDArray[np.float64]
 
@@ -41,6 +41,12 @@ class Estimates:
     temperature_sd_k: FloatArray  # the filter's sd combined with the Ra0 uncertainty, K
     inductance_ratio: FloatArray  # La_configured / La estimated, 1 (1 with fewer than 5 states)
     var_inductance_ratio: FloatArray  # its variance, 1 (0 with fewer than 5 states)
+    flagged_fraction: FloatArray  # share of the interval's samples flagged implausible, 1
+    held_fraction: FloatArray  # share held as a prediction for data quality, 1
+    nis_max: FloatArray  # largest window mean of the normalised innovation squared, 1
+    stuck_max: FloatArray  # largest window fraction of stuck current samples, 1
+    frozen_max_s: FloatArray  # longest run of bit-identical currents while va moved, s
+    implausible_checks: NDArray[np.int64]  # REASON_* bits at the row (0: plausible)
 
     @classmethod
     def from_kernel(cls, out: FloatArray, ambient_c: float, ra0_var_k2: FloatArray) -> Estimates:
@@ -66,6 +72,12 @@ class Estimates:
             temperature_sd_k=np.sqrt(np.maximum(out[:, kn.OUT_VAR + 2], 0.0) + ra0_var_k2),
             inductance_ratio=out[:, kn.OUT_LAM].copy(),
             var_inductance_ratio=out[:, kn.OUT_VAR_LAM].copy(),
+            flagged_fraction=out[:, kn.OUT_FLAGGED].copy(),
+            held_fraction=out[:, kn.OUT_HELD].copy(),
+            nis_max=out[:, kn.OUT_NIS_MAX].copy(),
+            stuck_max=out[:, kn.OUT_STUCK_MAX].copy(),
+            frozen_max_s=out[:, kn.OUT_FROZEN_MAX].copy(),
+            implausible_checks=out[:, kn.OUT_REASON].astype(np.int64),
         )
 
     def __len__(self) -> int:
@@ -84,15 +96,88 @@ class Estimates:
 
 @dataclass
 class Counters:
-    """Samples the estimator did not use as given, since it was created."""
+    """Samples the estimator did not use as given, since it was created: ``held`` for
+    data quality (flagged or not yet), ``flagged`` implausible, and the flagged
+    ``episodes`` begun."""
 
     clipped: int = 0
     non_finite: int = 0
     numeric_resets: int = 0
     gaps: int = 0
+    held: int = 0
+    flagged: int = 0
+    episodes: int = 0
 
     def add(self, c: NDArray[np.int64]) -> None:
         self.clipped += int(c[kn.CNT_CLIPPED])
         self.non_finite += int(c[kn.CNT_NONFINITE])
         self.numeric_resets += int(c[kn.CNT_RESETS])
         self.gaps += int(c[kn.CNT_GAPS])
+        self.held += int(c[kn.CNT_HELD])
+        self.flagged += int(c[kn.CNT_FLAGGED])
+        self.episodes += int(c[kn.CNT_EPISODES])
+
+
+#: What each check means, most specific first (``REASON_*`` bits of the kernel).
+CHECKS: tuple[tuple[int, str, str], ...] = (
+    (kn.REASON_FROZEN, "frozen", "current frozen"),
+    (kn.REASON_FLAT, "flat_topped", "current flat-topped (saturated below the clip level)"),
+    (kn.REASON_SIGN, "sign_reversed", "current sign reversed"),
+    (kn.REASON_ZERO, "current_lost", "current lost (none flows where the voltage drives one)"),
+    (kn.REASON_NIS, "inconsistent", "current inconsistent with the voltage"),
+)
+
+
+def check_names(bits: int) -> list[str]:
+    """The names of the checks in ``bits`` (``REASON_*``), most specific first."""
+    return [name for bit, name, _ in CHECKS if bits & bit]
+
+
+def reason_text(bits: int) -> str | None:
+    """A sentence for the most specific check in ``bits``; None if none fired."""
+    for bit, _, text in CHECKS:
+        if bits & bit:
+            return text
+    return None
+
+
+@dataclass(frozen=True)
+class DataQuality:
+    """Whether the samples are plausible now (:attr:`DriveEstimator.data_quality`).
+
+    While not: ``since_s`` is the time of the last good state the estimate carries as a
+    prediction, ``flagged_at_s`` when the flag was raised (s, the samples' clock), and
+    ``checks`` the ``REASON_*`` bits of the checks that fired.
+    """
+
+    plausible: bool
+    since_s: float | None = None
+    flagged_at_s: float | None = None
+    checks: int = 0
+
+    @property
+    def reason(self) -> str | None:
+        return reason_text(self.checks)
+
+    @property
+    def check_names(self) -> list[str]:
+        return check_names(self.checks)
+
+
+@dataclass(frozen=True)
+class ImplausibleEpisode:
+    """A flagged episode that has ended: the last good state's time, when it was flagged
+    and when the samples became plausible again (s, the samples' clock), and its checks."""
+
+    since_s: float
+    flagged_at_s: float
+    ended_at_s: float
+    checks: int
+
+    @property
+    def reason(self) -> str | None:
+        return reason_text(self.checks)
+
+    @property
+    def check_names(self) -> list[str]:
+        return check_names(self.checks)

@@ -20,7 +20,11 @@ of randomised plants (``simulation/family.py``):
   motor (two nodes, parameters 30 % off, a blocked vent) never obeys; 1e-4,
   the previous default, left 5-9 K after a ventilation fault, 1e-2 is noisier;
 - an initial temperature variance of 100 K^2: a monitor switched on may
-  find the motor warm.
+  find the motor warm;
+- the data-quality thresholds (``implausible_nis`` ... ``plausibility_grace_s``)
+  from the healthy maxima and the faulted values of the checks' statistics on
+  the named scenarios and the family (README, "Data quality"): a window mean NIS
+  of 1.0 against a healthy 0.69 and faults from 1.2 up.
 
 :data:`PAPER_TUNING` restores the paper's filter.
 """
@@ -38,6 +42,19 @@ SampleSemantics = Literal["interval_mean", "instantaneous"]
 
 #: Instantaneous samples of a thyristor waveform alias the firing edges below this rate.
 INSTANTANEOUS_MIN_RATE_HZ = 20_000.0
+
+# Data-quality thresholds, from healthy and faulted runs of the simulator's
+# scenarios and plant family (``python -m benchmarks.data_quality``, README "Data quality").
+NIS_HOLD = 1.0
+NIS_PASS = 0.5
+STUCK_STEP_A = 0.5
+STUCK_FRACTION = 0.3
+FROZEN_S = 0.2
+FROZEN_SPAN_V = 10.0
+DC_CURRENT_A = 1.0
+PERSIST_S = 1.0
+CLEAR_S = 1.0
+GRACE_S = 2.0
 
 
 class EstimatorSettings(BaseModel):
@@ -119,6 +136,77 @@ class EstimatorSettings(BaseModel):
         description="|ia| from which speed and temperature count as observed, A; below it the "
         "filter runs open loop on its model (model.md §5)",
     )
+    # -- data quality: implausible samples are held as a prediction (plausibility.py) --
+    plausibility_checks: bool = Field(
+        True,
+        description="check the samples for a frozen, flat-topped, sign-reversed or lost "
+        "current channel and hold implausible ones as a prediction (false: the statistics "
+        "are still computed and reported, nothing is held)",
+    )
+    plausibility_window_s: float = Field(
+        0.25, gt=0, le=10, description="window over which the checks' statistics are taken, s"
+    )
+    implausible_nis: float = Field(
+        NIS_HOLD,
+        gt=0,
+        description="window mean of the normalised innovation squared (innovation^2 over the "
+        "filter's own innovation variance, 1) above which the samples are held as implausible",
+    )
+    plausible_nis: float = Field(
+        NIS_PASS,
+        gt=0,
+        description="while held: the check filter's window mean NIS (1) below which the "
+        "samples count as plausible again",
+    )
+    stuck_current_step_a: float = Field(
+        STUCK_STEP_A,
+        gt=0,
+        description="a current sample repeating the previous one bit for bit is stuck when "
+        "the filter expected it to move by more than this, A",
+    )
+    stuck_fraction: float = Field(
+        STUCK_FRACTION,
+        gt=0,
+        le=1,
+        description="fraction of a window's samples stuck (1) above which the samples are "
+        "held as implausible (flat tops, a frozen channel); they pass again below half of it",
+    )
+    frozen_current_s: float = Field(
+        FROZEN_S,
+        gt=0,
+        description="a run of bit-identical current samples this long while the voltage "
+        "moves is a frozen current channel, s",
+    )
+    frozen_voltage_span_v: float = Field(
+        FROZEN_SPAN_V,
+        gt=0,
+        description="the voltage moves when its span over the run exceeds this, V "
+        "(well above the front end's noise)",
+    )
+    implausible_dc_current_a: float = Field(
+        DC_CURRENT_A,
+        gt=0,
+        description="while held: when the mean voltage drives more than this DC current "
+        "through the held state, none measured (below observable_current_a) or a current of "
+        "the other sign is implausible, A",
+    )
+    implausible_persist_s: float = Field(
+        PERSIST_S,
+        ge=0,
+        description="a hold whose checks still fail after this long is flagged implausible, s",
+    )
+    plausible_clear_s: float = Field(
+        CLEAR_S,
+        ge=0,
+        description="every check passing this long ends a hold; the filter resumes as after "
+        "a gap, s",
+    )
+    plausibility_grace_s: float = Field(
+        GRACE_S,
+        ge=0,
+        description="the innovation check waits this long after a start, a gap or a resume "
+        "(the filter converges), s",
+    )
 
     def process_noise(self) -> tuple[float, ...]:
         """Process-noise densities per state, in the state order."""
@@ -132,6 +220,14 @@ class EstimatorSettings(BaseModel):
               self.p0_load_torque_nm2, self.p0_inductance_ratio)  # fmt: skip
         return p0[: self.states]
 
+
+#: The data-quality settings (added after the others; see ``DriveEstimator.fingerprint``).
+PLAUSIBILITY_FIELDS: tuple[str, ...] = (
+    "plausibility_checks", "plausibility_window_s", "implausible_nis", "plausible_nis",
+    "stuck_current_step_a", "stuck_fraction", "frozen_current_s", "frozen_voltage_span_v",
+    "implausible_dc_current_a", "implausible_persist_s", "plausible_clear_s",
+    "plausibility_grace_s",
+)  # fmt: skip
 
 #: The paper's filter restated as densities at 1 ms: 3 states, Q22 = 1e-6 and
 #: P22(0) = 4 per sample (combine with ``discretisation="zoh"`` for eqn. 5 itself).

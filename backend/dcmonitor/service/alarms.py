@@ -5,6 +5,9 @@
 - ``current``: warning while the RMS current exceeds the 600 s short-time
   limit, trip while it exceeds the 60 s limit (the motor would reach its trip
   temperature within a minute); clears ``HYSTERESIS_FRACTION`` below.
+- ``cooling``: warning while the cooling-fault detector's verdict stands (the
+  winding runs hotter than its own thermal model says for its losses); its
+  hysteresis is the detector's (it clears at half its threshold, sustained).
 """
 
 from __future__ import annotations
@@ -20,9 +23,9 @@ LEVELS = ("ok", "warning", "trip")
 
 @dataclass(frozen=True)
 class AlarmChange:
-    kind: str  # "temperature" | "current"
+    kind: str  # "temperature" | "current" | "cooling"
     level: str  # the new level: "ok" | "warning" | "trip"
-    value: float  # K for temperature, A for current
+    value: float  # K for temperature (and the cooling residual), A for current
     threshold: float
 
 
@@ -46,10 +49,13 @@ def evaluate(
     i60 = est.limits.short_time_current_60s_a
     cur = _level(est.current_rms_a, i600, max(i60, i600), state.get("current", "ok"),
                  HYSTERESIS_FRACTION * i600, HYSTERESIS_FRACTION * i60)  # fmt: skip
+    cool = est.cooling
+    cooling = "warning" if cool.alarm else "ok"
     for kind, level, value, threshold in (
         ("temperature", temp, est.temperature_rise_k,
          limits.trip_rise_k if temp == "trip" else limits.warning_rise_k),
         ("current", cur, est.current_rms_a, i60 if cur == "trip" else i600),
+        ("cooling", cooling, cool.residual_k or 0.0, cool.threshold_k or 0.0),
     ):  # fmt: skip
         if state.get(kind, "ok") != level:
             state[kind] = level

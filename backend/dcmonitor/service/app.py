@@ -16,7 +16,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from dcmonitor.estimation.estimator import InvalidSamplesError
+from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter
 from dcmonitor.service.deps import refuse_unknown_query
 from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack, refusal
@@ -56,6 +56,10 @@ async def _purge_periodically(store: Store, settings: Settings) -> None:
         await asyncio.sleep(PURGE_EVERY_S)
 
 
+def _warm_up_kernel() -> None:
+    DriveEstimator().process([1e-3, 2e-3], [0.0, 0.0], [0.0, 0.0])
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
 
@@ -66,6 +70,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                       max_batch_samples=settings.max_batch_samples,
                       hot_start_rise_k=settings.hot_start_rise_k)  # fmt: skip
         fleet.load()
+        # Compile (or load from numba's cache) the EKF kernel before serving: a first batch
+        # must not wait seconds for it, nor a gateway time out meanwhile.
+        await anyio.to_thread.run_sync(_warm_up_kernel)
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
         fleet.metrics = Metrics(fleet.metrics_view)
         app.state.auth = Authenticator(store, anonymous_read=settings.anonymous_read)

@@ -19,11 +19,16 @@ from typing import Any
 import anyio.to_thread
 import numpy as np
 
+from dcmonitor.estimation.calibration import CALIBRATED_RA0_RELATIVE_SD
+from dcmonitor.estimation.cooling import CoolingMonitor
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.service import alarms as alarm_logic
+from dcmonitor.service.cold_start import ColdCalibrator, Outcome
 from dcmonitor.service.live import LiveHub
 from dcmonitor.service.metrics import Metrics
 from dcmonitor.service.schemas import (
+    CoolingState,
+    DataQualityState,
     DriveConfig,
     Estimate,
     IngestAck,
@@ -96,6 +101,12 @@ class DriveRuntime:
     start: str = "new"
     #: Restored (or hot-started) and no current since: the temperature is a prediction.
     resumed: bool = False
+    #: The cooling-fault detector, fed the history rows (None until built).
+    cooling: CoolingMonitor | None = None
+    #: The cold-start calibration of Ra0 (armed when the motor is at ambient).
+    cold: ColdCalibrator = field(default_factory=ColdCalibrator)
+    #: Set by a batch whose cold calibration was applied: the store's record must follow.
+    config_changed: bool = False
 
     def is_duplicate(self, seq: int) -> bool:
         if self.last_seq is None:
@@ -109,13 +120,75 @@ class DriveRuntime:
         self.last_seq = seq
         self.applied.append(seq)
 
-    def save(self) -> tuple[dict[str, Any], list[Any], bool]:
-        return self.estimator.snapshot(), list(self.recent), self.resumed
+    def save(self) -> tuple[Any, ...]:
+        return (self.checkpoint(), list(self.recent), self.resumed, self.config, self.estimator,
+                self.cold.snapshot())  # fmt: skip
 
-    def restore(self, saved: tuple[dict[str, Any], list[Any], bool]) -> None:
-        self.estimator.restore(saved[0], other_parameters=True)
+    def restore(self, saved: tuple[Any, ...]) -> None:
+        """Back to :meth:`save`'s state (a batch failed: its calibration is undone too)."""
+        self.config, self.estimator = saved[3], saved[4]
+        if self.cooling is not None:
+            self.cooling.set_motor(self.config.motor.at_ambient(self.config.ambient_c))
+        self.resume(saved[0])
+        self.cold.restore(saved[5])
         self.recent = saved[1]
         self.resumed = saved[2]
+        self.config_changed = False
+
+    def checkpoint(self) -> dict[str, Any]:
+        """The estimator's snapshot with the cooling detector's (``"cooling"``), the cold
+        calibrator's (``"cold"``) and the Ra0 in use (``"ra0"``: a calibration is committed
+        with the batch that made it, even if the drive's record is not updated yet)."""
+        snap = self.estimator.snapshot()
+        if self.cooling is not None:
+            snap["cooling"] = self.cooling.snapshot()
+        snap["cold"] = self.cold.snapshot()
+        snap["ra0"] = {"Ra0": self.config.motor.Ra0,
+                       "ra0_relative_sd": self.config.estimator.ra0_relative_sd}  # fmt: skip
+        return snap
+
+    def resume(self, snap: dict[str, Any]) -> None:
+        """Restore a :meth:`checkpoint` (one without a detector's state keeps a fresh one)."""
+        self.estimator.restore(snap, other_parameters=True)
+        if self.cooling is not None and isinstance(snap.get("cooling"), dict):
+            self.cooling.restore(snap["cooling"])
+        if isinstance(snap.get("cold"), dict):
+            self.cold.restore(snap["cold"])
+
+    def recalibrate(self, outcome: Outcome) -> None:
+        """Use a cold calibration's Ra0, keeping the thermal memory: the resistance the
+        filter reads stays, ``Ra0 (1 + alpha theta)``, so the rise is restated for it."""
+        assert outcome.ra0_ohm is not None and outcome.ratio is not None
+        cfg = self.config
+        motor = cfg.motor.model_copy(update={"Ra0": outcome.ra0_ohm})
+        settings = cfg.estimator.model_copy(update={"ra0_relative_sd": CALIBRATED_RA0_RELATIVE_SD})
+        alpha = cfg.motor.at_ambient(self.estimator.ambient_c).alpha
+        snap = self.estimator.snapshot()
+        theta = float(snap["x"][2])
+        if alpha > 0.0:
+            snap["x"][2] = ((1.0 + alpha * theta) / outcome.ratio - 1.0) / alpha
+        est = DriveEstimator(motor, settings, ambient_c=self.estimator.ambient_c)
+        est.restore(snap, other_parameters=True)
+        self.estimator = est
+        self.config = cfg.model_copy(update={"motor": motor, "estimator": settings})
+        if self.cooling is not None:
+            self.cooling.set_motor(motor.at_ambient(cfg.ambient_c))
+        self.config_changed = True
+
+    def adopt_checkpoint_ra0(self, snap: dict[str, Any]) -> bool:
+        """A checkpoint with another Ra0 than the record (a calibration whose record update
+        was lost): take the checkpoint's. True if the configuration changed."""
+        ra0 = snap.get("ra0")
+        if not isinstance(ra0, dict) or float(ra0["Ra0"]) == self.config.motor.Ra0:
+            return False
+        motor = self.config.motor.model_copy(update={"Ra0": float(ra0["Ra0"])})
+        settings = self.config.estimator.model_copy(
+            update={"ra0_relative_sd": float(ra0["ra0_relative_sd"])})  # fmt: skip
+        self.config = self.config.model_copy(update={"motor": motor, "estimator": settings})
+        self.estimator = DriveEstimator(motor, settings, ambient_c=self.config.ambient_c)
+        if self.cooling is not None:
+            self.cooling.set_motor(motor.at_ambient(self.config.ambient_c))
+        return True
 
     @classmethod
     def build(cls, drive_id: str, config: DriveConfig, hot_rise_k: float | None = None
@@ -124,6 +197,7 @@ class DriveRuntime:
         est = DriveEstimator(config.motor, config.estimator, ambient_c=config.ambient_c,
                              initial_rise_k=hot_rise_k or 0.0)  # fmt: skip
         rt = cls(drive_id, config, est)
+        rt.cooling = CoolingMonitor(config.motor.at_ambient(config.ambient_c))
         if hot_rise_k is not None:
             rt.start, rt.resumed = "hot", True
         return rt
@@ -137,6 +211,11 @@ class DriveRuntime:
         rise = float(x[2])
         lim = est.thermal_limits(self.config.limits.trip_rise_k)
         current_rms, _ = est.operating_point
+        dq = est.data_quality
+        held = est.held
+        quality = DataQualityState(plausible=dq.plausible, reason=dq.reason,
+                                   checks=dq.check_names, since=dq.since_s,
+                                   flagged_at=dq.flagged_at_s, held=held)  # fmt: skip
         return Estimate(
             drive_id=self.drive_id,
             t=t,
@@ -152,6 +231,7 @@ class DriveRuntime:
             # Over the last ~1 s, not at the last sample: in discontinuous conduction the
             # current is zero between pulses while the drive is loaded.
             observable=not self.resumed
+            and not held
             and current_rms >= self.config.estimator.observable_current_a,
             limits=Limits(
                 continuous_current_a=lim.continuous_current_a,
@@ -162,19 +242,39 @@ class DriveRuntime:
             alarm=alarm_logic.worst(self.alarm_state),
             start=self.start,
             resumed=self.resumed,
+            data_quality=quality,
+            cooling=self._cooling_state(),
+        )
+
+    def _cooling_state(self) -> CoolingState:
+        if self.cooling is None:
+            return CoolingState()
+        st = self.cooling.status
+        return CoolingState(
+            alarm=st.alarm,
+            residual_k=finite_or_none(st.residual_k),
+            threshold_k=finite_or_none(st.threshold_k),
+            since=st.since_s,
         )
 
     def apply(
         self, batch: SampleBatch, every_s: float, before: dict[str, Any]
-    ) -> tuple[list[HistoryRow], dict[str, Any]]:
+    ) -> tuple[list[HistoryRow], dict[str, Any], list[DataEvent]]:
         """Filter a batch (validated whole first: a bad one changes nothing).
 
         ``before`` is the estimator's snapshot before the batch (kept for the waveform).
+        Returns the history rows, the checkpoint and the data-quality events (a flag raised
+        or cleared during the batch).
         """
         n = len(batch.va)
-        t = batch.t0 + batch.dt * np.arange(n)
+        t = batch.t0 + batch.dt * np.arange(n, dtype=np.float64)
         va = np.asarray(batch.va, dtype=np.float64)
         ia = np.asarray(batch.ia, dtype=np.float64)
+        obs_a = self.config.estimator.observable_current_a
+        self.cold.note_standstill(t, ia, self.config.motor, obs_a)
+        plausible_before = self.estimator.data_quality.plausible
+        episodes_before = self.estimator.counters.episodes
+        ended_before = self.estimator.last_implausible_episode
         rows = self.estimator.process(t, va, ia, every_s=every_s)
         current, speed = self.estimator.operating_point
         if not (np.all(np.isfinite(self.estimator.state)) and math.isfinite(current)):
@@ -184,17 +284,64 @@ class DriveRuntime:
         self._keep_recent(before, t, va, ia)
         # Observed: the interval's RMS current reached the threshold, as for the estimate
         # (in discontinuous conduction most samples of a loaded drive have no current).
+        # Held for data quality, the temperature is a prediction too.
         obs_a = self.config.estimator.observable_current_a
         sd = rows.temperature_sd_k
         history = [
-            HistoryRow(float(r_t), float(temp), float(th), float(w), float(i), bool(i >= obs_a),
-                       float(s))
-            for r_t, temp, th, w, i, s in zip(
+            HistoryRow(float(r_t), float(temp), float(th), float(w), float(i),
+                       bool(i >= obs_a and held < 0.5), float(s), float(f))
+            for r_t, temp, th, w, i, s, f, held in zip(
                 rows.t_s, rows.temperature_c, rows.theta_k, rows.omega_mean_rad_s,
-                rows.ia_rms_a, sd, strict=True,
+                rows.ia_rms_a, sd, rows.flagged_fraction, rows.held_fraction, strict=True,
             )
         ]  # fmt: skip
-        return history, self.estimator.snapshot()
+        events = self._quality_events(plausible_before, episodes_before, ended_before)
+        if self.cooling is not None:
+            self.cooling.update(rows)
+        events += self._calibrate(t, va, ia)
+        return history, self.checkpoint(), events
+
+    def _calibrate(self, t: np.ndarray, va: np.ndarray, ia: np.ndarray) -> list[DataEvent]:
+        """Feed the cold calibrator; a ``calibration`` event (applied) or a
+        ``calibration_refused`` one (recorded, never applied) when its window is done."""
+        cfg = self.config
+        outcome = self.cold.feed(t, va, ia, cfg.motor, cfg.estimator, cfg.ambient_c)
+        if outcome is None:
+            return []
+        detail = {"reason": outcome.reason, "factor": outcome.ratio,
+                  "message": outcome.message, "ra0_before_ohm": cfg.motor.Ra0,
+                  "ra0_ohm": outcome.ra0_ohm}  # fmt: skip
+        if outcome.applied:
+            self.recalibrate(outcome)
+            return [DataEvent(float(t[-1]), "calibration", detail)]
+        return [DataEvent(float(t[-1]), "calibration_refused", detail)]
+
+    def _quality_events(
+        self, plausible_before: bool, episodes_before: int, ended_before: Any
+    ) -> list[DataEvent]:
+        """``data_implausible`` when a flag was raised during the batch, ``data_plausible``
+        when one cleared (both, in order, for an episode that began and ended in it)."""
+        est = self.estimator
+        now = est.data_quality
+        began = est.counters.episodes - episodes_before
+        ended = est.last_implausible_episode
+        out: list[DataEvent] = []
+
+        def start(since: float | None, at: float | None, checks: list[str],
+                  reason: str | None) -> None:  # fmt: skip
+            out.append(DataEvent(at if at is not None else 0.0, "data_implausible", {
+                "reason": reason, "checks": checks, "since": since, "flagged_at": at}))  # fmt: skip
+
+        if ended is not None and ended != ended_before:  # an episode ended in this batch
+            if plausible_before:  # and began in it
+                start(ended.since_s, ended.flagged_at_s, ended.check_names, ended.reason)
+            out.append(DataEvent(ended.ended_at_s, "data_plausible", {
+                "reason": ended.reason, "checks": ended.check_names, "since": ended.since_s,
+                "flagged_at": ended.flagged_at_s,
+                "duration_s": ended.ended_at_s - ended.since_s}))  # fmt: skip
+        if not now.plausible and (plausible_before or began > 0):
+            start(now.since_s, now.flagged_at_s, now.check_names, now.reason)
+        return out
 
     def _keep_recent(self, before: dict[str, Any], t: np.ndarray, va: np.ndarray,
                      ia: np.ndarray) -> None:  # fmt: skip
@@ -265,7 +412,11 @@ class Fleet:
                 cp = self._store.checkpoint(rec.id)
                 if cp is None:
                     raise ValueError("no checkpoint")
-                rt.estimator.restore(cp[1], other_parameters=True)
+                if rt.adopt_checkpoint_ra0(cp[1]):  # a calibration the record missed
+                    config = rt.config
+                    self._store.update_drive(DriveRecord(rec.id, config.model_dump(mode="json"),
+                                                         rec.created_at, time.time()))  # fmt: skip
+                rt.resume(cp[1])
                 rt.start, rt.resumed = "checkpoint", True
             except Exception as e:  # any way a checkpoint can be unusable: never fatal
                 log.warning("drive %s: %s; hot start", rec.id, e or type(e).__name__)
@@ -303,8 +454,18 @@ class Fleet:
             self._store.create_drive, rec
         ):
             raise DriveExists(drive_id)
-        self._drives[drive_id] = self._build(drive_id, config)
+        rt = self._build(drive_id, config)
+        rt.cold.arm("new drive")  # its first run is cold: calibrate Ra0 from it
+        self._drives[drive_id] = rt
         return rec
+
+    async def declare_cold(self, drive_id: str) -> None:
+        """An admin says the motor is at ambient now: calibrate Ra0 from its next run."""
+        rt = await self._locked(drive_id)
+        try:
+            rt.cold.arm("declared cold")
+        finally:
+            rt.lock.release()
 
     async def _locked(self, drive_id: str) -> DriveRuntime:
         """The drive's present runtime, its lock held (re-read after waiting: a PATCH may
@@ -341,6 +502,8 @@ class Fleet:
                 fresh["ambient_c"] = snap["ambient_c"]
                 snap = fresh
             new.estimator.restore(snap, other_parameters=True)
+            if rt.cooling is not None and new.cooling is not None:  # its learnt model stays
+                new.cooling.restore(rt.cooling.snapshot())
             new.last_seq = rt.last_seq
             await anyio.to_thread.run_sync(self._store.update_drive, rec)
             new.lock = rt.lock
@@ -411,7 +574,8 @@ class Fleet:
                 and batch.t0 - last_t > rt.config.estimator.max_step_s):  # fmt: skip
             # The first batch after a restart: the downtime is taken as standstill.
             rt.estimator.rest_until(batch.t0 - batch.dt)
-        rows, snap = rt.apply(batch, self._every, before)
+        rows, snap, quality_events = rt.apply(batch, self._every, before)
+        events += quality_events
         alarm_state = dict(rt.alarm_state)
         est = rt.estimate()
         changes = [] if est is None else alarm_logic.evaluate(est, rt.config.limits, alarm_state)
@@ -419,6 +583,15 @@ class Fleet:
                    for c in changes if est is not None]  # fmt: skip
         self._store.commit_batch(rt.drive_id, batch.seq, rows, snap, updates,
                                  samples=len(batch.va), events=events)  # fmt: skip
+        if rt.config_changed:
+            # A cold calibration: the checkpoint just committed holds its Ra0 already, so
+            # a crash before this update is repaired at the next start (adopt_checkpoint_ra0).
+            stored = self._store.get_drive(rt.drive_id)
+            if stored is not None:
+                self._store.update_drive(DriveRecord(
+                    rt.drive_id, rt.config.model_dump(mode="json"), stored.created_at,
+                    time.time()))  # fmt: skip
+            rt.config_changed = False
         if est is not None:  # with the alarm level just committed
             est = est.model_copy(update={"alarm": alarm_logic.worst(alarm_state)})
         return est, alarm_state, changes

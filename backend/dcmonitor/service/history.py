@@ -27,7 +27,8 @@ def downsample(
     stay gaps. ``observable_fraction`` tells how much of a bucket was observed.
     ``temperature_sd_k`` is the RMS of the rows' temperature standard deviations,
     the square root of their mean variance, K (rows without one left out; None if
-    none has one).
+    none has one); ``implausible_fraction`` the mean of the rows' fractions of samples
+    flagged implausible, 1 (likewise).
     With ``block_s`` (s), as read from the store's rollup: rows go whole blocks
     ``[b*block_s, (b+1)*block_s)`` at a time, each to the bucket holding its start.
     """
@@ -38,7 +39,8 @@ def downsample(
         rows = [r for r in rows if start <= r.t <= end]
     if not rows:
         empty: dict[str, Any] = {f"{f}_{s}": [] for f in FIELDS for s in ("mean", "min", "max")}
-        return {"t": [], "n": [], **empty, "observable_fraction": [], "temperature_sd_k": []}
+        return {"t": [], "n": [], **empty, "observable_fraction": [], "temperature_sd_k": [],
+                "implausible_fraction": []}  # fmt: skip
     t = np.array([r.t for r in rows])
     at = t if block_s is None else np.maximum(np.floor(t / block_s) * block_s, start)
     width = (end - start) / max_points
@@ -65,6 +67,12 @@ def downsample(
     var_n = np.add.reduceat(has_sd.astype(np.int64), first)
     out["temperature_sd_k"] = [math.sqrt(s / k) if k else None
                                for s, k in zip(var_sum, var_n, strict=True)]  # fmt: skip
+    has_f = np.array([r.implausible_fraction is not None for r in rows])
+    flagged = np.array([r.implausible_fraction or 0.0 for r in rows], dtype=np.float64)
+    f_sum = np.add.reduceat(flagged, first)
+    f_n = np.add.reduceat(has_f.astype(np.int64), first)
+    out["implausible_fraction"] = [float(s / k) if k else None
+                                   for s, k in zip(f_sum, f_n, strict=True)]  # fmt: skip
     return out
 
 

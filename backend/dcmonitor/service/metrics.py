@@ -76,6 +76,10 @@ class _FleetCollector(Collector):
             "observed": GaugeMetricFamily("dcmonitor_observable",
                                           "1 if the temperature is observed, 0 if predicted",
                                           labels=["drive"]),
+            "plausible": GaugeMetricFamily("dcmonitor_data_plausible",
+                                           "1 if the samples are plausible, 0 if flagged "
+                                           "implausible (the estimate held as a prediction)",
+                                           labels=["drive"]),
             "alarms": GaugeMetricFamily("dcmonitor_active_alarms", "active alarms",
                                         labels=["drive"]),
         }  # fmt: skip
@@ -90,6 +94,7 @@ class _FleetCollector(Collector):
                 ("cont", est.limits.continuous_current_a),
                 ("ttl", math.inf if ttl is None else ttl), ("age", now - est.t),
                 ("observed", 1.0 if est.observable else 0.0),
+                ("plausible", 1.0 if est.data_quality.plausible else 0.0),
             ):  # fmt: skip
                 fams[key].add_metric([drive_id], value)
         yield from fams.values()

@@ -116,6 +116,59 @@ class Limits(BaseModel):
     time_to_limit_s: float | None = Field(description="s at the present current; null: never")
 
 
+#: What ``implausible_fraction`` means, wherever it appears (history, replay).
+IMPLAUSIBLE_FRACTION_DESCRIPTION = (
+    "fraction of the interval's samples flagged implausible (a frozen, flat-topped, "
+    "sign-reversed or lost current channel): the estimate was held as a model prediction, 1"
+)
+
+
+class DataQualityState(BaseModel):
+    """Whether the drive's samples are plausible, judged from the filter's innovations."""
+
+    plausible: bool = Field(
+        True,
+        description="false: no state the model allows explains the samples (a frozen, "
+        "flat-topped, sign-reversed or lost current channel); the estimate is held as a model "
+        "prediction from the last good one instead of believed",
+    )
+    reason: str | None = Field(
+        None, description="the most specific check that fired, in words; null while plausible"
+    )
+    checks: list[str] = Field(
+        default_factory=list,
+        description="every check that fired: frozen, flat_topped, sign_reversed, current_lost, "
+        "inconsistent",
+    )
+    since: float | None = Field(
+        None,
+        description="epoch s: the time of the last good estimate the prediction is held from; "
+        "null while plausible",
+    )
+    flagged_at: float | None = Field(None, description="epoch s: when the flag was raised")
+    held: bool = Field(
+        False,
+        description="the estimate is held as a prediction for data quality (flagged, or "
+        "suspect for less than implausible_persist_s)",
+    )
+
+
+class CoolingState(BaseModel):
+    """The cooling-fault detector's verdict (``dcmonitor.estimation.cooling``)."""
+
+    alarm: bool = Field(
+        False,
+        description="true: the observed temperature runs above what the motor's own recent "
+        "thermal model predicts for the measured losses (blocked vents, a dead fan)",
+    )
+    residual_k: float | None = Field(
+        None, description="observed minus predicted rise, K; null while not judged (the "
+        "operating point has not held long enough)",
+    )  # fmt: skip
+    threshold_k: float | None = Field(None, description="the residual that alarms, K")
+    since: float | None = Field(None, description="epoch s: when the alarm was raised")
+
+
 class Estimate(BaseModel):
     drive_id: str
     t: float = Field(description="time of the estimate, epoch s")
@@ -129,7 +182,10 @@ class Estimate(BaseModel):
     )
     current_a: float = Field(description="filtered armature current, A")
     current_rms_a: float = Field(description="RMS current over the last ~1 s, A")
-    observable: bool = Field(description="false: the temperature is a model prediction only")
+    observable: bool = Field(
+        description="false: the temperature is a model prediction only (no current, or the "
+        "samples are held as implausible)"
+    )
     limits: Limits
     alarm: str = Field(description="ok | warning | trip")
     start: str = Field(
@@ -140,6 +196,13 @@ class Estimate(BaseModel):
     )
     resumed: bool = Field(
         False, description="restored or hot-started and no current since: a model prediction"
+    )
+    data_quality: DataQualityState = Field(
+        default_factory=DataQualityState,
+        description="whether the samples are plausible; while not, the estimate is a prediction",
+    )
+    cooling: CoolingState = Field(
+        default_factory=CoolingState, description="the cooling-fault detector's verdict"
     )
 
 

@@ -37,7 +37,7 @@ export class AlarmsView {
       this.body.append(el("tr", {}, el("td", { colspan: 7, class: "empty" }, "no alarms")));
     }
     for (const a of alarms.reverse()) {
-      const unit = a.kind === "temperature" ? "K" : "A";
+      const unit = a.kind === "current" ? "A" : "K"; // temperature and cooling: K
       const ack = a.acked_by
         ? `${a.acked_by}, ${fmt.localTime(a.acked_at)}`
         : "";

@@ -35,8 +35,13 @@ function hline(y, color, label) {
 export const BAND_SIGMAS = 2;
 /** Legend name of the band's upper edge (tests look the trace up by it). */
 export const BAND_NAME = `±${BAND_SIGMAS}σ of the estimate (°C)`;
+/** Legend name of the temperature held while the samples are implausible (tests use it). */
+export const HELD_NAME = "prediction, implausible data (°C)";
 // Temperature chart traces: the band's two edges first, drawn under the estimate.
-const T_BAND_LO = 0, T_BAND_HI = 1, T_OBSERVED = 2, T_MODEL = 3;
+const T_BAND_LO = 0, T_BAND_HI = 1, T_OBSERVED = 2, T_MODEL = 3, T_HELD = 4;
+
+/** Whether an estimate (or history bucket) is held as a prediction for data quality. */
+const heldFor = (e) => Boolean(e.data_quality && (e.data_quality.held || !e.data_quality.plausible));
 
 /** Temperature (observed / model only, in a ±2σ band) against warning and trip, speed, and
  * current with limits. */
@@ -54,6 +59,8 @@ export class LiveCharts {
       line("armature, observed (°C)", "#1f5fa8", { connectgaps: false }),
       line("model prediction only, no current (°C)", "#888",
            { line: { color: "#888", dash: "dot" }, connectgaps: false }),
+      line(HELD_NAME, "#d35400",
+           { line: { color: "#d35400", dash: "dot", width: 2.5 }, connectgaps: false }),
     ], baseLayout("Armature temperature", "°C"), CONFIG);
     Plotly.newPlot(speedEl, [
       line("speed (rad/s)", "#2a7d2a"),
@@ -92,6 +99,8 @@ export class LiveCharts {
       this.queue.push({ t: h.t[k], temperature_c: h.temperature_c_mean[k],
                         temperature_sd_k: h.temperature_sd_k ? h.temperature_sd_k[k] : null,
                         observable: h.observable_fraction[k] >= 0.5,
+                        data_quality: { plausible: !(h.implausible_fraction &&
+                                                     h.implausible_fraction[k] >= 0.5) },
                         speed_rad_s: h.speed_rad_s_mean[k], current_rms_a: h.current_rms_a_mean[k],
                         limits });
     }
@@ -102,14 +111,16 @@ export class LiveCharts {
     const q = this.queue.sort((a, b) => a.t - b.t);
     this.queue = [];
     const x = q.map((e) => localIso(e.t));
-    const obs = q.map((e) => (e.observable ? e.temperature_c : null));
-    const model = q.map((e) => (e.observable ? null : e.temperature_c));
+    const held = q.map((e) => (heldFor(e) ? e.temperature_c : null));
+    const obs = q.map((e) => (e.observable && !heldFor(e) ? e.temperature_c : null));
+    const model = q.map((e) => (e.observable || heldFor(e) ? null : e.temperature_c));
     // A bucket stored without a standard deviation (an older version) leaves a gap.
     const edge = (sign) => q.map((e) => (Number.isFinite(e.temperature_sd_k)
       ? e.temperature_c + sign * BAND_SIGMAS * e.temperature_sd_k : null));
     const n = LIVE_WINDOW_POINTS;
-    Plotly.extendTraces(this.els[0], { x: [x, x, x, x], y: [edge(-1), edge(1), obs, model] },
-                        [T_BAND_LO, T_BAND_HI, T_OBSERVED, T_MODEL], n);
+    Plotly.extendTraces(this.els[0], { x: [x, x, x, x, x],
+                                       y: [edge(-1), edge(1), obs, model, held] },
+                        [T_BAND_LO, T_BAND_HI, T_OBSERVED, T_MODEL, T_HELD], n);
     const w = q.map((e) => e.speed_rad_s);
     Plotly.extendTraces(this.els[1], { x: [x, x], y: [w, w.map((v) => v * RPM_PER_RAD_S)] },
                         [0, 1], n);
@@ -173,6 +184,14 @@ export function drawHistory(el, h, quantity, range) {
     { x, y: h[`${quantity}_mean`], name: `mean (${q.unit})`, type: "scatter", mode: "lines",
       line: { color: "#1f5fa8" } },
   ];
+  if (quantity === "temperature_c" && h.implausible_fraction) {
+    // Buckets where the samples were implausible: the temperature there was held.
+    const held = h.temperature_c_mean.map((m, k) => (h.implausible_fraction[k] > 0 ? m : null));
+    if (held.some((v) => v !== null)) {
+      traces.push({ x, y: held, name: HELD_NAME, type: "scatter", mode: "markers",
+                    marker: { color: "#d35400", size: 5 } });
+    }
+  }
   if (quantity === "temperature_c" && h.temperature_sd_k) {
     const edge = (sign) => h.temperature_c_mean.map((m, k) => {
       const sd = h.temperature_sd_k[k];

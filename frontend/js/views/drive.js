@@ -2,8 +2,9 @@
 
 import { LiveConnection, getDrive, getEstimate, getHistory, getWaveform } from "../api.js";
 import * as fmt from "../format.js";
-import { EstimateAge, RPM_PER_RAD_S, driveState, thresholdsC } from "../model.js";
+import { EstimateAge, RPM_PER_RAD_S, dataQuality, driveState, thresholdsC } from "../model.js";
 import { AlarmsView } from "./alarms.js";
+import { CalibrationView } from "./calibration.js";
 import {
   HISTORY_QUANTITIES, LiveCharts, drawHistory, drawWaveform, onXRange, purge,
 } from "./charts.js";
@@ -69,8 +70,10 @@ export class DrivePage {
     this.timers.push(setInterval(() => this._waveform(), 2000));
     this.timers.push(setInterval(() => this._summary(this.est), 5000)); // staleness
     this.timers.push(setInterval(() => this.alarms.refresh(), 15000)); // others' acks
+    this.timers.push(setInterval(() => this.calibration.refresh(), 15000));
     this._waveform();
     this.alarms.refresh();
+    this.calibration.refresh();
     this._history(RANGES["1 h"]);
   }
 
@@ -91,6 +94,7 @@ export class DrivePage {
     this.title = el("h1", {}, d.name || d.id);
     this.state = el("span", { class: "state" });
     this.alarmBadge = el("span", { class: "badge" });
+    this.qualityBadge = el("span", { class: "badge dq", id: "drive-data-quality" });
     const card = (label, id) => {
       const value = el("div", { class: "value", id });
       const sub = el("div", { class: "sub" });
@@ -128,10 +132,11 @@ export class DrivePage {
                                   onclick: () => this._customRange() }, "custom");
     this.historyInfo = el("span", { class: "sub", id: "history-info" });
     const alarmBox = el("div", {});
+    const calibrationBox = el("div", {});
     const configBox = el("div", {});
     this.shell.root.append(
       el("header", { class: "drive-head" }, this.title, el("span", { class: "id" }, d.id), this.state,
-         this.alarmBadge),
+         this.alarmBadge, this.qualityBadge),
       el("section", { class: "cards" }, ...Object.values(this.cards).map((c) => c.node)),
       el("section", { class: "charts" }, this.tempChart, this.speedChart, this.currentChart, this.waveChart),
       el("section", { class: "history" }, el("h2", {}, "History"),
@@ -139,8 +144,10 @@ export class DrivePage {
             el("label", {}, "to ", this.to), custom, this.quantity, this.historyInfo),
          this.historyChart),
       el("section", {}, el("h2", {}, "Alarms"), alarmBox),
+      el("section", {}, el("h2", {}, "Cold-resistance calibration"), calibrationBox),
       el("section", {}, el("h2", {}, "Configuration"), configBox));
     this.alarms = new AlarmsView(alarmBox, d.id, ["admin", "viewer"].includes(this.me.role));
+    this.calibration = new CalibrationView(calibrationBox, d.id, this.me.role === "admin");
     this.config = new ConfigView(configBox, d, this.me.role === "admin", (saved) => {
       this.drive = saved;
       this.title.textContent = saved.name || saved.id;
@@ -168,6 +175,14 @@ export class DrivePage {
     setClass(this.alarmBadge, `badge level-${level}`);
     this.alarmBadge.id = "drive-alarm";
     this.alarmBadge.dataset.level = level;
+    const dq = dataQuality(est);
+    this.qualityBadge.dataset.state = dq.state;
+    setText(this.qualityBadge, dq.state === "implausible"
+      ? `implausible data: ${dq.reason} · held since ${fmt.localTime(dq.since)}`
+      : dq.state === "held" ? "data suspect: held as a prediction" : "data plausible");
+    setClass(this.qualityBadge, `badge dq dq-${dq.state}`);
+    this.qualityBadge.title = dq.state === "implausible" ? `checks that fired: ${dq.checks.join(", ")}`
+      : "the samples are checked against the motor model's innovations";
     if (!est) return;
     const c = this.cards;
     const { tripC } = thresholdsC(this.drive);
@@ -175,8 +190,10 @@ export class DrivePage {
     setText(c.temp.sd, `${fmt.plusMinusK(est.temperature_sd_k)} (1σ)`);
     const origin = { checkpoint: " · resumed after a restart", hot: " · hot start (no usable " +
                      "checkpoint)" }[est.start] || "";
+    const predicted = dq.prediction ? " · held as a prediction (implausible data)"
+      : " · model prediction only (no current)";
     setText(c.temp.sub, `rise ${fmt.kelvin(est.temperature_rise_k)}, trip at ${fmt.degC(tripC)}` +
-      (est.observable ? "" : " · model prediction only (no current)") +
+      (est.observable ? "" : predicted) +
       (est.resumed || est.start === "hot" ? origin : ""));
     setClass(c.temp.node, `card${est.observable ? "" : " model-only"} level-${level}`);
     setText(c.speed.value, fmt.radS(est.speed_rad_s));

@@ -3,7 +3,7 @@
 import { LiveConnection, listAlarms, listDrives } from "../api.js";
 import * as fmt from "../format.js";
 import {
-  EstimateAge, RPM_PER_RAD_S, driveState, fleetRows, fraction, thresholdsC,
+  EstimateAge, RPM_PER_RAD_S, dataQuality, driveState, fleetRows, fraction, thresholdsC,
 } from "../model.js";
 import { clear, el, setClass, setText, setTitle } from "./dom.js";
 
@@ -149,6 +149,8 @@ class FleetRow {
     this.link = el("a", {});
     this.id = el("span", { class: "id" });
     this.state = el("span", {});
+    // Shown only while the samples are implausible (the estimate held as a prediction).
+    this.quality = el("span", { class: "badge dq", hidden: true });
     this.temp = el("span", { class: "value" });
     this.rise = el("span", { class: "sub" });
     this.tempFill = el("div", { class: "fill" });
@@ -165,7 +167,7 @@ class FleetRow {
       el("div", { class: "bar", title: "0 K rise … trip" }, this.tempFill, this.warnMark));
     this.tr = el("tr", {},
       el("td", { class: "name" }, this.link, this.id),
-      el("td", {}, this.state),
+      el("td", {}, this.state, this.quality),
       this.tempCell,
       el("td", {}, this.speed, this.rpm),
       el("td", {}, this.current, el("div", { class: "bar" }, this.currentFill)),
@@ -204,8 +206,18 @@ class FleetRow {
     this.currentFill.style.width = `${100 * fraction(est ? est.current_rms_a : 0, cont)}%`;
     setClass(this.currentFill, `fill${over ? " level-warning" : ""}`);
     setText(this.ttl, est ? fmt.duration(est.limits.time_to_limit_s) : "—");
+    const dq = dataQuality(est);
+    this.tr.dataset.quality = dq.state;
+    this.quality.hidden = dq.state === "ok";
+    setText(this.quality, dq.state === "implausible" ? `implausible data: ${dq.reason}`
+      : dq.state === "held" ? "data suspect" : "");
+    setClass(this.quality, `badge dq dq-${dq.state}`);
+    setTitle(this.quality, dq.state === "implausible" ? "the samples cannot be explained by " +
+      `the motor model (${dq.checks.join(", ")}); the estimate is a prediction held from ` +
+      `${fmt.localTime(dq.since)}` : "");
     const observed = est && est.observable;
-    setText(this.obs, est ? (observed ? "observed" : "model only (no current)") : "—");
+    const why = dq.prediction ? "prediction (implausible data)" : "model only (no current)";
+    setText(this.obs, est ? (observed ? "observed" : why) : "—");
     setClass(this.obs, observed ? "obs" : "obs model-only");
 
     const key = alarms.map((a) => `${a.id}:${a.level}:${a.acked_by ? 1 : 0}`).join(",");

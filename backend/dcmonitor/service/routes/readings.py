@@ -73,7 +73,9 @@ async def get_history(
     ``observable_fraction`` (share of rows observed), and ``temperature_sd_k``: the RMS
     of the rows' standard deviations of the temperature estimate (from the filter's
     covariance, the square root of their mean variance), K, the same for the rise and the
-    absolute temperature; null for rows stored before it was recorded."""
+    absolute temperature; null for rows stored before it was recorded; and
+    ``implausible_fraction``: the mean of the rows' fractions of samples flagged implausible
+    (the estimate held as a model prediction), 1; null likewise."""
     t_end = _epoch("end", end, time.time())
     t_start = _epoch("start", start, t_end - 3600.0)
     if not (math.isfinite(t_start) and math.isfinite(t_end)) or t_start >= t_end:
@@ -108,8 +110,15 @@ async def get_events(
     start: Annotated[str | None, Query(description="epoch s or ISO 8601; default 0")] = None,
     end: Annotated[str | None, Query(description="epoch s or ISO 8601; default now")] = None,
 ) -> list[dict[str, Any]]:
-    """Data events: ``seq_gap`` (batches never received) and ``time_gap`` (a pause longer
-    than the estimator's ``max_step_s``), each with ``t`` (epoch s) and its ``detail``."""
+    """Data events, each with ``t`` (epoch s) and its detail: ``seq_gap`` (batches never
+    received), ``time_gap`` (a pause longer than the estimator's ``max_step_s``),
+    ``data_implausible`` (the samples were flagged implausible: ``reason``, ``checks``,
+    ``since`` the last good estimate's time and ``flagged_at``, epoch s),
+    ``data_plausible`` (they became plausible again: the same, and ``duration_s``),
+    ``calibration`` (the cold resistance was calibrated and applied: ``reason`` why the
+    motor was taken to be cold, ``factor`` Ra0 found / configured (1), ``ra0_before_ohm``
+    and ``ra0_ohm``) and ``calibration_refused`` (a factor beyond 15 %, or too little
+    running: recorded, never applied; ``ra0_ohm`` null)."""
     t_end = _epoch("end", end, time.time())
     t_start = _epoch("start", start, 0.0)
     events = await anyio.to_thread.run_sync(store.events, drive.drive_id, t_start, t_end)

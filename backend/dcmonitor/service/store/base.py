@@ -31,6 +31,9 @@ class HistoryRow:
     #: Standard deviation of the temperature estimate (rise and absolute alike) from the
     #: filter's covariance, K; None for rows stored before it was recorded.
     temperature_sd_k: float | None = None
+    #: Fraction of the interval's samples flagged implausible (the estimate held as a
+    #: prediction), 1; None for rows stored before it was recorded.
+    implausible_fraction: float | None = None
 
 
 @dataclass(frozen=True)
@@ -63,7 +66,8 @@ class DataEvent:
     """Something about a drive's data stream, e.g. a gap: ``kind`` and JSON-able ``detail``."""
 
     t: float  # epoch s (drive time)
-    kind: str  # "seq_gap" | "time_gap"
+    kind: str  # "seq_gap" | "time_gap" | "data_implausible" | "data_plausible" | "calibration"
+    # | "calibration_refused"
     detail: dict[str, Any]
 
 
@@ -142,7 +146,8 @@ class Store(Protocol):
     def history_buckets(
         self, drive_id: str, start: float, end: float, max_points: int
     ) -> dict[str, list[Any]]:
-        """Columns ``t``, ``n``, ``<field>_mean|_min|_max``, ``observable_fraction`` and
+        """Columns ``t``, ``n``, ``<field>_mean|_min|_max``, ``observable_fraction``,
         ``temperature_sd_k``: the RMS of the rows' standard deviations, i.e. the square root
-        of their mean variance, K (None for a bucket of rows stored without one)."""
+        of their mean variance, K (None for a bucket of rows stored without one), and
+        ``implausible_fraction``: the mean of the rows' flagged fractions (None likewise)."""
         ...

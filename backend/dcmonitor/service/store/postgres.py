@@ -17,7 +17,7 @@ from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 POSTGRES = Dialect("postgresql", (psycopg.Error,), begin="BEGIN", least="LEAST",
                    greatest="GREATEST", double="DOUBLE PRECISION")  # fmt: skip
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 _F = "DOUBLE PRECISION"
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
@@ -27,7 +27,7 @@ CREATE TABLE IF NOT EXISTS drives (
 CREATE TABLE IF NOT EXISTS history (
     drive_id TEXT NOT NULL, t {_F} NOT NULL, temperature_c {_F} NOT NULL, rise_k {_F} NOT NULL,
     speed_rad_s {_F} NOT NULL, current_rms_a {_F} NOT NULL, observable INTEGER NOT NULL,
-    temperature_sd_k {_F},
+    temperature_sd_k {_F}, implausible_fraction {_F},
     PRIMARY KEY (drive_id, t)
 );
 CREATE TABLE IF NOT EXISTS checkpoints (
@@ -57,6 +57,7 @@ CREATE TABLE IF NOT EXISTS history_rollup (
     current_rms_a_sum {_F}, current_rms_a_min {_F}, current_rms_a_max {_F},
     observable_sum BIGINT NOT NULL,
     temperature_var_sum {_F} NOT NULL DEFAULT 0, temperature_var_n BIGINT NOT NULL DEFAULT 0,
+    implausible_sum {_F} NOT NULL DEFAULT 0, implausible_n BIGINT NOT NULL DEFAULT 0,
     PRIMARY KEY (drive_id, b)
 );
 -- Schema 3 on a database of an older version: the temperature's standard deviation (NULL
@@ -64,6 +65,10 @@ CREATE TABLE IF NOT EXISTS history_rollup (
 ALTER TABLE history ADD COLUMN IF NOT EXISTS temperature_sd_k {_F};
 ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS temperature_var_sum {_F} NOT NULL DEFAULT 0;
 ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS temperature_var_n BIGINT NOT NULL DEFAULT 0;
+-- Schema 4: the fraction of samples flagged implausible (NULL in older rows) and its rollup.
+ALTER TABLE history ADD COLUMN IF NOT EXISTS implausible_fraction {_F};
+ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS implausible_sum {_F} NOT NULL DEFAULT 0;
+ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS implausible_n BIGINT NOT NULL DEFAULT 0;
 """
 
 

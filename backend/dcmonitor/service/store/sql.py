@@ -43,11 +43,13 @@ ROLLUP_MIN_BUCKET_S = 4 * ROLLUP_S
 # The temperature's standard deviation (K) is rolled up as the sum of its squares over the
 # rows that have one, and their count (rows stored by older versions have none): a bucket
 # reports the RMS of its rows' standard deviations, the square root of their mean variance.
+# The flagged fraction likewise: its sum over the rows that have one, and their count.
 _ROLLUP_COLS = ["t_last", "n"] + [f"{f}_{s}" for f in HISTORY_FIELDS
                                    for s in ("sum", "min", "max")] + [
-    "observable_sum", "temperature_var_sum", "temperature_var_n"]  # fmt: skip
+    "observable_sum", "temperature_var_sum", "temperature_var_n", "implausible_sum",
+    "implausible_n"]  # fmt: skip
 _HISTORY_COLS = ["temperature_c", "rise_k", "speed_rad_s", "current_rms_a", "observable",
-                 "temperature_sd_k"]  # fmt: skip
+                 "temperature_sd_k", "implausible_fraction"]  # fmt: skip
 # Columns named, not positional: an upgraded table has its added columns at the end.
 _INSERT_HISTORY = (
     f"INSERT INTO history (drive_id, t, {', '.join(_HISTORY_COLS)})"
@@ -123,7 +125,8 @@ class SqlStore:
             f" SELECT drive_id, {block} AS b, MAX(t), COUNT(*), "
             + ", ".join(f"SUM({f}), MIN({f}), MAX({f})" for f in HISTORY_FIELDS)
             + ", SUM(observable), COALESCE(SUM(temperature_sd_k * temperature_sd_k), 0),"
-            " COUNT(temperature_sd_k) FROM history WHERE drive_id = ? AND t >= ? AND t < ?"
+            " COUNT(temperature_sd_k), COALESCE(SUM(implausible_fraction), 0),"
+            " COUNT(implausible_fraction) FROM history WHERE drive_id = ? AND t >= ? AND t < ?"
             " GROUP BY drive_id, b ON CONFLICT (drive_id, b) DO UPDATE SET "
             + ", ".join(f"{c} = excluded.{c}" for c in _ROLLUP_COLS)
         )
@@ -290,7 +293,7 @@ class SqlStore:
     ) -> None:
         data = [
             (drive_id, r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
-             int(r.observable), r.temperature_sd_k)
+             int(r.observable), r.temperature_sd_k, r.implausible_fraction)
             for r in rows
         ]  # fmt: skip
         snap = json.dumps(checkpoint)
@@ -394,7 +397,8 @@ class SqlStore:
         counts whole in the bucket holding its start (or the first, if it starts before
         ``start``), so the outer edges widen by less than one block. ``temperature_sd_k``
         is the RMS of the rows' standard deviations (the square root of their mean
-        variance), K; None where no row of the bucket has one.
+        variance), K; None where no row of the bucket has one. ``implausible_fraction`` is
+        the mean of the rows' flagged fractions, 1 (None likewise).
         """
         width = (end - start) / max_points
         d = self.dialect
@@ -405,10 +409,12 @@ class SqlStore:
                              for f in HISTORY_FIELDS)  # fmt: skip
             var = (f"SUM(temperature_var_sum) /"
                    f" NULLIF(CAST(SUM(temperature_var_n) AS {d.double}), 0)")  # fmt: skip
+            flagged = (f"SUM(implausible_sum) /"
+                       f" NULLIF(CAST(SUM(implausible_n) AS {d.double}), 0)")  # fmt: skip
             sql = (
                 f"SELECT {d.least}({d.floor_int(f'({edge} - ?) / ?')}, ?) AS k, MAX(t_last),"
                 f" CAST(SUM(n) AS BIGINT), {aggs}, CAST(SUM(observable_sum) AS {d.double}) / {n},"
-                f" {var} FROM history_rollup WHERE drive_id = ? AND b >= ? AND b <= ?"
+                f" {var}, {flagged} FROM history_rollup WHERE drive_id = ? AND b >= ? AND b <= ?"
                 " GROUP BY k ORDER BY k"
             )
             args: tuple[Any, ...] = (start, start, width, max_points - 1, drive_id,
@@ -419,7 +425,7 @@ class SqlStore:
             sql = (
                 f"SELECT {d.least}({d.floor_int('(t - ?) / ?')}, ?) AS k, MAX(t), COUNT(*),"
                 f" {aggs}, AVG(CAST(observable AS {d.double})),"
-                " AVG(temperature_sd_k * temperature_sd_k) FROM history"
+                " AVG(temperature_sd_k * temperature_sd_k), AVG(implausible_fraction) FROM history"
                 " WHERE drive_id = ? AND t >= ? AND t <= ? GROUP BY k ORDER BY k"
             )
             args = (start, width, max_points - 1, drive_id, start, end)
@@ -428,9 +434,10 @@ class SqlStore:
         for k, f in enumerate(HISTORY_FIELDS):
             for j, stat in enumerate(("mean", "min", "max")):
                 out[f"{f}_{stat}"] = [r[3 + 3 * k + j] for r in rows]
-        out["observable_fraction"] = [r[-2] for r in rows]
-        out["temperature_sd_k"] = [None if r[-1] is None else math.sqrt(max(r[-1], 0.0))
+        out["observable_fraction"] = [r[-3] for r in rows]
+        out["temperature_sd_k"] = [None if r[-2] is None else math.sqrt(max(r[-2], 0.0))
                                    for r in rows]  # fmt: skip
+        out["implausible_fraction"] = [r[-1] for r in rows]
         return out
 
     # -- tokens ------------------------------------------------------------------------
@@ -463,13 +470,13 @@ class SqlStore:
             self._reader()
             .execute(
                 "SELECT t, temperature_c, rise_k, speed_rad_s, current_rms_a, observable,"
-                " temperature_sd_k FROM history WHERE drive_id = ? AND t >= ? AND t <= ?"
-                " ORDER BY t",
+                " temperature_sd_k, implausible_fraction FROM history"
+                " WHERE drive_id = ? AND t >= ? AND t <= ? ORDER BY t",
                 (drive_id, start, end),
             )
             .fetchall()
         )
-        return [HistoryRow(r[0], r[1], r[2], r[3], r[4], bool(r[5]), r[6]) for r in rows]
+        return [HistoryRow(r[0], r[1], r[2], r[3], r[4], bool(r[5]), r[6], r[7]) for r in rows]
 
 
 _TOKEN_COLS = "id, digest, role, drives, label, created_at, revoked_at"

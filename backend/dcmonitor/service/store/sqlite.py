@@ -10,7 +10,7 @@ from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 SQLITE = Dialect("sqlite", (sqlite3.Error,), begin="BEGIN IMMEDIATE", least="MIN",
                  greatest="MAX", double="REAL")  # fmt: skip
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS drives (
     id TEXT PRIMARY KEY, config TEXT NOT NULL, created_at REAL NOT NULL, updated_at REAL NOT NULL
@@ -18,7 +18,7 @@ CREATE TABLE IF NOT EXISTS drives (
 CREATE TABLE IF NOT EXISTS history (
     drive_id TEXT NOT NULL, t REAL NOT NULL, temperature_c REAL NOT NULL, rise_k REAL NOT NULL,
     speed_rad_s REAL NOT NULL, current_rms_a REAL NOT NULL, observable INTEGER NOT NULL,
-    temperature_sd_k REAL,
+    temperature_sd_k REAL, implausible_fraction REAL,
     PRIMARY KEY (drive_id, t)
 ) WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS checkpoints (
@@ -48,18 +48,23 @@ CREATE TABLE IF NOT EXISTS history_rollup (
     current_rms_a_sum REAL, current_rms_a_min REAL, current_rms_a_max REAL,
     observable_sum INTEGER NOT NULL,
     temperature_var_sum REAL NOT NULL DEFAULT 0, temperature_var_n INTEGER NOT NULL DEFAULT 0,
+    implausible_sum REAL NOT NULL DEFAULT 0, implausible_n INTEGER NOT NULL DEFAULT 0,
     PRIMARY KEY (drive_id, b)
 ) WITHOUT ROWID;
 """
 #: Columns added to tables of an older file, and the schema version that brought them:
 #: 2 the ingest counters, 3 the temperature's standard deviation (NULL in older rows) and
-#: its rollup (older blocks have no rows with one: 0 and 0).
+#: its rollup (older blocks have no rows with one: 0 and 0), 4 the fraction of samples
+#: flagged implausible and its rollup (likewise).
 _ADDED_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("checkpoints", "batches", "INTEGER NOT NULL DEFAULT 0"),
     ("checkpoints", "samples", "INTEGER NOT NULL DEFAULT 0"),
     ("history", "temperature_sd_k", "REAL"),
     ("history_rollup", "temperature_var_sum", "REAL NOT NULL DEFAULT 0"),
     ("history_rollup", "temperature_var_n", "INTEGER NOT NULL DEFAULT 0"),
+    ("history", "implausible_fraction", "REAL"),
+    ("history_rollup", "implausible_sum", "REAL NOT NULL DEFAULT 0"),
+    ("history_rollup", "implausible_n", "INTEGER NOT NULL DEFAULT 0"),
 )
 
 

@@ -1,0 +1,115 @@
+"""The service calibrates a drive's cold resistance by itself, records it, refuses a warm one.
+
+The plant's Ra0 is 6 % above the configured (nameplate) value: 15 K of
+temperature error for ever unless calibrated. Samples are stamped relative
+to now.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.simulation.plant import Converter, PlantParameters
+from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S
+from dcmonitor.simulation.schedule import Segment
+from dcmonitor.simulation.simulator import Simulation, simulate
+from serving import api_client, authorized, make_token
+
+DURATION_S = 400.0
+BATCH = 10_000
+
+
+def _run(rise_k: float) -> Simulation:
+    plant = PlantParameters(motor=MotorParameters(Ra0=3.43 * 1.06),
+                            converter=Converter(choke_h=0.15))  # fmt: skip
+    segs = [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
+    return simulate(plant, segs, DURATION_S, initial_rise_k=rise_k)
+
+
+@pytest.fixture(scope="module")
+def cold() -> Simulation:
+    return _run(0.0)
+
+
+def _stream(client: TestClient, sim: Simulation, t0: float, first_seq: int = 0) -> None:
+    for k, lo in enumerate(range(0, sim.t.size, BATCH)):
+        part = slice(lo, lo + BATCH)
+        batch = {"seq": first_seq + k, "t0": t0 + float(sim.t[lo]), "dt": 0.001,
+                 "va": sim.va[part].tolist(), "ia": sim.ia[part].tolist()}  # fmt: skip
+        r = client.post("/api/v1/drives/m1/samples", json=batch)
+        assert r.status_code == 200, r.text
+
+
+def _events(client: TestClient, kind: str) -> list[dict[str, object]]:
+    now = time.time()
+    r = client.get("/api/v1/drives/m1/events", params={"start": now - 86400, "end": now + 60})
+    assert r.status_code == 200, r.text
+    return [e for e in r.json() if e["kind"] == kind]
+
+
+def test_a_new_drive_calibrates_ra0_on_its_first_run(client: TestClient, cold: Simulation) -> None:
+    assert client.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+    _stream(client, cold, time.time() - DURATION_S - 30.0)
+    (event,) = _events(client, "calibration")
+    assert event["reason"] == "new drive"
+    assert event["factor"] == pytest.approx(1.06, abs=0.006)
+    assert event["ra0_before_ohm"] == 3.43
+    drive = client.get("/api/v1/drives/m1").json()
+    assert drive["motor"]["Ra0"] == pytest.approx(event["ra0_ohm"])
+    assert drive["estimator"]["ra0_relative_sd"] == 0.005
+    est = client.get("/api/v1/drives/m1/estimate").json()
+    truth = float(cold.truth_column("theta_w")[-1])
+    assert abs(est["temperature_rise_k"] - truth) < 1.5  # uncalibrated: 15 K off
+    assert not _events(client, "calibration_refused")
+
+
+def test_a_warm_first_run_is_refused_recorded_and_not_applied(client: TestClient) -> None:
+    assert client.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+    _stream(client, _run(40.0), time.time() - DURATION_S - 30.0)
+    (event,) = _events(client, "calibration_refused")
+    assert isinstance(event["factor"], float) and event["factor"] > 1.15
+    assert str(event["message"]).startswith("Ra0: the cold start reads 1.")
+    assert event["ra0_ohm"] is None
+    assert client.get("/api/v1/drives/m1").json()["motor"]["Ra0"] == 3.43
+    assert not _events(client, "calibration")
+
+
+def test_an_admin_declares_the_motor_cold_a_gateway_may_not(
+    client: TestClient, cold: Simulation
+) -> None:
+    assert client.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+    t0 = time.time() - 2 * DURATION_S - 60.0
+    _stream(client, cold, t0)  # the new drive's calibration
+    gateway = {"authorization": f"Bearer {make_token(client, 'gateway', 'm1')}"}
+    assert client.post("/api/v1/drives/m1/cold", headers=gateway).status_code == 403
+    r = client.post("/api/v1/drives/m1/cold")
+    assert r.status_code == 202 and r.json() == {"drive_id": "m1", "calibration": "armed"}
+    _stream(client, cold, t0 + DURATION_S + 10.0, first_seq=100)  # the same cold run again
+    events = _events(client, "calibration")
+    assert [e["reason"] for e in events] == ["new drive", "declared cold"]
+    assert events[1]["factor"] == pytest.approx(1.0, abs=0.006)  # already calibrated
+    assert client.post("/api/v1/drives/nope/cold").status_code == 404
+
+
+def test_a_calibration_survives_a_restart_even_if_the_record_missed_it(
+    tmp_path: Path, cold: Simulation
+) -> None:
+    url = f"sqlite:///{tmp_path / 'cal.db'}"
+    with api_client(url) as c:
+        authorized(c)
+        c.post("/api/v1/drives", json={"id": "m1"})
+        _stream(c, cold, time.time() - DURATION_S - 30.0)
+        calibrated = c.get("/api/v1/drives/m1").json()["motor"]["Ra0"]
+        store = c.app.state.store  # type: ignore[attr-defined]
+        rec = store.get_drive("m1")
+        # The crash window: the batch (and its checkpoint) committed, the record not updated.
+        nameplate = {**rec.config, "motor": MotorParameters().model_dump()}
+        store.update_drive(type(rec)(rec.id, nameplate, rec.created_at, rec.updated_at))
+    with api_client(url) as c:
+        authorized(c)
+        assert c.get("/api/v1/drives/m1").json()["motor"]["Ra0"] == calibrated != 3.43
