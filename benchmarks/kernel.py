@@ -76,7 +76,8 @@ def main(n_fast: int = 3_000_000, n_filterpy: int = 20_000) -> list[tuple[str, f
     for label, settings in [
         ("kernel 3-state ZOH (the same filter as filterpy)", zoh),
         ("kernel 3-state Crank-Nicolson", EstimatorSettings(**PAPER_TUNING)),
-        ("kernel 4-state Crank-Nicolson (default)", EstimatorSettings()),
+        ("kernel 4-state Crank-Nicolson", EstimatorSettings(states=4)),
+        ("kernel 5-state Crank-Nicolson (default)", EstimatorSettings()),
     ]:
         rate = run.t.size / kernel_seconds(run, settings)
         rows.append((label, rate))
