@@ -24,6 +24,7 @@ ventilation failure, the error 10 min after the fault (K).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -169,38 +170,46 @@ def _f(v: float, digits: int = 2) -> str:
     return "—" if math.isnan(v) else f"{v:.{digits}f}"
 
 
-def table(results: list[MemberResult]) -> str:
-    """Per duty: median and 95th percentile of every method's errors, and the filters' sd."""
-    duties = [d for d in family.DUTIES if any(r.duty == d for r in results)]
-    methods = (*FILTERS, I2T)
-    lines = [
-        "Temperature RMS after 20 min, K: median / p95 over the duty's plants",
-        "",
-        "| duty | plants | " + " | ".join(methods) + " |",
-        "|---|---|" + "---|" * len(methods),
-    ]
+def _duty_table(
+    title: str,
+    results: list[MemberResult],
+    duties: list[str],
+    methods: tuple[str, ...],
+    value: Callable[[MemberResult, str], float],
+    digits: int,
+    count: bool,
+) -> list[str]:
+    """A markdown table: a row per duty, ``median / p95`` of ``value`` per method."""
+    head = "| duty | plants | " if count else "| duty | "
+    lines = [title, "", head + " | ".join(methods) + " |",
+             "|---|" + ("---|" if count else "") + "---|" * len(methods)]  # fmt: skip
     for d in duties:
         rs = [r for r in results if r.duty == d]
         cells = []
         for m in methods:
-            med, p95 = _stat([r.temp_rms_k.get(m, math.nan) for r in rs])
-            cells.append(f"{_f(med, 1)} / {_f(p95, 1)}")
-        lines.append(f"| {d} | {len(rs)} | " + " | ".join(cells) + " |")
-    speed_methods = (PRODUCT, UNCALIBRATED, EMF)
-    lines += [
-        "",
+            med, p95 = _stat([value(r, m) for r in rs])
+            cells.append(f"{_f(med, digits)} / {_f(p95, digits)}")
+        lead = f"| {d} | {len(rs)} | " if count else f"| {d} | "
+        lines.append(lead + " | ".join(cells) + " |")
+    return lines
+
+
+def table(results: list[MemberResult]) -> str:
+    """Per duty: median and 95th percentile of every method's errors, and the filters' sd."""
+    duties = [d for d in family.DUTIES if any(r.duty == d for r in results)]
+    lines = _duty_table(
+        "Temperature RMS after 20 min, K: median / p95 over the duty's plants",
+        results,
+        duties,
+        (*FILTERS, I2T),
+        lambda r, m: r.temp_rms_k.get(m, math.nan),
+        1,
+        True,
+    )
+    lines += [""] + _duty_table(
         "Speed RMS while running, %: median / p95",
-        "",
-        "| duty | " + " | ".join(speed_methods) + " |",
-        "|---|" + "---|" * len(speed_methods),
-    ]
-    for d in duties:
-        rs = [r for r in results if r.duty == d]
-        cells = []
-        for m in speed_methods:
-            med, p95 = _stat([r.speed_rms_pct.get(m, math.nan) for r in rs])
-            cells.append(f"{_f(med)} / {_f(p95)}")
-        lines.append(f"| {d} | " + " | ".join(cells) + " |")
+        results, duties, (PRODUCT, UNCALIBRATED, EMF),
+        lambda r, m: r.speed_rms_pct.get(m, math.nan), 2, False)  # fmt: skip
     lines += [
         "",
         f"{PRODUCT}: calibration of the uncertainty after 20 min",
