@@ -3,9 +3,11 @@
 Each member of :mod:`dcmonitor.simulation.family` (a randomised plant and a
 duty) is simulated at ``fs_hz`` with the gateway's ADC chain; every method
 gets the nominal motor only. The product's method is the default EKF after
-the automatic cold-start calibration of ``Ra0`` on the plant's first run (a
-6-min full-load run from cold, with its own noise: what the service does
-when a drive is created); the others show what each part earns:
+the automatic cold-start calibration of ``Ra0`` on the member's own first
+300 s of running, as the service does for a drive created with its default
+``cold_at_creation``: on the hot-start duty that calibration reads the warm
+winding (it is refused beyond 15 %, and then the nominal ``Ra0`` stays, or it
+is wrongly applied below); the others show what each part earns:
 
 - ``EKF, nominal Ra0``: the default filter without that calibration;
 - ``previous default``: the 4-state filter (no inductance state, Q_theta
@@ -33,23 +35,20 @@ from numpy.typing import NDArray
 from benchmarks import baselines
 from dcmonitor.estimation.calibration import CALIBRATED_RA0_RELATIVE_SD, calibrate_cold_start
 from dcmonitor.estimation.cooling import CoolingMonitor
-from dcmonitor.estimation.estimator import DriveEstimator
+from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation import family
-from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S, PAPER_SPEED
-from dcmonitor.simulation.schedule import Segment
 from dcmonitor.simulation.simulator import Simulation, simulate
 
 FloatArray = NDArray[np.float64]
 
-PRODUCT = "EKF (default, cold-calibrated)"
+PRODUCT = "EKF (default, first-run calibration)"
 UNCALIBRATED = "EKF, nominal Ra0"
-PREVIOUS = "previous default (4-state, Q_theta 1e-4), cold-calibrated"
+PREVIOUS = "previous default (4-state, Q_theta 1e-4), same calibration"
 EMF = "EMF speed"
 I2T = "I^2t on RMS current"
 FILTERS = (PRODUCT, UNCALIBRATED, PREVIOUS)
-COMMISSIONING_S = 360.0
 LATE_S = 1200.0  # errors count after 20 min
 
 
@@ -81,12 +80,14 @@ def _clip_a(plant_gateway_range_a: float, bits: int) -> float:
     return plant_gateway_range_a - 1.5 * step
 
 
-def commission(seed: int, fs_hz: float, settings: EstimatorSettings) -> MotorParameters:
-    """The plant's first run from cold and the automatic Ra0 calibration on it."""
-    segs = [Segment(0.0, speed_ref_rad_s=PAPER_SPEED, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
-    sim = simulate(family.plant(seed), segs, COMMISSIONING_S, fs_hz, seed=seed + 10_000)
-    cal = calibrate_cold_start(family.NOMINAL, settings, sim.t, sim.va, sim.ia)
-    return cal.motor
+def first_run_calibration(sim: Simulation, settings: EstimatorSettings
+                          ) -> tuple[MotorParameters, EstimatorSettings, bool]:  # fmt: skip
+    """The service's calibration on the run's first 300 s: (motor, settings, applied)."""
+    try:
+        cal = calibrate_cold_start(family.NOMINAL, settings, sim.t, sim.va, sim.ia)
+    except InvalidSamplesError:  # refused (or too little running): the nominal Ra0 stays
+        return family.NOMINAL, settings.model_copy(update={"ra0_relative_sd": 0.02}), False
+    return cal.motor, settings, True
 
 
 def simulate_member(member: family.Member, fs_hz: float,
@@ -103,8 +104,10 @@ def evaluate(member: family.Member, fs_hz: float, duration_s: float | None = Non
     product = _settings(clip, ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)
     previous = _settings(clip, states=4, q_temperature_k2_per_s=1e-4,
                          ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)  # fmt: skip
-    calibrated = commission(member.seed, fs_hz, product)
     sim = simulate_member(member, fs_hz, duration_s)
+    calibrated, product, applied = first_run_calibration(sim, product)
+    if not applied:
+        previous = previous.model_copy(update={"ra0_relative_sd": 0.02})
     tr_t = sim.truth_column("t")
     n = tr_t.size
     omega = sim.truth_column("omega")

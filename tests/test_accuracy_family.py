@@ -1,7 +1,7 @@
 """A tiny plant family through the accuracy study: deterministic; the closed loop earns its place.
 
-Two held-out members, shortened to 25 min (errors count after 20 min), with
-the study's own commissioning run and every method. The full family is
+Two held-out members, shortened to 25 min (errors count after 20 min), each
+calibrated on its own first 300 s as the service does, and every method. The full family is
 ``make accuracy``; this checks the machinery and the direction of its claims.
 """
 
@@ -12,7 +12,7 @@ import pytest
 from benchmarks import family_study as fs
 from dcmonitor.simulation import family
 
-MEMBERS = [family.member(2, "hot-start"), family.member(3, "low-speed-high-current")]
+MEMBERS = [family.member(4, "heating"), family.member(2, "hot-start")]
 
 
 @pytest.fixture(scope="module")
@@ -30,29 +30,30 @@ def test_every_method_reports(results: list[fs.MemberResult]) -> None:
         assert set(r.temp_rms_k) == {*fs.FILTERS, fs.I2T}
         assert set(r.speed_rms_pct) == {*fs.FILTERS, fs.EMF}
         assert all(math.isfinite(v) for v in r.temp_rms_k.values())
-        assert abs(r.calibration_error_pct) < 1.5  # the commissioning run finds Ra0
 
 
-def test_calibrated_filter_beats_open_loop(results: list[fs.MemberResult]) -> None:
-    for r in results:
-        t = r.temp_rms_k
-        assert t[fs.PRODUCT] < 3.5  # 0.4 and 3.0 K measured
-        assert t[fs.PRODUCT] < t[fs.I2T]  # 31.8 and 4.4 K: a hot start, little fan cooling
-        assert t[fs.PRODUCT] < t[fs.PREVIOUS]  # 5.6 and 14.1 K
-        assert r.two_sd_k[fs.PRODUCT] < 5.0
-
-
-def test_calibration_is_what_removes_the_resistance_error(
+def test_a_cold_first_run_calibration_beats_nominal_and_open_loop(
     results: list[fs.MemberResult],
 ) -> None:
-    hot = results[0]  # this plant's Ra0 is 7.6 % below the nominal: 19 K
-    assert hot.temp_rms_k[fs.UNCALIBRATED] > 15.0
-    assert hot.temp_rms_k[fs.PRODUCT] < 0.1 * hot.temp_rms_k[fs.UNCALIBRATED]
-    assert hot.coverage[fs.PRODUCT] >= 0.9 and hot.coverage[fs.UNCALIBRATED] < 0.5
+    r = results[0]  # heating from cold: the first 300 s calibrate Ra0
+    t = r.temp_rms_k
+    assert abs(r.calibration_error_pct) < 1.0
+    assert t[fs.PRODUCT] < 2.0
+    assert t[fs.PRODUCT] < 0.5 * t[fs.UNCALIBRATED]
+    assert t[fs.PRODUCT] < t[fs.I2T]
+    assert r.coverage[fs.PRODUCT] >= 0.9 and r.two_sd_k[fs.PRODUCT] < 5.0
+
+
+def test_a_warm_first_run_misleads_the_calibration(results: list[fs.MemberResult]) -> None:
+    # The hazard the README states: a winding 40 K warm reads 16 % more resistance; on this
+    # plant (Ra0 7.6 % below the nominal) that lands inside the 15 % guard and is applied.
+    hot = results[1]
+    assert hot.calibration_error_pct > 10.0
+    assert hot.temp_rms_k[fs.PRODUCT] > hot.temp_rms_k[fs.UNCALIBRATED] > 15.0
 
 
 def test_table_has_a_row_per_duty_and_the_uncertainty(results: list[fs.MemberResult]) -> None:
     text = fs.table(results)
-    assert "| hot-start | 1 |" in text and "| low-speed-high-current | 1 |" in text
+    assert "| hot-start | 1 |" in text and "| heating | 1 |" in text
     assert "truth within +-2 sd" in text
     assert "Cold-start calibration of Ra0" in text

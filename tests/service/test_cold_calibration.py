@@ -79,6 +79,14 @@ def test_a_warm_first_run_is_refused_recorded_and_not_applied(client: TestClient
     assert not _events(client, "calibration")
 
 
+def test_a_drive_registered_warm_is_not_calibrated_by_its_first_run(client: TestClient) -> None:
+    r = client.post("/api/v1/drives", json={"id": "m1", "cold_at_creation": False})
+    assert r.status_code == 201
+    _stream(client, _run(40.0), time.time() - DURATION_S - 30.0)
+    assert not _events(client, "calibration") and not _events(client, "calibration_refused")
+    assert client.get("/api/v1/drives/m1").json()["motor"]["Ra0"] == 3.43
+
+
 def test_an_admin_declares_the_motor_cold_a_gateway_may_not(
     client: TestClient, cold: Simulation
 ) -> None:

@@ -1,5 +1,6 @@
 """The service's cold-start calibrator on the thyristor drive simulator, batch by batch."""
 
+import numpy as np
 import pytest
 
 from dcmonitor.estimation.settings import EstimatorSettings
@@ -62,17 +63,44 @@ def test_a_warm_motor_is_refused_with_its_factor_and_nothing_applied() -> None:
     assert o.message.startswith("Ra0: the cold start reads 1.")
 
 
+def _stand(cal: ColdCalibrator, t0: float, duration_s: float) -> float:
+    """Samples of a motor at rest (no current, a little noise) at 1 Hz; returns their end."""
+    t = t0 + np.arange(1.0, duration_s + 1.0)
+    ia = np.random.default_rng(3).normal(0.0, 0.01, t.size)
+    for lo in range(0, t.size, 3600):
+        cal.note_standstill(t[lo : lo + 3600], ia[lo : lo + 3600], CONFIGURED, 0.1)
+        assert cal.feed(t[lo:lo + 3600], np.zeros(t[lo:lo + 3600].size), ia[lo:lo + 3600],
+                        CONFIGURED, SETTINGS, 20.0) is None  # fmt: skip
+    return float(t[-1])
+
+
 def test_a_standstill_of_five_time_constants_arms_it(cold: Simulation) -> None:
-    cal = ColdCalibrator()
-    _feed(cal, cold)  # a run: current flowed until 330 s
     tau = CONFIGURED.H / CONFIGURED.k0
-    short = ColdCalibrator()
-    short.restore(cal.snapshot())
-    _feed(short, cold, t_offset=330.0 + 4.0 * tau)  # 4 time constants: still warm
-    assert short.armed_reason is None
-    outcomes = _feed(cal, cold, t_offset=330.0 + 5.0 * tau)
-    assert len(outcomes) == 1 and outcomes[0].applied
-    assert outcomes[0].reason == "standstill of 5.8 h"  # 5 H/k0 = 5 x 69 min
+    for factor, armed in ((4.9, False), (5.0, True)):
+        cal = ColdCalibrator()
+        _feed(cal, cold)  # a run: current flowed until 330 s
+        end = _stand(cal, 330.0, factor * tau)
+        outcomes = _feed(cal, cold, t_offset=end)
+        assert bool(outcomes) is armed
+        if armed:
+            assert outcomes[0].applied and outcomes[0].reason == "standstill of 5.8 h"
+
+
+def test_noisy_single_samples_are_not_current() -> None:
+    cal = ColdCalibrator()
+    t = np.arange(1, 60_001) * 1e-3
+    ia = np.random.default_rng(4).normal(0.0, 0.05, t.size)  # 4 % of samples above 0.1 A
+    for lo in range(0, t.size, 1000):
+        cal.note_standstill(t[lo : lo + 1000], ia[lo : lo + 1000], CONFIGURED, 0.1)
+    assert cal.snapshot()["standstill_s"] == pytest.approx(60.0, abs=0.01)
+
+
+def test_a_gap_in_the_data_is_not_a_standstill(cold: Simulation) -> None:
+    cal = ColdCalibrator()
+    _feed(cal, cold)
+    tau = CONFIGURED.H / CONFIGURED.k0
+    end = _stand(cal, 330.0 + 3.0 * tau, 3.0 * tau)  # 3 tau without data, then 3 tau at rest
+    assert _feed(cal, cold, t_offset=end) == []
 
 
 def test_snapshot_keeps_an_armed_calibrator_but_drops_a_window_in_progress(

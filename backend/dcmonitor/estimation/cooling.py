@@ -196,6 +196,12 @@ class CoolingMonitor:
                 out.append(self.status)
         return out
 
+    def restart(self) -> None:
+        """Forget the operating point learnt so far (the rises' scale changed, e.g. a new
+        Ra0): judging starts again once the motor has held a point long enough."""
+        self._acc = _Accumulator()
+        self._st = _State(last_end_s=self._st.last_end_s)
+
     def _break(self, gap_s: float) -> None:
         """A gap in the rows (the monitor was down): the operating point starts anew. An
         alarm stands; its frozen prediction cools over the gap at rest, as the filter's."""

@@ -30,7 +30,7 @@ implicit trapezoidal rule instead, second order in ``h`` like the input::
 
 (speed, temperature and load torque keep the Euler step: their time constants
 are seconds to an hour). With 5 states ``1/La`` reads ``lam/La`` throughout, and
-``F[0, 4] = d * h * ((u - ke*omega) - (a/2) ((2 - i) ia + i ia-)) / La`` with
+``F[0, 4] = d * h * ((u - ke*omega) - (Ra/2) ((2 - i) ia + i ia-)) / La`` with
 ``i`` 1 for Crank-Nicolson and 0 for Euler. Measured on the smooth-ripple plant, 1 kHz interval
 means, 10-20 min: Euler 4.8 K and 0.57 % RMS error, Crank-Nicolson 0.7 K and
 0.09 % (0.2 K and 0.02 % at 2 kHz).

@@ -8,7 +8,9 @@ be cold:
 - on its first run after it is created (``"new drive"``);
 - after a standstill long enough to be at ambient by the model: five
   time constants at rest, ``5 H / k0`` (``"standstill"``; 5.8 h for the
-  paper's motor), judged from the gap between the last current and the next;
+  paper's motor), counted over samples actually received without current
+  (a 100 ms mean below the observability threshold): a gap in the data is
+  not a standstill, it is unknown, and restarts the count;
 - when an admin says so (``"declared cold"``).
 
 Armed, the calibrator keeps the samples of the next ``window_s`` of running
@@ -52,6 +54,26 @@ class Outcome:
     ra0_ohm: float | None  # the calibrated Ra0 when applied, ohm
 
 
+#: A 100 ms mean of |ia| decides whether current flows (one noisy sample does not).
+CURRENT_MEAN_S = 0.1
+
+
+def flowing(t: FloatArray, ia: FloatArray, threshold_a: float) -> NDArray[np.bool_]:
+    """Per sample: the mean |ia| over the ``CURRENT_MEAN_S`` ending there reaches the
+    threshold (A). The first samples of a batch use its first ``CURRENT_MEAN_S``."""
+    if t.size == 0:
+        return np.zeros(0, dtype=bool)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else CURRENT_MEAN_S
+    width = max(1, int(round(CURRENT_MEAN_S / dt))) if dt > 0 else 1
+    width = min(width, t.size)
+    c = np.concatenate(([0.0], np.cumsum(np.abs(ia))))
+    # Trailing means; the batch's first samples take its first full window instead (a
+    # single noisy sample at a batch boundary is not current).
+    k = np.maximum(np.arange(1, t.size + 1), width)
+    mean = (c[k] - c[k - width]) / width
+    return np.asarray(mean >= threshold_a)
+
+
 @dataclass
 class ColdCalibrator:
     """One drive's cold-start calibration: armed by :meth:`arm`, fed every batch."""
@@ -62,7 +84,16 @@ class ColdCalibrator:
     _va: list[FloatArray] = field(default_factory=list)
     _ia: list[FloatArray] = field(default_factory=list)
     _first_current_t: float | None = None
-    _last_current_t: float | None = None
+    #: Standstill seen so far (s of received samples without current), and where the
+    #: last batch ended (s): a later batch that does not follow on restarts the count.
+    _standstill_s: float = 0.0
+    _end_t: float | None = None
+
+    def copy(self) -> ColdCalibrator:
+        """An independent copy (a failed batch goes back to it, window included)."""
+        return ColdCalibrator(self.armed_reason, self.window_s, list(self._t), list(self._va),
+                              list(self._ia), self._first_current_t, self._standstill_s,
+                              self._end_t)  # fmt: skip
 
     def arm(self, reason: str) -> None:
         """The motor is at ambient now: calibrate from the next run."""
@@ -77,17 +108,23 @@ class ColdCalibrator:
 
     def note_standstill(self, t: FloatArray, ia: FloatArray, motor: MotorParameters,
                         observable_a: float) -> None:  # fmt: skip
-        """Arm when the batch's first current follows a standstill of 5 time constants."""
-        flowing = np.flatnonzero(np.abs(ia) >= observable_a)
-        if flowing.size == 0:
+        """Count the batch's standstill; arm when current follows ``5 H/k0`` of it."""
+        if t.size == 0:
             return
-        first = float(t[flowing[0]])
-        last = self._last_current_t
-        self._last_current_t = float(t[flowing[-1]])
-        if self.armed_reason is None and last is not None:
-            tau = motor.H / motor.k0
-            if first - last >= STANDSTILL_TIME_CONSTANTS * tau:
-                self.arm(f"standstill of {(first - last) / 3600.0:.1f} h")
+        dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+        follows = self._end_t is not None and float(t[0]) - self._end_t <= max(2.0 * dt, 1.0)
+        if not follows:
+            self._standstill_s = 0.0  # no data in between: what the motor did is unknown
+        on = np.flatnonzero(flowing(t, ia, observable_a))
+        start = self._end_t if follows and self._end_t is not None else float(t[0])
+        self._end_t = float(t[-1])
+        if on.size == 0:
+            self._standstill_s += float(t[-1]) - start
+            return
+        still = self._standstill_s + float(t[on[0]]) - start
+        if self.armed_reason is None and still >= STANDSTILL_TIME_CONSTANTS * motor.H / motor.k0:
+            self.arm(f"standstill of {still / 3600.0:.1f} h")
+        self._standstill_s = float(t[-1]) - float(t[on[-1]])
 
     def feed(
         self,
@@ -102,10 +139,15 @@ class ColdCalibrator:
         if self.armed_reason is None:
             return None
         if self._first_current_t is None:
-            flowing = np.flatnonzero(np.abs(ia) >= settings.observable_current_a)
-            if flowing.size == 0:
+            on = np.flatnonzero(flowing(t, ia, settings.observable_current_a))
+            if on.size == 0:
                 return None  # still standing: the motor stays cold
-            k = int(flowing[0])
+            k = max(
+                0,
+                int(on[0]) - max(1, int(round(CURRENT_MEAN_S / max(float(t[1] - t[0]), 1e-9))))
+                if t.size > 1
+                else 0,
+            )
             t, va, ia = t[k:], va[k:], ia[k:]
             self._first_current_t = float(t[0])
         self._t.append(t)
@@ -130,13 +172,14 @@ class ColdCalibrator:
 
     def snapshot(self) -> dict[str, Any]:
         """What survives a restart: whether armed (a window in progress is dropped, the
-        motor warmed meanwhile) and when current last flowed."""
+        motor warmed meanwhile) and the standstill counted so far."""
         armed = self.armed_reason if self._first_current_t is None else None
-        return {"armed": armed, "last_current_t": self._last_current_t}
+        return {"armed": armed, "standstill_s": self._standstill_s, "end_t": self._end_t}
 
     def restore(self, snap: dict[str, Any]) -> None:
         armed = snap.get("armed")
-        last = snap.get("last_current_t")
+        end = snap.get("end_t")
         self.disarm()
         self.armed_reason = str(armed) if armed is not None else None
-        self._last_current_t = float(last) if last is not None else None
+        self._standstill_s = float(snap.get("standstill_s") or 0.0)
+        self._end_t = float(end) if end is not None else None

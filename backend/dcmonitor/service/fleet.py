@@ -107,6 +107,9 @@ class DriveRuntime:
     cold: ColdCalibrator = field(default_factory=ColdCalibrator)
     #: Set by a batch whose cold calibration was applied: the store's record must follow.
     config_changed: bool = False
+    #: The Ra0 (ohm) the last applied calibration replaced: a checkpoint whose record still
+    #: holds it missed the record update; any other record Ra0 is an admin's choice.
+    ra0_replaced: float | None = None
 
     def is_duplicate(self, seq: int) -> bool:
         if self.last_seq is None:
@@ -122,7 +125,7 @@ class DriveRuntime:
 
     def save(self) -> tuple[Any, ...]:
         return (self.checkpoint(), list(self.recent), self.resumed, self.config, self.estimator,
-                self.cold.snapshot())  # fmt: skip
+                self.cold.copy())  # fmt: skip
 
     def restore(self, saved: tuple[Any, ...]) -> None:
         """Back to :meth:`save`'s state (a batch failed: its calibration is undone too)."""
@@ -130,7 +133,7 @@ class DriveRuntime:
         if self.cooling is not None:
             self.cooling.set_motor(self.config.motor.at_ambient(self.config.ambient_c))
         self.resume(saved[0])
-        self.cold.restore(saved[5])
+        self.cold = saved[5]  # its window in progress too: a failed batch cancels nothing
         self.recent = saved[1]
         self.resumed = saved[2]
         self.config_changed = False
@@ -144,7 +147,8 @@ class DriveRuntime:
             snap["cooling"] = self.cooling.snapshot()
         snap["cold"] = self.cold.snapshot()
         snap["ra0"] = {"Ra0": self.config.motor.Ra0,
-                       "ra0_relative_sd": self.config.estimator.ra0_relative_sd}  # fmt: skip
+                       "ra0_relative_sd": self.config.estimator.ra0_relative_sd,
+                       "replaced": self.ra0_replaced}  # fmt: skip
         return snap
 
     def resume(self, snap: dict[str, Any]) -> None:
@@ -170,9 +174,12 @@ class DriveRuntime:
         est = DriveEstimator(motor, settings, ambient_c=self.estimator.ambient_c)
         est.restore(snap, other_parameters=True)
         self.estimator = est
+        self.ra0_replaced = cfg.motor.Ra0
         self.config = cfg.model_copy(update={"motor": motor, "estimator": settings})
         if self.cooling is not None:
+            # Its rises were read with the old Ra0: it learns the motor anew from here.
             self.cooling.set_motor(motor.at_ambient(cfg.ambient_c))
+            self.cooling.restart()
         self.config_changed = True
 
     def adopt_checkpoint_ra0(self, snap: dict[str, Any]) -> bool:
@@ -181,6 +188,8 @@ class DriveRuntime:
         ra0 = snap.get("ra0")
         if not isinstance(ra0, dict) or float(ra0["Ra0"]) == self.config.motor.Ra0:
             return False
+        if ra0.get("replaced") is None or float(ra0["replaced"]) != self.config.motor.Ra0:
+            return False  # the record was changed on purpose (a PATCH) since
         motor = self.config.motor.model_copy(update={"Ra0": float(ra0["Ra0"])})
         settings = self.config.estimator.model_copy(
             update={"ra0_relative_sd": float(ra0["ra0_relative_sd"])})  # fmt: skip
@@ -455,7 +464,8 @@ class Fleet:
         ):
             raise DriveExists(drive_id)
         rt = self._build(drive_id, config)
-        rt.cold.arm("new drive")  # its first run is cold: calibrate Ra0 from it
+        if config.cold_at_creation:
+            rt.cold.arm("new drive")  # its first run is cold: calibrate Ra0 from it
         self._drives[drive_id] = rt
         return rec
 
@@ -504,6 +514,7 @@ class Fleet:
             new.estimator.restore(snap, other_parameters=True)
             if rt.cooling is not None and new.cooling is not None:  # its learnt model stays
                 new.cooling.restore(rt.cooling.snapshot())
+            new.cold = rt.cold  # an armed calibration (and its window) stays armed
             new.last_seq = rt.last_seq
             await anyio.to_thread.run_sync(self._store.update_drive, rec)
             new.lock = rt.lock
@@ -584,14 +595,19 @@ class Fleet:
         self._store.commit_batch(rt.drive_id, batch.seq, rows, snap, updates,
                                  samples=len(batch.va), events=events)  # fmt: skip
         if rt.config_changed:
-            # A cold calibration: the checkpoint just committed holds its Ra0 already, so
-            # a crash before this update is repaired at the next start (adopt_checkpoint_ra0).
-            stored = self._store.get_drive(rt.drive_id)
-            if stored is not None:
-                self._store.update_drive(DriveRecord(
-                    rt.drive_id, rt.config.model_dump(mode="json"), stored.created_at,
-                    time.time()))  # fmt: skip
+            # A cold calibration: the checkpoint just committed holds its Ra0 already, so a
+            # crash or a store error here is repaired at the next start (adopt_checkpoint_ra0);
+            # the batch is committed and must not be reported as failed.
             rt.config_changed = False
+            try:
+                stored = self._store.get_drive(rt.drive_id)
+                if stored is not None:
+                    self._store.update_drive(DriveRecord(
+                        rt.drive_id, rt.config.model_dump(mode="json"), stored.created_at,
+                        time.time()))  # fmt: skip
+            except Exception as e:  # noqa: BLE001 (logged; repaired at the next start)
+                log.warning("drive %s: calibrated Ra0 not written to its record: %s",
+                            rt.drive_id, e)  # fmt: skip
         if est is not None:  # with the alarm level just committed
             est = est.model_copy(update={"alarm": alarm_logic.worst(alarm_state)})
         return est, alarm_state, changes

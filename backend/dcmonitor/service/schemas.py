@@ -46,6 +46,13 @@ class DriveConfig(BaseModel):
     estimator: EstimatorSettings = Field(default_factory=EstimatorSettings)
     ambient_c: float = Field(20.0, ge=-60, le=100, description="ambient temperature, degC")
     limits: ThermalLimitsConfig = Field(default_factory=ThermalLimitsConfig)
+    cold_at_creation: bool = Field(
+        True,
+        description="the motor is at ambient when the drive is created: its first 300 s of "
+        "running calibrate Ra0. Set false for a motor that has been running: a winding 40 K "
+        "warm reads 16 % more resistance, which a calibration would take for Ra0 (beyond "
+        "15 % it is refused, below it is not)",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> DriveConfig:
