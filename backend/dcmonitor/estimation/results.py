@@ -141,8 +141,22 @@ def reason_text(bits: int) -> str | None:
     return None
 
 
+class _NamedChecks:
+    """``reason`` and ``check_names`` from the ``checks`` bits of the class using it."""
+
+    checks: int
+
+    @property
+    def reason(self) -> str | None:
+        return reason_text(self.checks)
+
+    @property
+    def check_names(self) -> list[str]:
+        return check_names(self.checks)
+
+
 @dataclass(frozen=True)
-class DataQuality:
+class DataQuality(_NamedChecks):
     """Whether the samples are plausible now (:attr:`DriveEstimator.data_quality`).
 
     While not: ``since_s`` is the time of the last good state the estimate carries as a
@@ -155,17 +169,9 @@ class DataQuality:
     flagged_at_s: float | None = None
     checks: int = 0
 
-    @property
-    def reason(self) -> str | None:
-        return reason_text(self.checks)
-
-    @property
-    def check_names(self) -> list[str]:
-        return check_names(self.checks)
-
 
 @dataclass(frozen=True)
-class ImplausibleEpisode:
+class ImplausibleEpisode(_NamedChecks):
     """A flagged episode that has ended: the last good state's time, when it was flagged
     and when the samples became plausible again (s, the samples' clock), and its checks."""
 
@@ -173,11 +179,3 @@ class ImplausibleEpisode:
     flagged_at_s: float
     ended_at_s: float
     checks: int
-
-    @property
-    def reason(self) -> str | None:
-        return reason_text(self.checks)
-
-    @property
-    def check_names(self) -> list[str]:
-        return check_names(self.checks)
