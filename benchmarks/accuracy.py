@@ -199,12 +199,13 @@ def scenario_study() -> None:
           f"in {time.perf_counter() - t_all:.0f} s")  # fmt: skip
 
 
-def _evaluate(args: tuple[int, str, float]) -> family_study.MemberResult:
-    seed, duty, fs_hz = args  # a member's duty schedule is a closure: not picklable
-    return family_study.evaluate(family.member(seed, duty), fs_hz)
+def _evaluate(args: tuple[int, str, float, bool]) -> family_study.MemberResult:
+    seed, duty, fs_hz, commissioned = args  # a member's duty schedule is a closure: not picklable
+    return family_study.evaluate(family.member(seed, duty), fs_hz, commissioned=commissioned)
 
 
-def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int) -> None:
+def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int,
+                commissioned: bool = False) -> None:  # fmt: skip
     """The plant family's ``split`` at ``fs_hz``: every member in a pool of ``workers``."""
     OUT.mkdir(parents=True, exist_ok=True)
     members = [m for m in family.members() if m.split == split]
@@ -215,7 +216,7 @@ def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int) ->
           flush=True)  # fmt: skip
     with ProcessPoolExecutor(workers) as pool:
         results = []
-        for r in pool.map(_evaluate, [(m.seed, m.duty_name, fs_hz) for m in members]):
+        for r in pool.map(_evaluate, [(m.seed, m.duty_name, fs_hz, commissioned) for m in members]):
             print(f"  {r.name}: {r.temp_rms_k[family_study.PRODUCT]:.2f} K, "
                   f"{r.speed_rms_pct[family_study.PRODUCT]:.2f} %", flush=True)  # fmt: skip
             results.append(r)
@@ -223,7 +224,8 @@ def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int) ->
     text += f"\n\n{len(members)} runs, {time.perf_counter() - t0:.0f} s"
     print()
     print(text)
-    name = f"family-{split}-{int(fs_hz)}hz{'-quick' if quick else ''}.md"
+    name = (f"family-{split}-{int(fs_hz)}hz{'-quick' if quick else ''}"
+            f"{'-commissioned' if commissioned else ''}.md")  # fmt: skip
     (OUT / name).write_text(text + "\n")
     print(f"\nwrote {OUT / name}")
 
@@ -235,8 +237,11 @@ def main() -> None:
     ap.add_argument("--fs", type=float, default=FS_HZ, help="gateway sample rate, Hz")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--scenarios", action="store_true", help="also the named scenarios")
+    ap.add_argument("--commissioned", action="store_true",
+                    help="calibrate Ra0 on a separate cold run of each plant, not on the "
+                    "member's own first 300 s")  # fmt: skip
     args = ap.parse_args()
-    family_main(args.split, args.fs, args.quick, args.workers)
+    family_main(args.split, args.fs, args.quick, args.workers, args.commissioned)
     if args.scenarios:
         scenario_study()
 

@@ -39,6 +39,8 @@ from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation import family
+from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S, PAPER_SPEED
+from dcmonitor.simulation.schedule import Segment
 from dcmonitor.simulation.simulator import Simulation, simulate
 
 FloatArray = NDArray[np.float64]
@@ -49,6 +51,7 @@ PREVIOUS = "previous default (4-state, Q_theta 1e-4), same calibration"
 EMF = "EMF speed"
 I2T = "I^2t on RMS current"
 FILTERS = (PRODUCT, UNCALIBRATED, PREVIOUS)
+COMMISSIONING_S = 360.0
 LATE_S = 1200.0  # errors count after 20 min
 
 
@@ -90,6 +93,15 @@ def first_run_calibration(sim: Simulation, settings: EstimatorSettings
     return cal.motor, settings, True
 
 
+def commissioned_calibration(seed: int, fs_hz: float, settings: EstimatorSettings
+                             ) -> tuple[MotorParameters, EstimatorSettings, bool]:  # fmt: skip
+    """The calibration on a separate cold run of the plant (6 min of full load, its own
+    noise) before the duty: a drive commissioned cold, then run (``--commissioned``)."""
+    segs = [Segment(0.0, speed_ref_rad_s=PAPER_SPEED, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
+    cold = simulate(family.plant(seed), segs, COMMISSIONING_S, fs_hz, seed=seed + 10_000)
+    return first_run_calibration(cold, settings)
+
+
 def simulate_member(member: family.Member, fs_hz: float,
                     duration_s: float | None = None) -> Simulation:  # fmt: skip
     duration = member.duty.duration_s if duration_s is None else duration_s
@@ -97,15 +109,20 @@ def simulate_member(member: family.Member, fs_hz: float,
                     seed=member.seed, initial_rise_k=member.duty.initial_rise_k)  # fmt: skip
 
 
-def evaluate(member: family.Member, fs_hz: float, duration_s: float | None = None) -> MemberResult:
-    """Simulate ``member`` (for its duty's duration unless ``duration_s``) and run every method."""
+def evaluate(member: family.Member, fs_hz: float, duration_s: float | None = None,
+             commissioned: bool = False) -> MemberResult:  # fmt: skip
+    """Simulate ``member`` (for its duty's duration unless ``duration_s``) and run every
+    method; ``commissioned``: calibrate on a separate cold run, not the member's own."""
     gw = member.plant.gateway
     clip = _clip_a(gw.current_range_a, gw.adc_bits)
     product = _settings(clip, ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)
     previous = _settings(clip, states=4, q_temperature_k2_per_s=1e-4,
                          ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)  # fmt: skip
     sim = simulate_member(member, fs_hz, duration_s)
-    calibrated, product, applied = first_run_calibration(sim, product)
+    if commissioned:
+        calibrated, product, applied = commissioned_calibration(member.seed, fs_hz, product)
+    else:
+        calibrated, product, applied = first_run_calibration(sim, product)
     if not applied:
         previous = previous.model_copy(update={"ra0_relative_sd": 0.02})
     tr_t = sim.truth_column("t")

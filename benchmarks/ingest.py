@@ -22,6 +22,7 @@ import httpx2 as httpx
 import numpy as np
 
 from dcmonitor.service.store import HistoryRow, SqliteStore
+from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S
 
 
 def _free_port() -> int:
@@ -84,7 +85,7 @@ def history_query_ms(tmp: Path) -> float:
     from dcmonitor.service.store import DriveRecord
 
     store.create_drive(DriveRecord("h", {}, 1.0, 1.0))
-    t = 1_700_000_000.0 + np.arange(86_400.0)
+    t = RECENT_EPOCH_S - 86_400.0 + np.arange(86_400.0)  # the last day: inside retention
     rows = [HistoryRow(float(x), 60.0, 40.0, 86.0, 7.7, True) for x in t]
     from dcmonitor.estimation.estimator import DriveEstimator
 

@@ -26,14 +26,14 @@ import uvloop
 from websockets.asyncio.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.simulation.ripple_plant import synthetic_run
+from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, synthetic_run
 
 BATCH = 1000  # samples per batch: 1 s at 1 kHz
 #: The token to write with (an admin's or a gateway's), from the environment.
 TOKEN = os.environ.get("DCMONITOR_TOKEN", "")
 HEADERS = {"authorization": f"Bearer {TOKEN}"} if TOKEN else {}
 AUTH = f"authorization: Bearer {TOKEN}\r\n" if TOKEN else ""
-T_BASE = 1_700_000_000.0
+T_BASE = RECENT_EPOCH_S  # a day ago: inside retention, never from the future
 
 
 def payload(n: int = BATCH) -> tuple[bytes, bytes]:

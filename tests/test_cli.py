@@ -10,6 +10,7 @@ import pytest
 
 from dcmonitor.cli import main
 from dcmonitor.replay import COLUMNS
+from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S
 from dcmonitor.simulation.simulator import TRUTH_COLUMNS
 
 
@@ -168,14 +169,14 @@ def test_replay_with_motor_file(simulated: Path, tmp_path: Path) -> None:
 
 def test_replay_keeps_epoch_time_stamps(tmp_path: Path) -> None:
     src = tmp_path / "epoch.csv"
-    t0 = 1_700_000_000.0
+    t0 = RECENT_EPOCH_S
     rows = "".join(f"{t0 + k / 1000:.3f},10,1\n" for k in range(1, 2001))
     src.write_text("t,va,ia\n" + rows)
     out = tmp_path / "est.csv"
     assert main(["replay", str(src), "--every", "0.25", "--out", str(out), "--no-progress"]) == 0
     with open(out) as f:
         stamps = [line.split(",")[0] for line in f.readlines()[1:3]]
-    assert stamps == ["1700000000.250000", "1700000000.500000"]
+    assert stamps == [f"{t0 + 0.25:.6f}", f"{t0 + 0.5:.6f}"]  # epoch s kept, not shifted
 
 
 @pytest.mark.parametrize(

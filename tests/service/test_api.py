@@ -9,10 +9,10 @@ import pytest
 from fastapi.testclient import TestClient
 
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, SyntheticRun, synthetic_run
 from serving import api_client, authorized
 
-T0 = 1_700_000_000.0
+T0 = RECENT_EPOCH_S
 
 
 @pytest.fixture(scope="module")

@@ -16,11 +16,11 @@ from prometheus_client.parser import text_string_to_metric_families
 from websockets.sync.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, SyntheticRun, synthetic_run
 from dcmonitor.simulation.sensor_faults import SensorFault, inject
 from serving import ServeProcess
 
-T0 = 1_700_000_000.0
+T0 = RECENT_EPOCH_S
 FAULT = (15.0, 25.0)  # s after T0
 
 

@@ -18,7 +18,7 @@ from fastapi.testclient import TestClient
 from websockets.sync.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, SyntheticRun, synthetic_run
 from serving import ServeProcess, api_client, authorized
 
 N_BATCHES, BATCH = 60, 250  # per drive: 15 s at 1 kHz
@@ -187,7 +187,8 @@ def _state(c: TestClient) -> dict[str, Any]:
     return {"estimate": c.get("/api/v1/drives/m1/estimate").json(),
             "ingest": c.get("/api/v1/drives/m1/ingest").json(),
             "history": c.get("/api/v1/drives/m1/history",
-                             params={"start": 1.7e9, "end": 1.7e9 + 100}).json(),
+                             params={"start": RECENT_EPOCH_S,
+                                     "end": RECENT_EPOCH_S + 100}).json(),
             "drive": {k: v for k, v in c.get("/api/v1/drives/m1").json().items()
                       if k not in ("created_at", "updated_at")}}  # fmt: skip
 

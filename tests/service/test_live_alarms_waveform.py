@@ -13,10 +13,10 @@ from fastapi.testclient import TestClient
 from websockets.sync.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, SyntheticRun, synthetic_run
 from serving import ServeProcess
 
-T0 = 1_700_000_000.0
+T0 = RECENT_EPOCH_S
 
 
 @pytest.fixture(scope="module")

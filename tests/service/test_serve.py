@@ -10,10 +10,10 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.simulation.ripple_plant import synthetic_run
+from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, synthetic_run
 from serving import ServeProcess
 
-T0 = 1_700_000_000.0
+T0 = RECENT_EPOCH_S
 
 
 def test_serve_reads_the_environment_and_answers(live_server: ServeProcess, tmp_path: Path) -> None:

@@ -26,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
@@ -43,6 +43,28 @@ CALIBRATED_RA0_RELATIVE_SD = 0.005
 #: A cold resistance further off than this is not a calibration but a wrong
 #: motor or a motor that was not cold: refused.
 MAX_CORRECTION = 0.15
+
+
+#: A mean of |ia| over this long decides whether current flows (one noisy sample does not), s.
+CURRENT_MEAN_S = 0.1
+
+
+def current_flows(t: ArrayLike, ia: ArrayLike, threshold_a: float) -> NDArray[np.bool_]:
+    """Per sample: the mean |ia| over the ``CURRENT_MEAN_S`` ending there reaches
+    ``threshold_a`` (A). The first samples take the first full window instead.
+
+    >>> current_flows([0.1, 0.2, 0.3], [0.0, 0.0, 1.0], 0.2).tolist()
+    [False, False, True]
+    """
+    ts = np.asarray(t, dtype=np.float64)
+    cs = np.abs(np.asarray(ia, dtype=np.float64))
+    if ts.size == 0:
+        return np.zeros(0, dtype=bool)
+    dt = float(np.median(np.diff(ts))) if ts.size > 1 else CURRENT_MEAN_S
+    width = min(max(1, int(round(CURRENT_MEAN_S / dt))) if dt > 0 else 1, ts.size)
+    c = np.concatenate(([0.0], np.cumsum(cs)))
+    k = np.maximum(np.arange(1, ts.size + 1), width)
+    return np.asarray((c[k] - c[k - width]) / width >= threshold_a)
 
 
 class CalibrationRefused(InvalidSamplesError):
@@ -101,11 +123,10 @@ def calibrate_cold_start(
     cs = np.asarray(ia, dtype=np.float64)
     # The drive starts where the current's 100 ms mean first exceeds the observability
     # threshold (a single noisy sample does not count).
-    width = max(1, int(round(0.1 / float(np.median(np.diff(ts)))))) if ts.size > 1 else 1
-    csum = np.concatenate(([0.0], np.cumsum(cs)))
-    mean = (csum[width:] - csum[:-width]) / width
-    running = np.flatnonzero(np.abs(mean) >= settings.observable_current_a)
-    start = int(running[0]) if running.size else ts.size
+    # The drive starts where the first 100 ms window with current begins.
+    on = np.flatnonzero(current_flows(ts, cs, settings.observable_current_a))
+    width = max(1, int(round(CURRENT_MEAN_S / float(np.median(np.diff(ts)))))) if ts.size > 1 else 1
+    start = max(0, int(on[0]) - width + 1) if on.size else ts.size
     if ts.size - start < 2:
         raise InvalidSamplesError(
             "window_s: 0 s of observed running; a cold-start calibration needs current"

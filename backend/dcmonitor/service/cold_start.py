@@ -29,7 +29,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dcmonitor.estimation.calibration import CalibrationRefused, calibrate_cold_start
+from dcmonitor.estimation.calibration import (
+    CURRENT_MEAN_S,
+    CalibrationRefused,
+    calibrate_cold_start,
+    current_flows,
+)
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
@@ -52,26 +57,6 @@ class Outcome:
     applied: bool
     message: str
     ra0_ohm: float | None  # the calibrated Ra0 when applied, ohm
-
-
-#: A 100 ms mean of |ia| decides whether current flows (one noisy sample does not).
-CURRENT_MEAN_S = 0.1
-
-
-def flowing(t: FloatArray, ia: FloatArray, threshold_a: float) -> NDArray[np.bool_]:
-    """Per sample: the mean |ia| over the ``CURRENT_MEAN_S`` ending there reaches the
-    threshold (A). The first samples of a batch use its first ``CURRENT_MEAN_S``."""
-    if t.size == 0:
-        return np.zeros(0, dtype=bool)
-    dt = float(np.median(np.diff(t))) if t.size > 1 else CURRENT_MEAN_S
-    width = max(1, int(round(CURRENT_MEAN_S / dt))) if dt > 0 else 1
-    width = min(width, t.size)
-    c = np.concatenate(([0.0], np.cumsum(np.abs(ia))))
-    # Trailing means; the batch's first samples take its first full window instead (a
-    # single noisy sample at a batch boundary is not current).
-    k = np.maximum(np.arange(1, t.size + 1), width)
-    mean = (c[k] - c[k - width]) / width
-    return np.asarray(mean >= threshold_a)
 
 
 @dataclass
@@ -115,7 +100,7 @@ class ColdCalibrator:
         follows = self._end_t is not None and float(t[0]) - self._end_t <= max(2.0 * dt, 1.0)
         if not follows:
             self._standstill_s = 0.0  # no data in between: what the motor did is unknown
-        on = np.flatnonzero(flowing(t, ia, observable_a))
+        on = np.flatnonzero(current_flows(t, ia, observable_a))
         start = self._end_t if follows and self._end_t is not None else float(t[0])
         self._end_t = float(t[-1])
         if on.size == 0:
@@ -139,15 +124,12 @@ class ColdCalibrator:
         if self.armed_reason is None:
             return None
         if self._first_current_t is None:
-            on = np.flatnonzero(flowing(t, ia, settings.observable_current_a))
+            on = np.flatnonzero(current_flows(t, ia, settings.observable_current_a))
             if on.size == 0:
                 return None  # still standing: the motor stays cold
-            k = max(
-                0,
-                int(on[0]) - max(1, int(round(CURRENT_MEAN_S / max(float(t[1] - t[0]), 1e-9))))
-                if t.size > 1
-                else 0,
-            )
+            # From where the first 100 ms window with current begins.
+            dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+            k = max(0, int(on[0]) - max(1, round(CURRENT_MEAN_S / dt))) if dt > 0 else 0
             t, va, ia = t[k:], va[k:], ia[k:]
             self._first_current_t = float(t[0])
         self._t.append(t)

@@ -12,6 +12,7 @@ accuracy studies.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,11 @@ from numba import njit
 from numpy.typing import NDArray
 
 from dcmonitor.physics.parameters import MotorParameters
+
+#: A recent epoch, s: a whole second one day before this process started. Samples stamped
+#: from it stay inside the service's retention and are never "from the future", whatever
+#: the calendar says (a fixed date would fall out of retention as time goes by).
+RECENT_EPOCH_S = float(int(time.time()) - 86_400)
 
 
 @njit(cache=True)
@@ -73,7 +79,7 @@ class SyntheticRun:
     ia: NDArray[np.float64]
     truth: NDArray[np.float64]  # (N, 3) true [ia (A), omega (rad/s), theta (K)]
 
-    def batch(self, seq: int, n: int = 1000, t0_s: float = 1_700_000_000.0) -> dict[str, object]:
+    def batch(self, seq: int, n: int = 1000, t0_s: float = RECENT_EPOCH_S) -> dict[str, object]:
         """Samples ``seq*n .. (seq+1)*n`` as an API v1 batch, the run shifted to ``t0_s`` (s)."""
         sl = slice(seq * n, (seq + 1) * n)
         dt = float(self.t[1] - self.t[0])
