@@ -122,7 +122,7 @@ def history_query_ms(tmp: Path) -> float:
         server.stop()
 
 
-def main(n_drives: int = 200, seconds: float = 15.0) -> None:
+def main(n_drives: int = 1000, seconds: float = 15.0) -> None:
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
         server = Server(tmp / "ingest.db")
@@ -156,8 +156,8 @@ def main(n_drives: int = 200, seconds: float = 15.0) -> None:
         print(f"  {labels[transport]:53s} {r['samples_per_s']:14,.0f} {r['p99_ms']:11.1f}"
               f" {r['samples_per_cpu_s']:17,.0f}")  # fmt: skip
     print(
-        "  (goal: 1,000,000 samples/s, i.e. 1000 drives at 1 kHz; load generator on the "
-        "same 2 cores)"
+        "  (goal: 2,000,000 samples/s with p99 <= 50 ms, both cores; the load generator "
+        "shares them)"
     )
     print(
         f"{'history: 24 h at 1 s to 1000 points (median of 20)':55s} {hist:12.1f} ms  (goal < 50)"

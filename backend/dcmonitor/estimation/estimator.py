@@ -69,13 +69,14 @@ def plausibility_vector(s: EstimatorSettings) -> FloatArray:
 
 
 def _as_samples(name: str, values: ArrayLike) -> FloatArray:
-    arr = np.asarray(values, dtype=np.float64)
+    arr = np.ascontiguousarray(values, dtype=np.float64)
     if arr.ndim != 1:
         raise InvalidSamplesError(f"{name}: expected a 1-D sequence, got shape {arr.shape}")
-    bad = np.flatnonzero(~np.isfinite(arr))
-    if bad.size:
-        raise InvalidSamplesError(f"{name}[{bad[0]}]: not a finite number ({float(arr[bad[0]])})")
-    return np.ascontiguousarray(arr)
+    finite = np.isfinite(arr)
+    if not finite.all():  # where exactly: only for a bad batch
+        k = int(np.argmin(finite))
+        raise InvalidSamplesError(f"{name}[{k}]: not a finite number ({float(arr[k])})")
+    return arr
 
 
 class DriveEstimator:
@@ -134,6 +135,7 @@ class DriveEstimator:
         self._every: float | None = None  # the every_s the bucket index refers to
         self._bucket = -math.inf  # index of the last every_s boundary passed
         self._interval_s = math.nan  # median sample interval of the last batch, s
+        self._fingerprint: str | None = None
         self.counters = Counters()
 
     # -- configuration and state ---------------------------------------------------
@@ -279,7 +281,12 @@ class DriveEstimator:
         return idx
 
     def process(
-        self, t: ArrayLike, va: ArrayLike, ia: ArrayLike, every_s: float | None = None
+        self,
+        t: ArrayLike,
+        va: ArrayLike,
+        ia: ArrayLike,
+        every_s: float | None = None,
+        sample_interval_s: float | None = None,
     ) -> Estimates:
         """Filter one batch and return the estimates.
 
@@ -289,6 +296,8 @@ class DriveEstimator:
         va : (N,) armature voltage, V. ia : (N,) armature current, A.
         every_s : None for a row per sample; else a row at the end of each
             ``every_s`` interval (the first sample at or after each multiple).
+        sample_interval_s : the batch's sample interval, s, where its header states it
+            (else the median step of ``t``): judges how the drive is sampled.
 
         Raises
         ------
@@ -309,7 +318,9 @@ class DriveEstimator:
                 s.observable_current_a, rec, out, self._pl,
             )  # fmt: skip
         self.counters.add(counts)
-        if ts.size > 1:
+        if sample_interval_s is not None:
+            self._interval_s = float(sample_interval_s)
+        elif ts.size > 1:
             self._interval_s = float(np.median(np.diff(ts)))
         if ts.size and every_s is not None:
             self._bucket = float(np.floor(ts[-1] / every_s + 1e-9))
@@ -385,23 +396,34 @@ class DriveEstimator:
     def fingerprint(self) -> str:
         """Hash of the motor parameters and settings a snapshot was taken with (the
         data-quality settings only where they differ from their defaults, so that snapshots
-        of the versions before them still match)."""
+        of the versions before them still match). Worked out once: both are fixed."""
+        if self._fingerprint is None:
+            self._fingerprint = self._hash()
+        return self._fingerprint
+
+    def _hash(self) -> str:
         s = self._settings
         same = {k for k in PLAUSIBILITY_FIELDS
                 if getattr(s, k) == EstimatorSettings.model_fields[k].default}  # fmt: skip
         text = self._motor.model_dump_json() + s.model_dump_json(exclude=same)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    def snapshot(self) -> dict[str, Any]:
-        """The filter's state as plain JSON-able data (see :meth:`restore`)."""
+    def snapshot(self, arrays: bool = False) -> dict[str, Any]:
+        """The filter's state as plain JSON-able data (see :meth:`restore`); with ``arrays``
+        the state vectors are numpy copies instead of lists (cheaper, and exact for an
+        encoder that writes them as binary)."""
+
+        def pack(a: FloatArray) -> Any:
+            return a.copy() if arrays else a.tolist()
+
         return {
             "version": SNAPSHOT_VERSION,
             "states": self._settings.states,
             "parameters": self.fingerprint(),
             "t_s": self.last_time_s,
-            "x": self._x.tolist(),
-            "P": self._P.tolist(),
-            "carry": self._carry.tolist(),
+            "x": pack(self._x),
+            "P": pack(self._P),
+            "carry": pack(self._carry),
             "every_s": self._every,
             "bucket": None if self._bucket == -math.inf else self._bucket,
             "ambient_c": self._ambient_c,

@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from numba import njit
+
 from dcmonitor.physics.checks import finite as _finite
 from dcmonitor.physics.checks import positive as _positive
 from dcmonitor.physics.parameters import MotorParameters
@@ -206,20 +208,42 @@ def short_time_current_limit_a(
     theta_max = _positive("theta_max_k", theta_max_k)
     horizon = _positive("horizon_s", horizon_s)
 
-    def end_rise(current: float) -> float:
-        a, c = _coefficients(p, current, speed_rad_s)
-        return _rise(p, a, c, theta0, horizon)
+    return float(_short_time_limit(p.Ra0, p.alpha, p.k0, p.kT, p.k_ir, p.H,
+                                   abs(speed_rad_s), theta0, theta_max, horizon))  # fmt: skip
 
-    if end_rise(0.0) > theta_max:
+
+@njit(cache=True, error_model="numpy")
+def _end_rise(ra0: float, alpha: float, k0: float, kT: float, k_ir: float, H: float, w: float,
+              theta0: float, horizon: float, current: float) -> float:  # fmt: skip
+    """:func:`_rise` after ``horizon`` s at ``current`` A (``_coefficients`` inlined)."""
+    i2 = current * current
+    a = i2 * ra0 + k_ir * w * w
+    c = k0 * (1.0 + kT * w) - i2 * ra0 * alpha
+    g = a - c * theta0
+    x = -c * horizon / H
+    if x > _EXP_OVERFLOW:
+        return theta0 if g == 0.0 else math.copysign(math.inf, g)
+    phi = 1.0 if x == 0.0 else math.expm1(x) / x
+    return theta0 + g * (horizon / H) * phi
+
+
+@njit(cache=True, error_model="numpy")
+def _short_time_limit(ra0: float, alpha: float, k0: float, kT: float, k_ir: float, H: float,
+                      w: float, theta0: float, theta_max: float, horizon: float
+                      ) -> float:  # fmt: skip
+    """The root finding of :func:`short_time_current_limit_a`, compiled (it runs with every
+    estimate): ``w`` is the speed's magnitude, rad/s."""
+    args = (ra0, alpha, k0, kT, k_ir, H, w, theta0, horizon)
+    if _end_rise(*args, 0.0) > theta_max:
         return 0.0
     lo, hi = 0.0, 1.0
     for _ in range(_MAX_DOUBLINGS):
-        if end_rise(hi) > theta_max:
+        if _end_rise(*args, hi) > theta_max:
             break
         lo, hi = hi, 2.0 * hi
     # Illinois regula falsi on the bracket: superlinear (about 10 evaluations instead of
     # bisection's 40), and ``lo`` stays on the safe side of the limit throughout.
-    f_lo, f_hi = end_rise(lo) - theta_max, end_rise(hi) - theta_max
+    f_lo, f_hi = _end_rise(*args, lo) - theta_max, _end_rise(*args, hi) - theta_max
     side = 0
     for _ in range(_MAX_ITERATIONS):
         if hi - lo <= _REL_TOL * hi:
@@ -231,7 +255,7 @@ def short_time_current_limit_a(
             mid = 0.5 * (lo + hi)
             if mid <= lo or mid >= hi:
                 break  # float resolution reached
-        f_mid = end_rise(mid) - theta_max
+        f_mid = _end_rise(*args, mid) - theta_max
         if f_mid > 0.0:
             hi, f_hi = mid, f_mid
             if side == 1:

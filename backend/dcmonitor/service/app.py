@@ -8,6 +8,7 @@ import math
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from functools import partial
 
 import anyio.to_thread
 from fastapi import Depends, FastAPI, Request
@@ -15,12 +16,15 @@ from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import Receive, Scope, Send
 
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter
 from dcmonitor.service.deps import refuse_unknown_query
-from dcmonitor.service.fleet import DriveExists, DriveNotFound, Fleet, TimeWentBack, refusal
+from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.ingest_asgi import IngestFastPath
 from dcmonitor.service.metrics import Metrics
+from dcmonitor.service.refusals import DriveExists, DriveNotFound, TimeWentBack, refusal
 from dcmonitor.service.routes import (
     alarms,
     commissioning,
@@ -96,7 +100,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             purger.cancel()
             store.close()
 
-    app = FastAPI(title="dcmonitor", version="1", lifespan=lifespan,
+    app = _App(title="dcmonitor", version="1", lifespan=lifespan,
                   dependencies=[Depends(refuse_unknown_query)], responses=ERROR_RESPONSES,
                   max_body_size=settings.max_body_bytes)  # fmt: skip
     routers = (session, drives, commissioning, ingest, readings, stream, alarms, live,
@@ -139,8 +143,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         status, message, _reason = refusal(exc) or (500, str(exc), "")
         return JSONResponse({"detail": message}, status_code=status)
 
-    # The same statuses and messages as the WebSocket and MQTT answers (fleet.refusal).
+    # The same statuses and messages as the WebSocket and MQTT answers (refusals.refusal).
     for exc_type in (InvalidSamplesError, TimeWentBack, DriveNotFound, StoreError):
         app.add_exception_handler(exc_type, refused)
 
+    app.fast_path = IngestFastPath(partial(FastAPI.__call__, app), app.state,
+                                   settings.max_body_bytes)  # fmt: skip
     return app
+
+
+class _App(FastAPI):
+    """The FastAPI app behind :class:`IngestFastPath`: sample ingest is answered ahead of
+    the framework's middleware and routing, everything else by FastAPI."""
+
+    fast_path: IngestFastPath | None = None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if self.fast_path is None:
+            await super().__call__(scope, receive, send)
+        else:
+            await self.fast_path(scope, receive, send)

@@ -147,3 +147,12 @@ class RateLimiter:
             self._buckets[key] = (level, now)
             raise RateLimited(math.ceil(10 * (1.0 - level) / self.rate_per_s) / 10)
         self._buckets[key] = (level - 1.0, now)
+
+
+def admit(auth: Authenticator, limiter: RateLimiter, token: str | None,
+          host: str | None) -> Principal:  # fmt: skip
+    """Authenticate ``token`` (None: none given) and charge its rate limit (an anonymous
+    reader's by the client's ``host``)."""
+    p = auth.authenticate(token)
+    limiter.check(p.key if p.token_id else f"anonymous:{host or '?'}")
+    return p

@@ -16,14 +16,14 @@ from fastapi.routing import APIRoute
 from starlette.requests import HTTPConnection
 
 from dcmonitor.service.auth import (
-    Authenticator,
     AuthError,
     Principal,
     RateLimited,
-    RateLimiter,
+    admit,
     bearer,
 )
-from dcmonitor.service.fleet import DriveRuntime, Fleet
+from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.runtime import DriveRuntime
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import Store
 
@@ -50,12 +50,8 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 def principal_of(conn: HTTPConnection, token: str | None) -> Principal:
     """Authenticate ``token`` (None: none given) and charge its rate limit."""
-    auth: Authenticator = conn.app.state.auth
-    limiter: RateLimiter = conn.app.state.limiter
-    p = auth.authenticate(token)
-    key = p.key if p.token_id else f"anonymous:{conn.client.host if conn.client else '?'}"
-    limiter.check(key)
-    return p
+    state = conn.app.state
+    return admit(state.auth, state.limiter, token, conn.client.host if conn.client else None)
 
 
 async def get_principal(request: Request) -> Principal:

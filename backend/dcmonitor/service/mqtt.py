@@ -32,8 +32,10 @@ from paho.mqtt.properties import Properties
 from pydantic import ValidationError
 
 from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter, bearer
-from dcmonitor.service.fleet import Fleet, refusal
-from dcmonitor.service.schemas import SampleBatch, field_errors
+from dcmonitor.service.batch import parse_one
+from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.refusals import refusal
+from dcmonitor.service.schemas import field_errors
 
 log = logging.getLogger("dcmonitor.mqtt")
 #: Longest a batch may take to be applied before its message is left unacknowledged, s.
@@ -124,7 +126,7 @@ class MqttIngest:
             if self.limiter is not None:
                 self.limiter.check(principal.key)
             principal.require_samples(drive_id)
-            batch = SampleBatch.model_validate_json(payload)
+            batch = parse_one(payload)
             seq = batch.seq
             fut = asyncio.run_coroutine_threadsafe(
                 self.fleet.ingest(drive_id, batch, transport="mqtt"), self.loop

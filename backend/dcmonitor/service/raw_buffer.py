@@ -12,10 +12,9 @@ it is fresh. Times are epoch s.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -35,14 +34,14 @@ class RawBuffer:
         self.span_s = span_s
         self._parts: deque[tuple[float, float, NDArray[np.float32], NDArray[np.float32]]] = deque()
 
-    def append(self, t0: float, dt: float, va: Sequence[float], ia: Sequence[float]) -> None:
+    def append(self, t0: float, dt: float, va: ArrayLike, ia: ArrayLike) -> None:
         """A committed batch: samples ``t0 + k dt`` (retries of it are never appended)."""
         if self.span_s <= 0.0:
             return
         self._parts.append(
             (t0, dt, np.asarray(va, dtype=np.float32), np.asarray(ia, dtype=np.float32))
         )
-        newest = t0 + dt * (len(va) - 1)
+        newest = t0 + dt * (self._parts[-1][2].size - 1)
         while self._parts and self._end(self._parts[0]) < newest - self.span_s:
             self._parts.popleft()
 

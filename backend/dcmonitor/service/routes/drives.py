@@ -14,7 +14,7 @@ from dcmonitor.service.deps import (
     ReadableDriveDep,
     StoreDep,
 )
-from dcmonitor.service.fleet import DriveNotFound
+from dcmonitor.service.refusals import DriveNotFound
 from dcmonitor.service.schemas import Drive, DriveConfig, DriveCreate, DrivePatch, field_errors
 from dcmonitor.service.store import DriveRecord
 

@@ -1,5 +1,9 @@
 """Sample ingest over HTTP: one drive's batch, or batches of several drives.
 
+These routes describe the API (OpenAPI) and serve requests with a query string; the
+requests themselves are answered by :mod:`dcmonitor.service.ingest_asgi` ahead of the
+framework, with the same checks and answers.
+
 The bodies are validated straight from the raw JSON bytes by pydantic-core
 (one pass, no intermediate Python objects for the thousands of floats in a
 batch); errors are the same 422 as for any other body, located under ``body``.
@@ -7,19 +11,20 @@ batch); errors are the same 422 as for any other body, located under ``body``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 from fastapi import APIRouter, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
 
+from dcmonitor.service.batch import parse_many, parse_one
 from dcmonitor.service.deps import FleetDep, PrincipalDep, WritableDriveDep
+from dcmonitor.service.ingest_asgi import is_json
 from dcmonitor.service.schemas import DriveBatch, IngestAck, SampleBatch, field_errors
 
 router = APIRouter(prefix="/api/v1", tags=["ingest"])
 T = TypeVar("T")
-_ONE = TypeAdapter(SampleBatch)
-_MANY = TypeAdapter(list[DriveBatch])
 _ACKS = TypeAdapter(list[IngestAck])
 
 
@@ -28,22 +33,16 @@ def _json_body(schema: dict[str, Any]) -> dict[str, Any]:
     return {"requestBody": {"required": True, "content": {"application/json": {"schema": schema}}}}
 
 
-def _is_json(content_type: str) -> bool:
-    media = content_type.split(";", 1)[0].strip().lower()
-    return media == "application/json" or (media.startswith("application/") and
-                                           media.endswith("+json"))  # fmt: skip
-
-
-async def _parse(request: Request, adapter: TypeAdapter[T]) -> T:
+async def _parse(request: Request, parse: Callable[[bytes], T]) -> T:
     # JSON only: a text/plain POST is a CORS "simple request" that any web page could
     # send from an operator's browser without a preflight.
     content_type = request.headers.get("content-type", "")
-    if not _is_json(content_type):
+    if not is_json(content_type):
         raise HTTPException(415, f"content-type: {content_type or 'none'!s}; batches are "
                                  "application/json")  # fmt: skip
     body = await request.body()
     try:
-        return adapter.validate_json(body)
+        return parse(body)
     except ValidationError as e:
         request.app.state.fleet.count_rejected("invalid")
         raise RequestValidationError(field_errors(e, ("body",))) from None
@@ -53,7 +52,7 @@ async def _parse(request: Request, adapter: TypeAdapter[T]) -> T:
              openapi_extra=_json_body(SampleBatch.model_json_schema()))  # fmt: skip
 async def post_samples(request: Request, drive: WritableDriveDep, fleet: FleetDep) -> Response:
     """One batch of the drive's interval means; the answer carries its latest estimate."""
-    batch = await _parse(request, _ONE)
+    batch = await _parse(request, parse_one)
     ack = await fleet.ingest(drive.drive_id, batch)
     # Serialised once by pydantic-core (FastAPI would validate the model again first).
     return Response(ack.model_dump_json(), media_type="application/json")
@@ -63,13 +62,14 @@ async def post_samples(request: Request, drive: WritableDriveDep, fleet: FleetDe
     {"type": "array", "items": DriveBatch.model_json_schema()}))  # fmt: skip
 async def post_many(request: Request, p: PrincipalDep, fleet: FleetDep) -> Response:
     """Batches of several drives (a gateway serving many), applied in list order."""
-    batches = await _parse(request, _MANY)
-    for b in batches:
-        p.require_samples(b.drive_id)
+    batches = await _parse(request, parse_many)
+    ids = [b.drive_id or "" for b in batches]  # every one has its id (the schema's)
+    for drive_id in ids:
+        p.require_samples(drive_id)
     # Checked whole (drives, sizes, seq and time order within the list) before any is applied.
     last_t: dict[str, float] = {}
-    for b in batches:
-        fleet.check(b.drive_id, b, last_t.get(b.drive_id))
-        last_t[b.drive_id] = b.t0 + b.dt * (len(b.va) - 1)
-    acks = [await fleet.ingest(b.drive_id, b) for b in batches]
+    for drive_id, b in zip(ids, batches, strict=True):
+        fleet.check(drive_id, b, last_t.get(drive_id))
+        last_t[drive_id] = b.t_end
+    acks = [await fleet.ingest(drive_id, b) for drive_id, b in zip(ids, batches, strict=True)]
     return Response(_ACKS.dump_json(acks), media_type="application/json")

@@ -6,13 +6,15 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from dcmonitor.service.auth import AuthError, RateLimited
+from dcmonitor.service.batch import parse_one
 from dcmonitor.service.deps import (
     ws_principal,
     ws_recheck,
     ws_refuse,
 )
-from dcmonitor.service.fleet import DriveNotFound, Fleet, refusal
-from dcmonitor.service.schemas import SampleBatch, field_errors
+from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.refusals import DriveNotFound, refusal
+from dcmonitor.service.schemas import field_errors
 
 router = APIRouter(prefix="/api/v1", tags=["ingest"])
 
@@ -53,7 +55,7 @@ async def stream(ws: WebSocket, drive_id: str) -> None:
                 await ws_refuse(ws, e)
                 return
             try:
-                batch = SampleBatch.model_validate_json(text)
+                batch = parse_one(text)
             except ValidationError as e:
                 fleet.count_rejected("invalid")
                 await ws.send_json({"error": "invalid batch", "status": 422,

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
+
+T = TypeVar("T")
 
 
 class StoreError(RuntimeError):
@@ -118,6 +122,30 @@ class Store(Protocol):
     ) -> None:
         """Durably store a batch's history rows, checkpoint, alarm changes and events, and
         count it (with its ``samples``) as applied, atomically."""
+        ...
+
+    #: Whether :meth:`write_now` on the event loop beats a hop to the writer thread.
+    inline_writes: bool
+
+    def prepare_batch(
+        self,
+        drive_id: str,
+        seq: int,
+        rows: list[HistoryRow],
+        checkpoint: dict[str, Any],
+        alarms: list[AlarmUpdate] | None = None,
+        samples: int = 0,
+        events: list[DataEvent] | None = None,
+    ) -> Callable[[Any], None]:
+        """:meth:`commit_batch`'s write, encoded, for :meth:`submit` or :meth:`write_now`."""
+        ...
+
+    def submit(self, write: Callable[[Any], T]) -> Future[T]:
+        """Queue a write for the writer thread; the future completes once it is durable."""
+        ...
+
+    def write_now(self, writes: list[tuple[Callable[[Any], Any], Future[Any]]]) -> None:
+        """Commit writes, each with its future, on the calling thread in one transaction."""
         ...
 
     def ingest_stats(self, drive_id: str) -> IngestStats | None: ...

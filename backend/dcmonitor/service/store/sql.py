@@ -18,6 +18,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
+from dcmonitor.service.store import codec
 from dcmonitor.service.store.base import (
     AlarmRecord,
     AlarmUpdate,
@@ -51,6 +52,14 @@ _ROLLUP_COLS = ["t_last", "n"] + [f"{f}_{s}" for f in HISTORY_FIELDS
 _HISTORY_COLS = ["temperature_c", "rise_k", "speed_rad_s", "current_rms_a", "observable",
                  "temperature_sd_k", "implausible_fraction"]  # fmt: skip
 # Columns named, not positional: an upgraded table has its added columns at the end.
+_UPSERT_CHECKPOINT = (
+    "INSERT INTO checkpoints (drive_id, seq, snapshot, batches, samples)"
+    " VALUES (?, ?, ?, 1, ?) ON CONFLICT (drive_id) DO UPDATE SET seq = excluded.seq,"
+    " snapshot = excluded.snapshot, batches = checkpoints.batches + 1,"
+    " samples = checkpoints.samples + excluded.samples"
+    # A retry after a commit whose outcome was unknown is not counted twice.
+    " WHERE checkpoints.seq < excluded.seq"
+)
 _INSERT_HISTORY = (
     f"INSERT INTO history (drive_id, t, {', '.join(_HISTORY_COLS)})"
     f" VALUES ({', '.join('?' * (len(_HISTORY_COLS) + 2))})"
@@ -116,6 +125,9 @@ class SqlStore:
     """The store's logic; a subclass opens the connections and owns the schema."""
 
     dialect: Dialect
+    #: Whether a write is cheaper on the caller's thread than a hop to the writer thread
+    #: (an embedded database: a commit is a few hundred microseconds of CPU, no network).
+    inline_writes = False
 
     def __init__(self) -> None:
         d = self.dialect
@@ -132,6 +144,7 @@ class SqlStore:
         )
         self._writer = self._connect()
         self._prepare(self._writer)
+        self._wlock = threading.Lock()  # the writer connection: its thread, or write_now
         self._idle: queue.Queue[Conn] = queue.Queue()
         self._queue: queue.Queue[tuple[Callable[[Conn], Any], Future[Any]] | None]
         self._queue = queue.Queue()
@@ -169,41 +182,75 @@ class SqlStore:
                     self._queue.put(None)
                     break
                 group.append(nxt)
-            results: list[tuple[Future[Any], Any, BaseException | None]] = []
-            try:
-                self._writer.execute(self.dialect.begin)
-                for fn, fut in group:
-                    self._writer.execute("SAVEPOINT w")
-                    try:
-                        results.append((fut, fn(self._writer), None))
-                        self._writer.execute("RELEASE w")
-                    except Exception as e:  # one bad write must not sink the group
-                        self._writer.execute("ROLLBACK TO w")
-                        self._writer.execute("RELEASE w")
-                        results.append((fut, None, e))
-                self._writer.execute("COMMIT")
-            except self.dialect.errors as e:
+            with self._wlock:
+                self._run_group(group)
+
+    def _run_group(self, group: list[tuple[Callable[[Conn], Any], Future[Any]]]) -> None:
+        """One transaction for the ``group``, each future given its write's outcome; the
+        caller holds ``_wlock``. Batches go together, a statement per table; if one of them
+        fails, each write goes on its own (one bad write must not sink the group)."""
+        results: list[tuple[Future[Any], Any, BaseException | None]] = []
+        batches = [(fn, fut) for fn, fut in group if isinstance(fn, _BatchWrite)]
+        others = [(fn, fut) for fn, fut in group if not isinstance(fn, _BatchWrite)]
+        try:
+            self._writer.execute(self.dialect.begin)
+            if batches:
+                self._writer.execute("SAVEPOINT b")
                 try:
-                    self._writer.execute("ROLLBACK")
-                except self.dialect.errors:  # the connection itself is gone: a new one
-                    _close_quietly(self._writer, self.dialect.errors)
-                    try:
-                        self._writer = self._connect()
-                    except self.dialect.errors:
-                        pass  # still down: the next group tries again
-                for _, fut in group:
-                    fut.set_exception(StoreError(f"{self.dialect.name} write failed: {e}"))
-                continue
-            for fut, value, err in results:
-                if err is None:
-                    fut.set_result(value)
-                else:
-                    fut.set_exception(err)
+                    _BatchWrite.write_all(self._writer, [fn for fn, _ in batches])
+                    self._writer.execute("RELEASE b")
+                    results += [(fut, None, None) for _, fut in batches]
+                except Exception:  # one of them is bad: each on its own, as the rest
+                    self._writer.execute("ROLLBACK TO b")
+                    self._writer.execute("RELEASE b")
+                    others = batches + others
+            for fn, fut in others:
+                self._writer.execute("SAVEPOINT w")
+                try:
+                    results.append((fut, fn(self._writer), None))
+                    self._writer.execute("RELEASE w")
+                except Exception as e:
+                    self._writer.execute("ROLLBACK TO w")
+                    self._writer.execute("RELEASE w")
+                    results.append((fut, None, e))
+            self._writer.execute("COMMIT")
+        except self.dialect.errors as e:
+            try:
+                self._writer.execute("ROLLBACK")
+            except self.dialect.errors:  # the connection itself is gone: a new one
+                _close_quietly(self._writer, self.dialect.errors)
+                try:
+                    self._writer = self._connect()
+                except self.dialect.errors:
+                    pass  # still down: the next group tries again
+            for _, fut in group:
+                fut.set_exception(StoreError(f"{self.dialect.name} write failed: {e}"))
+            return
+        for fut, value, err in results:
+            if err is None:
+                fut.set_result(value)
+            else:
+                fut.set_exception(err)
+
+    def write_now(self, writes: list[tuple[Callable[[Conn], Any], Future[Any]]]) -> None:
+        """Commit writes (:meth:`prepare_batch`'s), each with its future, on the calling
+        thread in one transaction, serialised with the writer thread: where
+        ``inline_writes``, the event loop commits the batches it filtered in one turn
+        itself, no thread hop in between."""
+        with self._wlock:
+            self._run_group(writes)
 
     def _write(self, fn: Callable[[Conn], T]) -> T:
+        return self._submit(fn).result()
+
+    def submit(self, write: Callable[[Conn], T]) -> Future[T]:
+        """Queue a write (:meth:`prepare_batch`'s) for the writer thread."""
+        return self._submit(write)
+
+    def _submit(self, fn: Callable[[Conn], T]) -> Future[T]:
         fut: Future[T] = Future()
         self._queue.put((fn, fut))
-        return fut.result()
+        return fut
 
     def _reader(self) -> _Rows:
         """Reads through a small pool of connections (made on demand, reused, at most
@@ -293,35 +340,34 @@ class SqlStore:
         samples: int = 0,
         events: list[DataEvent] | None = None,
     ) -> None:
+        self.submit(self.prepare_batch(drive_id, seq, rows, checkpoint, alarms, samples,
+                                       events)).result()  # fmt: skip
+
+    def prepare_batch(
+        self,
+        drive_id: str,
+        seq: int,
+        rows: list[HistoryRow],
+        checkpoint: dict[str, Any],
+        alarms: list[AlarmUpdate] | None = None,
+        samples: int = 0,
+        events: list[DataEvent] | None = None,
+    ) -> Callable[[Conn], None]:
+        """:meth:`commit_batch`'s write, its rows and checkpoint encoded, for
+        :meth:`write_now` (or the writer thread)."""
         data = [
             (drive_id, r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
              int(r.observable), r.temperature_sd_k, r.implausible_fraction)
             for r in rows
         ]  # fmt: skip
-        snap = json.dumps(checkpoint)
-
-        def fn(c: Conn) -> None:
-            c.executemany(_INSERT_HISTORY, data)
-            if rows:  # the rollup blocks this batch touched, recomputed whole (exact on replace)
-                lo = math.floor(rows[0].t / ROLLUP_S) * ROLLUP_S
-                hi = (math.floor(rows[-1].t / ROLLUP_S) + 1) * ROLLUP_S
-                c.execute(self._rollup_sql, (drive_id, lo, hi))
-            c.execute(
-                "INSERT INTO checkpoints (drive_id, seq, snapshot, batches, samples)"
-                " VALUES (?, ?, ?, 1, ?) ON CONFLICT (drive_id) DO UPDATE SET seq = excluded.seq,"
-                " snapshot = excluded.snapshot, batches = checkpoints.batches + 1,"
-                " samples = checkpoints.samples + excluded.samples"
-                # A retry after a commit whose outcome was unknown is not counted twice.
-                " WHERE checkpoints.seq < excluded.seq",
-                (drive_id, seq, snap, samples),
-            )
-            for a in alarms or ():
-                _apply_alarm(c, drive_id, a)
-            c.executemany("INSERT INTO events (drive_id, t, kind, detail) VALUES (?, ?, ?, ?)",
-                          [(drive_id, e.t, e.kind, json.dumps(e.detail))
-                           for e in events or ()])  # fmt: skip
-
-        self._write(fn)
+        rollup = None
+        if rows:  # the rollup blocks this batch touched, recomputed whole (exact on replace)
+            rollup = (drive_id, math.floor(rows[0].t / ROLLUP_S) * ROLLUP_S,
+                      (math.floor(rows[-1].t / ROLLUP_S) + 1) * ROLLUP_S)  # fmt: skip
+        return _BatchWrite(self._rollup_sql, drive_id, data, rollup,
+                           (drive_id, seq, codec.encode(checkpoint), samples), alarms or [],
+                           [(drive_id, e.t, e.kind, json.dumps(e.detail))
+                            for e in events or ()])  # fmt: skip
 
     def alarms(self, active: bool | None = None, drive_id: str | None = None) -> list[AlarmRecord]:
         where: list[str] = []
@@ -388,7 +434,7 @@ class SqlStore:
             .execute("SELECT seq, snapshot FROM checkpoints WHERE drive_id = ?", (drive_id,))
             .fetchone()
         )
-        return None if row is None else (int(row[0]), json.loads(row[1]))
+        return None if row is None else (int(row[0]), codec.decode(row[1]))
 
     def history_buckets(
         self, drive_id: str, start: float, end: float, max_points: int
@@ -506,3 +552,40 @@ def _apply_alarm(c: Conn, drive_id: str, a: AlarmUpdate) -> None:
     else:
         c.execute("UPDATE alarms SET level = ?, value = ?, threshold = ? WHERE id = ?",
                   (a.level, a.value, a.threshold, active[0]))  # fmt: skip
+
+
+class _BatchWrite:
+    """One batch's transaction (:meth:`SqlStore.prepare_batch`), its rows prepared by the
+    caller. The writer applies the batches of a group together, a statement per table
+    (:meth:`write_all`): the writer thread then needs the interpreter a few times per
+    commit rather than a few times per batch, while the event loop fills the next group."""
+
+    __slots__ = ("rollup_sql", "drive_id", "history", "rollup", "checkpoint", "alarms",
+                 "events")  # fmt: skip
+
+    def __init__(self, rollup_sql: str, drive_id: str, history: list[tuple[Any, ...]],
+                 rollup: tuple[str, float, float] | None, checkpoint: tuple[Any, ...],
+                 alarms: list[AlarmUpdate], events: list[tuple[Any, ...]]) -> None:  # fmt: skip
+        self.rollup_sql, self.drive_id = rollup_sql, drive_id
+        self.history, self.rollup, self.checkpoint = history, rollup, checkpoint
+        self.alarms, self.events = alarms, events
+
+    def __call__(self, c: Conn) -> None:
+        self.write_all(c, [self])
+
+    @staticmethod
+    def write_all(c: Conn, writes: list[_BatchWrite]) -> None:
+        """Every write in order: history rows, then the rollup blocks they touched, the
+        checkpoints (each counting its batch once), alarm changes and events."""
+        c.executemany(_INSERT_HISTORY, [row for w in writes for row in w.history])
+        rollups = [w.rollup for w in writes if w.rollup is not None]
+        if rollups:
+            c.executemany(writes[0].rollup_sql, rollups)
+        c.executemany(_UPSERT_CHECKPOINT, [w.checkpoint for w in writes])
+        for w in writes:
+            for a in w.alarms:
+                _apply_alarm(c, w.drive_id, a)
+        events = [e for w in writes for e in w.events]
+        if events:
+            c.executemany("INSERT INTO events (drive_id, t, kind, detail) VALUES (?, ?, ?, ?)",
+                          events)  # fmt: skip

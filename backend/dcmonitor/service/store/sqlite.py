@@ -70,6 +70,7 @@ _ADDED_COLUMNS: tuple[tuple[str, str, str], ...] = (
 
 class SqliteStore(SqlStore):
     dialect = SQLITE
+    inline_writes = True
 
     def __init__(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)

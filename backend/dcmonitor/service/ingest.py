@@ -1,0 +1,129 @@
+"""One batch through a drive: checked, filtered, its alarms evaluated, committed.
+
+The ingest orchestration of :class:`~dcmonitor.service.fleet.Fleet` calls these with
+the drive's lock held. :func:`check` refuses a batch before anything changes;
+:func:`apply` applies it to the runtime (no I/O) and :func:`submit` queues its history,
+alarms, events and checkpoint as one transaction; the alarm state is returned rather
+than applied, so that a failed commit leaves nothing behind (the caller restores the
+rest).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Any
+
+from dcmonitor.estimation.estimator import InvalidSamplesError
+from dcmonitor.service import alarms as alarm_logic
+from dcmonitor.service.batch import Batch
+from dcmonitor.service.commit import GroupCommitter
+from dcmonitor.service.refusals import TimeWentBack
+from dcmonitor.service.runtime import DriveRuntime
+from dcmonitor.service.schemas import Estimate
+from dcmonitor.service.store import AlarmUpdate, DataEvent, DriveRecord, HistoryRow, Store
+
+log = logging.getLogger("dcmonitor.ingest")
+#: How far (s) a batch may end after the service's clock: gateway clocks drift a little.
+MAX_FUTURE_S = 300.0
+
+
+def check(rt: DriveRuntime, batch: Batch, max_batch: int,
+          after_t: float | None = None) -> None:  # fmt: skip
+    """Refuse a batch before anything is applied (size, time bounds, seq and time order);
+    ``after_t``: the end (s) of an earlier batch of the same request, if any."""
+    t_end = batch.t_end
+    if t_end > time.time() + MAX_FUTURE_S:
+        # A batch stamped far ahead would block the drive's real batches for good.
+        raise InvalidSamplesError(
+            f"t0: the batch ends at {t_end!r} s, more than {MAX_FUTURE_S:.0f} s after "
+            "the service's clock (is the gateway's clock set?)"
+        )
+    if batch.size > max_batch:
+        raise InvalidSamplesError(
+            f"va: {batch.size} samples exceed max_batch_samples ({max_batch})"
+        )
+    last = rt.estimator.last_time_s if after_t is None else after_t
+    if rt.is_duplicate(batch.seq):
+        return
+    if rt.last_seq is not None and batch.seq < rt.last_seq:
+        raise TimeWentBack(
+            f"seq: {batch.seq} is older than the last applied {rt.last_seq} and was never applied"
+        )
+    if last is not None and batch.t0 <= last:
+        raise TimeWentBack(f"t0: {batch.t0!r} s is not after the drive's last sample ({last!r} s)")
+
+
+def gap_events(rt: DriveRuntime, batch: Batch) -> list[DataEvent]:
+    """A seq skipped (batches that never came) or a pause in the samples, as events."""
+    out = []
+    if rt.last_seq is not None and batch.seq > rt.last_seq + 1:
+        out.append(DataEvent(batch.t0, "seq_gap", {
+            "missing_from_seq": rt.last_seq + 1, "missing_to_seq": batch.seq - 1}))  # fmt: skip
+    last_t = rt.estimator.last_time_s
+    if last_t is not None and batch.t0 - last_t > rt.config.estimator.max_step_s:
+        out.append(DataEvent(batch.t0, "time_gap", {
+            "from_t": last_t, "to_t": batch.t0, "gap_s": batch.t0 - last_t}))  # fmt: skip
+    return out
+
+
+@dataclass
+class Applied:
+    """What one batch did to a drive's runtime, to be committed as one transaction."""
+
+    rows: list[HistoryRow]
+    checkpoint: dict[str, Any]
+    alarms: list[AlarmUpdate]
+    events: list[DataEvent]
+    estimate: Estimate | None  # with the alarm level of ``alarm_state``
+    alarm_state: dict[str, str]
+    changes: list[alarm_logic.AlarmChange]
+
+
+def apply(rt: DriveRuntime, batch: Batch, every_s: float, before: dict[str, Any]) -> Applied:
+    """Filter the batch and evaluate its alarms (no I/O: the caller commits).
+
+    Runs with the drive's lock held; the alarm state is returned, not applied, so
+    that a failed commit leaves the runtime as it was (the caller restores the rest).
+    """
+    events = gap_events(rt, batch)
+    last_t = rt.estimator.last_time_s
+    if (rt.start == "checkpoint" and rt.resumed and last_t is not None
+            and batch.t0 - last_t > rt.config.estimator.max_step_s):  # fmt: skip
+        # The first batch after a restart: the downtime is taken as standstill.
+        rt.estimator.rest_until(batch.t0 - batch.dt)
+    rows, snap, quality_events = rt.apply(batch, every_s, before)
+    events += quality_events
+    alarm_state = dict(rt.alarm_state)
+    est = rt.estimate()
+    changes = [] if est is None else alarm_logic.evaluate(est, rt.config.limits, alarm_state)
+    updates = [AlarmUpdate(c.kind, c.level, c.value, c.threshold, est.t)
+               for c in changes if est is not None]  # fmt: skip
+    if est is not None:  # with the alarm level about to be committed (a fresh model)
+        est.alarm = alarm_logic.worst(alarm_state)
+    return Applied(rows, snap, updates, events, est, alarm_state, changes)
+
+
+def submit(committer: GroupCommitter, store: Store, rt: DriveRuntime, batch: Batch,
+           applied: Applied) -> Future[None]:  # fmt: skip
+    """Queue the batch's transaction; the future completes once it is durable."""
+    return committer.commit(store.prepare_batch(
+        rt.drive_id, batch.seq, applied.rows, applied.checkpoint, applied.alarms,
+        samples=batch.size, events=applied.events))  # fmt: skip
+
+
+def write_calibrated_record(store: Store, rt: DriveRuntime) -> None:
+    """After a committed batch whose cold calibration changed Ra0: the drive's record
+    follows (blocking). The checkpoint just committed holds the Ra0 already, so a crash or
+    a store error here is repaired at the next start (:func:`checkpoint.adopt_ra0`); the
+    batch is committed and must not be reported as failed."""
+    rt.config_changed = False
+    try:
+        stored = store.get_drive(rt.drive_id)
+        if stored is not None:
+            store.update_drive(DriveRecord(rt.drive_id, rt.config.model_dump(mode="json"),
+                                           stored.created_at, time.time()))  # fmt: skip
+    except Exception as e:  # noqa: BLE001 (logged; repaired at the next start)
+        log.warning("drive %s: calibrated Ra0 not written to its record: %s", rt.drive_id, e)

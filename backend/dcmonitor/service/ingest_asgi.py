@@ -1,0 +1,200 @@
+"""The two ingest routes on plain ASGI, ahead of the framework.
+
+A batch a second per drive makes ingest nearly every request the service gets, and
+FastAPI's middleware stack, routing and dependency resolution cost more than
+filtering the thousand samples in it (measured: 144 us of CPU per request for an
+empty FastAPI endpoint against 48 us on plain ASGI, same server). So
+``POST /api/v1/drives/{id}/samples`` and ``POST /api/v1/samples`` without a query
+string are answered here, with the same checks in the same order and the same
+answers as the routes in :mod:`dcmonitor.service.routes.ingest` (which still serve
+their OpenAPI description, and any request with a query string: its 422 names the
+unknown parameter). Everything else goes to the app unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Awaitable, Callable, MutableMapping
+from typing import Any
+
+from pydantic import TypeAdapter, ValidationError
+
+from dcmonitor.service.auth import AuthError, Principal, RateLimited, admit, bearer
+from dcmonitor.service.batch import Batch, parse_many, parse_one
+from dcmonitor.service.refusals import refusal
+from dcmonitor.service.schemas import IngestAck, field_errors
+
+Scope = MutableMapping[str, Any]
+Message = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[Message]]
+Send = Callable[[Message], Awaitable[None]]
+ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+_ONE_PATH = re.compile(r"/api/v1/drives/([A-Za-z0-9_.-]{1,64})/samples")
+_MANY_PATH = "/api/v1/samples"
+_ACKS = TypeAdapter(list[IngestAck])
+
+
+class Refused(Exception):
+    """An answer other than the ack: status, JSON detail and extra headers."""
+
+    def __init__(self, status: int, detail: Any, headers: list[tuple[bytes, bytes]] | None = None
+                 ) -> None:  # fmt: skip
+        super().__init__(status, detail)
+        self.status, self.detail, self.headers = status, detail, headers or []
+
+
+def is_json(content_type: str) -> bool:
+    media = content_type.split(";", 1)[0].strip().lower()
+    return media == "application/json" or (media.startswith("application/") and
+                                           media.endswith("+json"))  # fmt: skip
+
+
+def _auth_refusal(e: AuthError | RateLimited) -> Refused:
+    if isinstance(e, RateLimited):
+        return Refused(429, str(e), [(b"retry-after", str(math.ceil(e.retry_after_s)).encode())])
+    headers = [(b"www-authenticate", b"Bearer")] if e.status == 401 else []
+    return Refused(e.status, e.detail, headers)
+
+
+class IngestFastPath:
+    """Wraps the ASGI ``app`` (whose ``state`` holds the fleet, auth and limiter once its
+    lifespan has run); ``max_body_bytes`` as the app's own limit."""
+
+    def __init__(self, app: ASGIApp, state: Any, max_body_bytes: int) -> None:
+        self.app, self.state, self.max_body = app, state, max_body_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["method"] == "POST" and not scope["query_string"]:
+            path = scope["path"]
+            if path == _MANY_PATH:
+                return await self._answer(self._many, None, scope, receive, send)
+            m = _ONE_PATH.fullmatch(path)
+            if m is not None:
+                return await self._answer(self._one, m.group(1), scope, receive, send)
+        await self.app(scope, receive, send)
+
+    async def _answer(self, handler: Callable[..., Awaitable[bytes]], drive_id: str | None,
+                      scope: Scope, receive: Receive, send: Send) -> None:  # fmt: skip
+        headers: dict[bytes, bytes] = {}
+        for k, v in scope["headers"]:
+            headers.setdefault(k, v)  # the first of a repeated header, as Starlette's get()
+        extra: list[tuple[bytes, bytes]] = []
+        try:
+            status, body = 200, await handler(drive_id, scope, headers, receive)
+        except Refused as r:
+            status, extra = r.status, r.headers
+            body = json.dumps({"detail": r.detail}, ensure_ascii=False,
+                              separators=(",", ":")).encode()  # fmt: skip
+        await send({"type": "http.response.start", "status": status, "headers": [
+            (b"content-type", b"application/json"),
+            (b"content-length", str(len(body)).encode()), *extra]})  # fmt: skip
+        await send({"type": "http.response.body", "body": body})
+
+    def _principal(self, scope: Scope, headers: dict[bytes, bytes]) -> Principal:
+        client = scope.get("client")
+        try:
+            return admit(self.state.auth, self.state.limiter,
+                         bearer(_text(headers.get(b"authorization"))),
+                         client[0] if client else None)  # fmt: skip
+        except (AuthError, RateLimited) as e:
+            raise _auth_refusal(e) from None
+
+    async def _body(self, headers: dict[bytes, bytes], receive: Receive) -> bytes:
+        """The JSON body, within the size limit (413) and of a JSON content type (415)."""
+        length = headers.get(b"content-length")
+        too_large = Refused(413, f"request body exceeds {self.max_body} bytes (max_body_bytes)")
+        if length is not None and length.isdigit() and int(length) > self.max_body:
+            raise too_large
+        content_type = _text(headers.get(b"content-type")) or ""
+        # JSON only: a text/plain POST is a CORS "simple request" that any web page could
+        # send from an operator's browser without a preflight.
+        if not is_json(content_type):
+            raise Refused(415, f"content-type: {content_type or 'none'!s}; batches are "
+                               "application/json")  # fmt: skip
+        parts: list[bytes] = []
+        size, more = 0, True
+        while more:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                raise Refused(400, "the client disconnected before the body ended")
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.max_body:
+                raise too_large
+            parts.append(chunk)
+            more = message.get("more_body", False)
+        return parts[0] if len(parts) == 1 else b"".join(parts)
+
+    def _parse(self, body: bytes, parse: Callable[[bytes], Any]) -> Any:
+        try:
+            return parse(body)
+        except ValidationError as e:
+            self.state.fleet.count_rejected("invalid")
+            raise Refused(422, field_errors(e, ("body",))) from None
+
+    async def _ingest(self, drive_id: str, batch: Batch) -> IngestAck:
+        try:
+            ack: IngestAck = await self.state.fleet.ingest(drive_id, batch)
+        except Exception as e:
+            why = refusal(e)
+            if why is None:
+                raise  # a 500, as the framework would answer
+            raise Refused(why[0], why[1]) from None
+        return ack
+
+    async def _one(self, drive_id: str, scope: Scope, headers: dict[bytes, bytes],
+                   receive: Receive) -> bytes:  # fmt: skip
+        """``POST /api/v1/drives/{drive_id}/samples``: the ack with the latest estimate."""
+        fleet = self.state.fleet
+        p = self._principal(scope, headers)
+        try:
+            p.require_samples(drive_id)
+        except AuthError as e:
+            fleet.count_rejected("forbidden")
+            raise _auth_refusal(e) from None
+        if refusal_of_lookup := _lookup(fleet, drive_id):
+            raise refusal_of_lookup
+        batch = self._parse(await self._body(headers, receive), parse_one)
+        ack = await self._ingest(drive_id, batch)
+        return ack.model_dump_json().encode()
+
+    async def _many(self, _: None, scope: Scope, headers: dict[bytes, bytes],
+                    receive: Receive) -> bytes:  # fmt: skip
+        """``POST /api/v1/samples``: batches of several drives, checked whole, then applied
+        in list order."""
+        fleet = self.state.fleet
+        p = self._principal(scope, headers)
+        batches: list[Batch] = self._parse(await self._body(headers, receive), parse_many)
+        ids = [b.drive_id or "" for b in batches]  # every one has its id (the schema's)
+        try:
+            for drive_id in ids:
+                p.require_samples(drive_id)
+        except AuthError as e:
+            raise _auth_refusal(e) from None
+        last_t: dict[str, float] = {}
+        try:
+            for drive_id, b in zip(ids, batches, strict=True):
+                fleet.check(drive_id, b, last_t.get(drive_id))
+                last_t[drive_id] = b.t_end
+        except Exception as e:
+            why = refusal(e)
+            if why is None:
+                raise
+            raise Refused(why[0], why[1]) from None
+        acks = [await self._ingest(d, b) for d, b in zip(ids, batches, strict=True)]
+        return _ACKS.dump_json(acks)
+
+
+def _lookup(fleet: Any, drive_id: str) -> Refused | None:
+    try:
+        fleet.runtime(drive_id)
+    except LookupError as e:
+        return Refused(404, str(e))
+    return None
+
+
+def _text(value: bytes | None) -> str | None:
+    return None if value is None else value.decode("latin-1")
