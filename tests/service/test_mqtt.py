@@ -96,3 +96,43 @@ def test_batches_over_mqtt_follow_the_same_rules(
     est = server.http.get("/api/v1/drives/m1/estimate").json()
     assert est["speed_rad_s"] > 10.0
     assert server.http.get("/api/v1/drives/m2/ingest").json()["batches"] == 0
+
+
+def test_a_burst_of_batches_is_applied_in_order_per_drive_and_none_lost(
+    served: tuple[ServeProcess, str], run: SyntheticRun
+) -> None:
+    """Published back to back for several drives without waiting for acks (QoS 1): every
+    batch is acknowledged once, each drive's in the order sent, and applied exactly once."""
+    server, prefix = served
+    drives = [f"b{k}" for k in range(6)]
+    for d in drives:
+        server.http.post("/api/v1/drives", json={"id": d})
+    token = server.token("gateway", *drives)
+    acks: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
+    c = mqtt.Client(CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5)
+    c.on_message = lambda _c, _u, m: acks.put((m.topic.split("/")[1], json.loads(m.payload)))
+    c.connect(*BROKER)
+    c.subscribe(f"{prefix}/+/acks", qos=1)
+    c.loop_start()
+    time.sleep(0.3)
+    props = Properties(PacketTypes.PUBLISH)
+    props.UserProperty = [("authorization", f"Bearer {token}")]
+    n = 4
+    try:
+        sent = [c.publish(f"{prefix}/{d}/samples", json.dumps(run.batch(seq, n=500)).encode(),
+                          qos=1, properties=props)
+                for seq in range(n) for d in drives]  # fmt: skip
+        for info in sent:
+            info.wait_for_publish(10)
+        got: dict[str, list[int]] = {d: [] for d in drives}
+        for _ in range(n * len(drives)):
+            drive, ack = acks.get(timeout=30)
+            assert ack["accepted"] is True and ack["duplicate"] is False, ack
+            got[drive].append(ack["seq"])
+    finally:
+        c.loop_stop()
+        c.disconnect()
+    assert got == {d: list(range(n)) for d in drives}
+    for d in drives:
+        stats = server.http.get(f"/api/v1/drives/{d}/ingest").json()
+        assert (stats["last_seq"], stats["batches"], stats["samples"]) == (n - 1, n, n * 500)

@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
@@ -83,9 +84,23 @@ def current_flows(t: ArrayLike, ia: ArrayLike, threshold_a: float,
     else:
         dt = float(np.median(np.diff(ts))) if ts.size > 1 else CURRENT_MEAN_S
     width = min(max(1, int(round(CURRENT_MEAN_S / dt))) if dt > 0 else 1, ts.size)
-    c = np.concatenate(([0.0], np.cumsum(cs)))
-    k = np.maximum(np.arange(1, ts.size + 1), width)
-    return np.asarray((c[k] - c[k - width]) / width >= threshold_a)
+    return _mean_reaches(np.ascontiguousarray(cs), width, float(threshold_a))
+
+
+@njit(cache=True)
+def _mean_reaches(abs_ia: NDArray[np.float64], width: int, threshold: float) -> NDArray[np.bool_]:
+    """Per sample: the mean of ``abs_ia`` over the ``width`` samples ending there (the first
+    ``width`` over the first window) reaches ``threshold``; one pass, as on every batch."""
+    n = abs_ia.size
+    out = np.empty(n, dtype=np.bool_)
+    c = np.empty(n + 1)
+    c[0] = 0.0
+    for i in range(n):
+        c[i + 1] = c[i] + abs_ia[i]
+    for i in range(n):
+        k = max(i + 1, width)
+        out[i] = (c[k] - c[k - width]) / width >= threshold
+    return out
 
 
 class CalibrationRefused(InvalidSamplesError):

@@ -10,11 +10,14 @@ The same rules as HTTP and WebSocket ingest apply:
 Each batch is answered on ``dcmonitor/<drive>/acks`` with
 ``{"seq", "accepted", "duplicate"}`` or ``{"seq", "error", "status"}``.
 
-Messages are handled one at a time, in order, on paho's network thread. Each is
-applied on the service's event loop and committed before its handler returns. Only
-then does paho send the QoS 1 PUBACK, so a batch the broker counts as delivered is
-durable. A persistent session (a fixed client id, ``clean_start`` off) makes the
-broker redeliver what the service had not yet acknowledged when it stopped.
+The network thread only hands each message to the service's event loop, where it is
+checked, applied and committed like an HTTP batch, many at once (batches of one drive
+in the order they arrived, by the drive's lock). The QoS 1 PUBACK is sent by hand
+(paho's manual acks) once the batch is committed or refused, so a batch the broker
+counts as delivered is durable; the broker sends at most ``RECEIVE_MAXIMUM``
+unacknowledged batches at a time, which bounds what waits in memory. A persistent
+session (a fixed client id, ``clean_start`` off) makes the broker redeliver what the
+service had not yet acknowledged when it stopped.
 """
 
 from __future__ import annotations
@@ -38,8 +41,8 @@ from dcmonitor.service.refusals import refusal
 from dcmonitor.service.schemas import field_errors
 
 log = logging.getLogger("dcmonitor.mqtt")
-#: Longest a batch may take to be applied before its message is left unacknowledged, s.
-APPLY_TIMEOUT_S = 60.0
+#: Unacknowledged batches the broker may send at once (MQTT 5 Receive Maximum).
+RECEIVE_MAXIMUM = 1000
 
 
 def topic_drive(pattern: str, topic: str) -> str | None:
@@ -76,7 +79,7 @@ class MqttIngest:
         self.pattern, self.fleet, self.auth, self.loop = pattern, fleet, auth, loop
         self.limiter = limiter
         self.client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=client_id,
-                                  protocol=mqtt.MQTTv5)  # fmt: skip
+                                  protocol=mqtt.MQTTv5, manual_ack=True)  # fmt: skip
         if u.username:
             self.client.username_pw_set(unquote(u.username), unquote(u.password or ""))
         if u.scheme == "mqtts":
@@ -88,12 +91,13 @@ class MqttIngest:
     def start(self) -> None:
         props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
         props.SessionExpiryInterval = 24 * 3600  # keep the subscription while we are down
+        props.ReceiveMaximum = RECEIVE_MAXIMUM
         self.client.connect(self._host, self._port, clean_start=False, properties=props)
         self.client.loop_start()
 
     def stop(self) -> None:
-        """Call off the event loop (``to_thread``): a message being applied needs the loop
-        to finish; what is not acknowledged yet, the broker delivers again later."""
+        """Call off the event loop (``to_thread``). What is not acknowledged yet, the
+        broker delivers again later (a duplicate, if it was committed meanwhile)."""
         self.client.disconnect()
         self.client.loop_stop()
 
@@ -105,20 +109,29 @@ class MqttIngest:
         log.info("mqtt: subscribed to %s", self.pattern)
 
     def _on_message(self, client: mqtt.Client, _: Any, msg: mqtt.MQTTMessage) -> None:
+        """On paho's network thread: hand the message to the event loop, nothing more."""
         drive_id = topic_drive(self.pattern, msg.topic)
         if drive_id is None:
+            client.ack(msg.mid, msg.qos)
             return
+        asyncio.run_coroutine_threadsafe(self._apply(drive_id, msg), self.loop)
+
+    async def _apply(self, drive_id: str, msg: mqtt.MQTTMessage) -> None:
+        """On the event loop: answer the batch on the drive's acks topic, then acknowledge
+        the message to the broker."""
         # Always the drive's own acks topic: a response topic chosen by the publisher could
         # make the service publish wherever its broker account may write.
         reply_to = self.pattern.replace("+", drive_id).rsplit("/", 1)[0] + "/acks"
         try:
-            answer = self._handle(drive_id, msg.payload, getattr(msg, "properties", None))
-        except Exception as e:  # never let one message stop the network thread
+            answer = await self._handle(drive_id, msg.payload, getattr(msg, "properties", None))
+        except Exception as e:  # never let one message stop the others
             log.exception("mqtt: batch for %s failed", drive_id)
             answer = {"seq": None, "error": f"internal error: {type(e).__name__}", "status": 500}
-        client.publish(reply_to, json.dumps(answer), qos=1)
+        self.client.publish(reply_to, json.dumps(answer), qos=1)
+        self.client.ack(msg.mid, msg.qos)
 
-    def _handle(self, drive_id: str, payload: bytes | bytearray, props: Any) -> dict[str, Any]:
+    async def _handle(self, drive_id: str, payload: bytes | bytearray,
+                      props: Any) -> dict[str, Any]:  # fmt: skip
         seq = None
         try:
             users = dict(getattr(props, "UserProperty", None) or [])
@@ -128,17 +141,12 @@ class MqttIngest:
             principal.require_samples(drive_id)
             batch = parse_one(payload)
             seq = batch.seq
-            fut = asyncio.run_coroutine_threadsafe(
-                self.fleet.ingest(drive_id, batch, transport="mqtt"), self.loop
-            )
-            ack = fut.result(timeout=APPLY_TIMEOUT_S)
+            ack = await self.fleet.ingest(drive_id, batch, transport="mqtt")
             return {"seq": ack.seq, "accepted": ack.accepted, "duplicate": ack.duplicate}
         except AuthError as e:
             return {"seq": seq, "error": e.detail, "status": e.status}
         except RateLimited as e:
             return {"seq": seq, "error": str(e), "status": 429}
-        except TimeoutError:
-            return {"seq": seq, "error": "not applied in time; retry", "status": 503}
         except ValidationError as e:
             self.fleet.count_rejected("invalid")
             return {"seq": seq, "error": "invalid batch", "status": 422,
