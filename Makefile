@@ -5,6 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 # The browser tests drive Debian's Chromium (never a downloaded browser build).
 CHROMIUM := /usr/bin/chromium
+NATS_SERVER := /usr/sbin/nats-server
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: test run lint typecheck pytest bench accuracy commissioning clean services
@@ -43,7 +44,12 @@ services:
 	@for i in $$(seq 30); do bash -c '</dev/tcp/127.0.0.1/1883' 2>/dev/null && exit 0; \
 	  sleep 1; done; echo "Mosquitto on 127.0.0.1:1883 did not come up" >&2; exit 1
 
-pytest: $(STAMP) $(CHROMIUM) services
+# The scale-out tests start nats-servers of their own (Debian's, as on the machine).
+$(NATS_SERVER):
+	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y nats-server || \
+	  ($(SUDO) apt-get update && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y nats-server)
+
+pytest: $(STAMP) $(CHROMIUM) $(NATS_SERVER) services
 	$(BIN)/pytest
 
 # The service on the embedded default (SQLite under ./data/) with a simulated fleet.

@@ -7,6 +7,7 @@ the problem on stderr).
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 import time
@@ -229,6 +230,20 @@ def cmd_serve(args: argparse.Namespace) -> None:
     uvicorn.run(create_app(settings), **uvicorn_options(settings), log_level="info")
 
 
+def cmd_worker(args: argparse.Namespace) -> None:
+    from dcmonitor.service.jetstream.worker import run_worker
+    from dcmonitor.service.settings import Settings
+
+    try:
+        settings = Settings()
+        settings.check_database_url()
+        settings.check_scale_out()
+    except (ValidationError, ValueError) as e:
+        raise CliError(str(e)) from e
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    run_worker(settings)
+
+
 def cmd_demo(args: argparse.Namespace) -> None:
     import threading
 
@@ -420,6 +435,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _bind_args(sv)
     sv.set_defaults(func=cmd_serve)
+
+    wk = sub.add_parser(
+        "worker",
+        help="scale-out: apply the stream's batches (with DCMONITOR_NATS_URL)",
+        description="A scale-out worker: takes its share of the stream partitions at "
+        "DCMONITOR_NATS_URL by lease, applies their batches in order and commits them with "
+        "their stream position to the PostgreSQL store at DCMONITOR_DATABASE_URL. Start as "
+        "many as the load needs, on any machine; SIGTERM hands the partitions back.",
+    )
+    wk.set_defaults(func=cmd_worker)
 
     fl = sub.add_parser(
         "fleet",

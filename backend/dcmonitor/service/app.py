@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from functools import partial
+from typing import Any
 
 import anyio.to_thread
 from fastapi import Depends, FastAPI, Request
@@ -61,6 +63,28 @@ async def _purge_periodically(store: Store, settings: Settings) -> None:
         await asyncio.sleep(PURGE_EVERY_S)
 
 
+async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[Any, Any]:
+    """Connect an ingest and API node to the stream: batches are published to it, and
+    the workers' estimates reach this node's live push from the live subjects."""
+    from dcmonitor.service.jetstream import bus
+    from dcmonitor.service.jetstream.stream_ingest import StreamIngest
+
+    settings.check_scale_out()
+    assert settings.nats_url is not None
+    nc, js = await bus.connect(settings.nats_url, "dcmonitor-api")
+    await bus.ensure_stream(js, settings.stream_replicas, settings.stream_max_age_days * 86400.0)
+    ingestor = StreamIngest(js, store, settings.partitions, settings.max_batch_samples)
+    ingestor.metrics = fleet.metrics
+
+    async def live(msg: Any) -> None:
+        drive_id = msg.subject[len(bus.LIVE) + 1 :]
+        if fleet.live.wants(drive_id):
+            fleet.live.publish(drive_id, json.loads(msg.data), alarms_changed=False)
+
+    await nc.subscribe(f"{bus.LIVE}.>", cb=live)
+    return nc, ingestor
+
+
 def _warm_up_kernel() -> None:
     DriveEstimator().process([1e-3, 2e-3], [0.0, 0.0], [0.0, 0.0])
 
@@ -81,6 +105,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await anyio.to_thread.run_sync(_warm_up_kernel)
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
         fleet.metrics = Metrics(fleet.metrics_view)
+        app.state.ingestor = fleet
+        nats_conn = None
+        if settings.nats_url:  # scale-out: an ingest and API node
+            nats_conn, app.state.ingestor = await _scale_out(settings, store, fleet)
         app.state.auth = Authenticator(store, anonymous_read=settings.anonymous_read)
         app.state.limiter = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         purger = asyncio.create_task(_purge_periodically(store, settings))
@@ -88,7 +116,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if settings.mqtt_url:
             from dcmonitor.service.mqtt import MqttIngest
 
-            mqtt_ingest = MqttIngest(settings.mqtt_url, settings.mqtt_topic, fleet,
+            mqtt_ingest = MqttIngest(settings.mqtt_url, settings.mqtt_topic, app.state.ingestor,
                                      app.state.auth, asyncio.get_running_loop(),
                                      limiter=app.state.limiter)  # fmt: skip
             mqtt_ingest.start()
@@ -98,6 +126,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if mqtt_ingest is not None:
                 await anyio.to_thread.run_sync(mqtt_ingest.stop)
             purger.cancel()
+            if nats_conn is not None:
+                await nats_conn.close()
             store.close()
 
     app = _App(title="dcmonitor", version="1", lifespan=lifespan,

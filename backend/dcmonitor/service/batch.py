@@ -8,6 +8,7 @@ words every refusal of a malformed one.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +18,10 @@ from pydantic import TypeAdapter
 from dcmonitor.service.schemas import DriveBatch, SampleBatch
 
 FloatArray = NDArray[np.float64]
+#: The binary form (stream messages): magic, version, seq, t0 (s), dt (s), n, then ``va``
+#: (V) and ``ia`` (A) as n little-endian float64 each.
+_MAGIC, _VERSION = b"DCMB", 1
+_HEAD = struct.Struct("<4sBxxxQddI4x")
 _ONE = TypeAdapter(SampleBatch)
 _MANY = TypeAdapter(list[DriveBatch])
 
@@ -63,3 +68,24 @@ def parse_one(body: bytes | bytearray | str) -> Batch:
 def parse_many(body: bytes | bytearray | str) -> list[Batch]:
     """Batches of several drives (each with its ``drive_id``) from a JSON array."""
     return [Batch.of(b) for b in _MANY.validate_json(body)]
+
+
+def encode_binary(batch: Batch) -> bytes:
+    """``batch`` (already validated) in the binary form :func:`parse_binary` reads."""
+    head = _HEAD.pack(_MAGIC, _VERSION, batch.seq, batch.t0, batch.dt, batch.size)
+    return head + batch.va.astype("<f8").tobytes() + batch.ia.astype("<f8").tobytes()
+
+
+def parse_binary(data: bytes, drive_id: str | None = None) -> Batch:
+    """A batch :func:`encode_binary` wrote (``ValueError`` for anything else): no parsing of
+    numbers, the arrays are views of ``data``'s bytes, copied once."""
+    if len(data) < _HEAD.size:
+        raise ValueError(f"binary batch: {len(data)} bytes, shorter than its header")
+    magic, version, seq, t0, dt, n = _HEAD.unpack_from(data)
+    if magic != _MAGIC or version != _VERSION:
+        raise ValueError(f"binary batch: not a version {_VERSION} batch")
+    if len(data) != _HEAD.size + 16 * n:
+        raise ValueError(f"binary batch: {len(data)} bytes for {n} samples")
+    arrays = np.frombuffer(data, dtype="<f8", offset=_HEAD.size, count=2 * n)
+    return Batch(int(seq), float(t0), float(dt), arrays[:n].astype(np.float64),
+                 arrays[n:].astype(np.float64), drive_id)  # fmt: skip

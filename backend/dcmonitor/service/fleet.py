@@ -31,7 +31,7 @@ from dcmonitor.service.raw_buffer import RawBuffer
 from dcmonitor.service.refusals import DriveExists, DriveNotFound, refusal
 from dcmonitor.service.runtime import DriveRuntime
 from dcmonitor.service.schemas import DriveConfig, Estimate, IngestAck
-from dcmonitor.service.store import DataEvent, DriveRecord, Store
+from dcmonitor.service.store import DataEvent, DriveRecord, Store, StreamPosition
 
 log = logging.getLogger("dcmonitor.fleet")
 #: Batches up to this many samples are filtered on the event loop (well under a
@@ -74,38 +74,68 @@ class Fleet:
         return rt
 
     def load(self) -> None:
-        """Build every stored drive's estimator and resume it from its checkpoint.
+        """Build every stored drive's estimator and resume it from its checkpoint."""
+        for rec in self._store.list_drives():
+            self._drives[rec.id] = self._restore(rec)
+
+    def _restore(self, rec: DriveRecord, first: bool = False) -> DriveRuntime:
+        """A stored drive's runtime, resumed from its checkpoint (blocking store reads).
 
         Without a usable checkpoint (none, or corrupt) a drive starts hot, never cold:
-        its history is unknown, so it is assumed as warm as its warning threshold.
+        its history is unknown, so it is assumed as warm as its warning threshold. With
+        ``first``, a drive that never had a batch starts as a new one (at ambient, its
+        first run calibrating Ra0 if configured cold at creation).
         """
-        for rec in self._store.list_drives():
-            config = DriveConfig.model_validate(rec.config)
-            rt = self._build(rec.id, config)
-            stats = self._store.ingest_stats(rec.id)  # the seq, even if the snapshot is bad
-            try:
-                cp = self._store.checkpoint(rec.id)
-                if cp is None:
-                    raise ValueError("no checkpoint")
-                if checkpoint.adopt_ra0(rt, cp[1]):  # a calibration the record missed
-                    config = rt.config
-                    self._store.update_drive(DriveRecord(rec.id, config.model_dump(mode="json"),
-                                                         rec.created_at, time.time()))  # fmt: skip
-                checkpoint.resume(rt, cp[1])
-                rt.start, rt.resumed = "checkpoint", True
-            except Exception as e:  # any way a checkpoint can be unusable: never fatal
-                log.warning("drive %s: %s; hot start", rec.id, e or type(e).__name__)
-                rt = self._build(rec.id, config, hot=True)
-            rt.last_seq = None if stats is None else stats.last_seq
-            for a in self._store.alarms(active=True, drive_id=rec.id):
-                rt.alarm_state[a.kind] = a.level
-            self._drives[rec.id] = rt
+        config = DriveConfig.model_validate(rec.config)
+        rt = self._build(rec.id, config)
+        stats = self._store.ingest_stats(rec.id)  # the seq, even if the snapshot is bad
+        if first and stats is None:  # no checkpoint either: it never had a batch
+            if config.cold_at_creation:
+                rt.cold.arm("new drive")
+            return rt
+        try:
+            cp = self._store.checkpoint(rec.id)
+            if cp is None:
+                raise ValueError("no checkpoint")
+            if checkpoint.adopt_ra0(rt, cp[1]):  # a calibration the record missed
+                config = rt.config
+                self._store.update_drive(DriveRecord(rec.id, config.model_dump(mode="json"),
+                                                     rec.created_at, time.time()))  # fmt: skip
+            checkpoint.resume(rt, cp[1])
+            rt.start, rt.resumed = "checkpoint", True
+        except Exception as e:  # any way a checkpoint can be unusable: never fatal
+            log.warning("drive %s: %s; hot start", rec.id, e or type(e).__name__)
+            rt = self._build(rec.id, config, hot=True)
+        rt.last_seq = None if stats is None else stats.last_seq
+        for a in self._store.alarms(active=True, drive_id=rec.id):
+            rt.alarm_state[a.kind] = a.level
+        return rt
+
+    async def adopt(self, drive_id: str) -> DriveRuntime:
+        """The drive's runtime, restored from the store if this fleet does not hold it yet
+        (a scale-out worker takes its drives over as their batches come)."""
+        rt = self._drives.get(drive_id)
+        if rt is not None:
+            return rt
+        rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
+        if rec is None:
+            raise DriveNotFound(drive_id)
+        restored = await anyio.to_thread.run_sync(self._restore, rec, True)
+        return self._drives.setdefault(drive_id, restored)
+
+    def forget(self, drive_ids: list[str]) -> None:
+        """Drop these drives' runtimes (another worker owns them now); nothing is stored."""
+        for drive_id in drive_ids:
+            self._drives.pop(drive_id, None)
 
     def runtime(self, drive_id: str) -> DriveRuntime:
         try:
             return self._drives[drive_id]
         except KeyError:
             raise DriveNotFound(drive_id) from None
+
+    async def exists(self, drive_id: str) -> bool:
+        return drive_id in self._drives
 
     def ids(self) -> list[str]:
         return sorted(self._drives)
@@ -240,6 +270,10 @@ class Fleet:
         finally:
             rt.lock.release()
 
+    def commit_write(self, write: Any) -> Future[None]:
+        """Commit a store write (``Store.position_write``'s, say) with the next group."""
+        return self._committer.commit(write)
+
     def check(self, drive_id: str, batch: Batch, after_t: float | None = None) -> None:
         """Refuse a batch before anything is applied (:func:`ingest.check`)."""
         ingest.check(self.runtime(drive_id), batch, self._max_batch, after_t)
@@ -249,11 +283,13 @@ class Fleet:
         if self.metrics is not None:
             self.metrics.rejected.labels(reason).inc()
 
-    async def ingest(self, drive_id: str, batch: Batch, transport: str = "http") -> IngestAck:
-        """Apply one batch (or acknowledge a retry); counted in the metrics either way."""
+    async def ingest(self, drive_id: str, batch: Batch, transport: str = "http",
+                     position: StreamPosition | None = None) -> IngestAck:  # fmt: skip
+        """Apply one batch (or acknowledge a retry); counted in the metrics either way.
+        ``position``: its place in the scale-out stream, committed with it."""
         t0 = time.perf_counter()
         try:
-            ack = await self._ingest(drive_id, batch)
+            ack = await self._ingest(drive_id, batch, position)
         except BaseException as e:
             self.count_rejected((refusal(e) or (500, "", "storage"))[2])
             raise
@@ -266,7 +302,8 @@ class Fleet:
             self.metrics.latency.observe(time.perf_counter() - t0)
         return ack
 
-    async def _ingest(self, drive_id: str, batch: Batch) -> IngestAck:
+    async def _ingest(self, drive_id: str, batch: Batch,
+                      position: StreamPosition | None) -> IngestAck:  # fmt: skip
         self.check(drive_id, batch)
         rt = await self._locked(drive_id)
         try:
@@ -281,7 +318,7 @@ class Fleet:
                 else:
                     done = await anyio.to_thread.run_sync(
                         ingest.apply, rt, batch, self._every, saved[0])  # fmt: skip
-                commit = ingest.submit(self._committer, self._store, rt, batch, done)
+                commit = ingest.submit(self._committer, self._store, rt, batch, done, position)
             except BaseException:
                 rt.restore(saved)  # nothing of a failed batch remains
                 raise

@@ -14,7 +14,7 @@ import logging
 import time
 from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service import alarms as alarm_logic
@@ -22,10 +22,29 @@ from dcmonitor.service.batch import Batch
 from dcmonitor.service.commit import GroupCommitter
 from dcmonitor.service.refusals import TimeWentBack
 from dcmonitor.service.runtime import DriveRuntime
-from dcmonitor.service.schemas import Estimate
-from dcmonitor.service.store import AlarmUpdate, DataEvent, DriveRecord, HistoryRow, Store
+from dcmonitor.service.schemas import Estimate, IngestAck
+from dcmonitor.service.store import (
+    AlarmUpdate,
+    DataEvent,
+    DriveRecord,
+    HistoryRow,
+    Store,
+    StreamPosition,
+)
 
 log = logging.getLogger("dcmonitor.ingest")
+
+
+class Ingestor(Protocol):
+    """What the transports hand batches to: the fleet (embedded: applied and committed
+    before the ack) or a stream publisher (scale-out: durable in the stream)."""
+
+    async def exists(self, drive_id: str) -> bool: ...
+    def check(self, drive_id: str, batch: Batch, after_t: float | None = None) -> None: ...
+    def count_rejected(self, reason: str) -> None: ...
+    async def ingest(self, drive_id: str, batch: Batch, transport: str = "http") -> IngestAck: ...
+
+
 #: How far (s) a batch may end after the service's clock: gateway clocks drift a little.
 MAX_FUTURE_S = 300.0
 
@@ -34,6 +53,21 @@ def check(rt: DriveRuntime, batch: Batch, max_batch: int,
           after_t: float | None = None) -> None:  # fmt: skip
     """Refuse a batch before anything is applied (size, time bounds, seq and time order);
     ``after_t``: the end (s) of an earlier batch of the same request, if any."""
+    check_bounds(batch, max_batch)
+    last = rt.estimator.last_time_s if after_t is None else after_t
+    if rt.is_duplicate(batch.seq):
+        return
+    if rt.last_seq is not None and batch.seq < rt.last_seq:
+        raise TimeWentBack(
+            f"seq: {batch.seq} is older than the last applied {rt.last_seq} and was never applied"
+        )
+    if last is not None and batch.t0 <= last:
+        raise TimeWentBack(f"t0: {batch.t0!r} s is not after the drive's last sample ({last!r} s)")
+
+
+def check_bounds(batch: Batch, max_batch: int) -> None:
+    """What :func:`check` refuses without the drive's state: a batch too long, or ending too
+    far after the service's clock (an ingest node checks this much)."""
     t_end = batch.t_end
     if t_end > time.time() + MAX_FUTURE_S:
         # A batch stamped far ahead would block the drive's real batches for good.
@@ -45,15 +79,6 @@ def check(rt: DriveRuntime, batch: Batch, max_batch: int,
         raise InvalidSamplesError(
             f"va: {batch.size} samples exceed max_batch_samples ({max_batch})"
         )
-    last = rt.estimator.last_time_s if after_t is None else after_t
-    if rt.is_duplicate(batch.seq):
-        return
-    if rt.last_seq is not None and batch.seq < rt.last_seq:
-        raise TimeWentBack(
-            f"seq: {batch.seq} is older than the last applied {rt.last_seq} and was never applied"
-        )
-    if last is not None and batch.t0 <= last:
-        raise TimeWentBack(f"t0: {batch.t0!r} s is not after the drive's last sample ({last!r} s)")
 
 
 def gap_events(rt: DriveRuntime, batch: Batch) -> list[DataEvent]:
@@ -107,11 +132,12 @@ def apply(rt: DriveRuntime, batch: Batch, every_s: float, before: dict[str, Any]
 
 
 def submit(committer: GroupCommitter, store: Store, rt: DriveRuntime, batch: Batch,
-           applied: Applied) -> Future[None]:  # fmt: skip
-    """Queue the batch's transaction; the future completes once it is durable."""
+           applied: Applied, position: StreamPosition | None = None) -> Future[None]:  # fmt: skip
+    """Queue the batch's transaction (with its stream ``position``, in scale-out); the
+    future completes once it is durable."""
     return committer.commit(store.prepare_batch(
         rt.drive_id, batch.seq, applied.rows, applied.checkpoint, applied.alarms,
-        samples=batch.size, events=applied.events))  # fmt: skip
+        samples=batch.size, events=applied.events, position=position))  # fmt: skip
 
 
 def write_calibrated_record(store: Store, rt: DriveRuntime) -> None:

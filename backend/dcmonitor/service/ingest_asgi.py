@@ -23,7 +23,7 @@ from pydantic import TypeAdapter, ValidationError
 
 from dcmonitor.service.auth import AuthError, Principal, RateLimited, admit, bearer
 from dcmonitor.service.batch import Batch, parse_many, parse_one
-from dcmonitor.service.refusals import refusal
+from dcmonitor.service.refusals import DriveNotFound, refusal
 from dcmonitor.service.schemas import IngestAck, field_errors
 
 Scope = MutableMapping[str, Any]
@@ -132,12 +132,12 @@ class IngestFastPath:
         try:
             return parse(body)
         except ValidationError as e:
-            self.state.fleet.count_rejected("invalid")
+            self.state.ingestor.count_rejected("invalid")
             raise Refused(422, field_errors(e, ("body",))) from None
 
     async def _ingest(self, drive_id: str, batch: Batch) -> IngestAck:
         try:
-            ack: IngestAck = await self.state.fleet.ingest(drive_id, batch)
+            ack: IngestAck = await self.state.ingestor.ingest(drive_id, batch)
         except Exception as e:
             why = refusal(e)
             if why is None:
@@ -148,15 +148,15 @@ class IngestFastPath:
     async def _one(self, drive_id: str, scope: Scope, headers: dict[bytes, bytes],
                    receive: Receive) -> bytes:  # fmt: skip
         """``POST /api/v1/drives/{drive_id}/samples``: the ack with the latest estimate."""
-        fleet = self.state.fleet
+        ingestor = self.state.ingestor
         p = self._principal(scope, headers)
         try:
             p.require_samples(drive_id)
         except AuthError as e:
-            fleet.count_rejected("forbidden")
+            ingestor.count_rejected("forbidden")
             raise _auth_refusal(e) from None
-        if refusal_of_lookup := _lookup(fleet, drive_id):
-            raise refusal_of_lookup
+        if not await ingestor.exists(drive_id):
+            raise Refused(404, str(DriveNotFound(drive_id)))
         batch = self._parse(await self._body(headers, receive), parse_one)
         ack = await self._ingest(drive_id, batch)
         return ack.model_dump_json().encode()
@@ -165,7 +165,7 @@ class IngestFastPath:
                     receive: Receive) -> bytes:  # fmt: skip
         """``POST /api/v1/samples``: batches of several drives, checked whole, then applied
         in list order."""
-        fleet = self.state.fleet
+        ingestor = self.state.ingestor
         p = self._principal(scope, headers)
         batches: list[Batch] = self._parse(await self._body(headers, receive), parse_many)
         ids = [b.drive_id or "" for b in batches]  # every one has its id (the schema's)
@@ -177,7 +177,9 @@ class IngestFastPath:
         last_t: dict[str, float] = {}
         try:
             for drive_id, b in zip(ids, batches, strict=True):
-                fleet.check(drive_id, b, last_t.get(drive_id))
+                if not await ingestor.exists(drive_id):
+                    raise DriveNotFound(drive_id)
+                ingestor.check(drive_id, b, last_t.get(drive_id))
                 last_t[drive_id] = b.t_end
         except Exception as e:
             why = refusal(e)
@@ -186,14 +188,6 @@ class IngestFastPath:
             raise Refused(why[0], why[1]) from None
         acks = [await self._ingest(d, b) for d, b in zip(ids, batches, strict=True)]
         return _ACKS.dump_json(acks)
-
-
-def _lookup(fleet: Any, drive_id: str) -> Refused | None:
-    try:
-        fleet.runtime(drive_id)
-    except LookupError as e:
-        return Refused(404, str(e))
-    return None
 
 
 def _text(value: bytes | None) -> str | None:

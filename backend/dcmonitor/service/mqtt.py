@@ -36,7 +36,7 @@ from pydantic import ValidationError
 
 from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter, bearer
 from dcmonitor.service.batch import parse_one
-from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.ingest import Ingestor
 from dcmonitor.service.refusals import refusal
 from dcmonitor.service.schemas import field_errors
 
@@ -67,7 +67,7 @@ def topic_drive(pattern: str, topic: str) -> str | None:
 
 class MqttIngest:
     def __init__(
-        self, url: str, pattern: str, fleet: Fleet, auth: Authenticator,
+        self, url: str, pattern: str, ingestor: Ingestor, auth: Authenticator,
         loop: asyncio.AbstractEventLoop, client_id: str = "dcmonitor-ingest",
         limiter: RateLimiter | None = None,
     ) -> None:  # fmt: skip
@@ -76,7 +76,7 @@ class MqttIngest:
             raise ValueError(f"mqtt_url: expected mqtt://[user:password@]host[:port] ({url})")
         if pattern.count("+") != 1:
             raise ValueError(f"mqtt_topic: needs exactly one '+' for the drive id ({pattern})")
-        self.pattern, self.fleet, self.auth, self.loop = pattern, fleet, auth, loop
+        self.pattern, self.ingestor, self.auth, self.loop = pattern, ingestor, auth, loop
         self.limiter = limiter
         self.client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=client_id,
                                   protocol=mqtt.MQTTv5, manual_ack=True)  # fmt: skip
@@ -141,14 +141,14 @@ class MqttIngest:
             principal.require_samples(drive_id)
             batch = parse_one(payload)
             seq = batch.seq
-            ack = await self.fleet.ingest(drive_id, batch, transport="mqtt")
+            ack = await self.ingestor.ingest(drive_id, batch, transport="mqtt")
             return {"seq": ack.seq, "accepted": ack.accepted, "duplicate": ack.duplicate}
         except AuthError as e:
             return {"seq": seq, "error": e.detail, "status": e.status}
         except RateLimited as e:
             return {"seq": seq, "error": str(e), "status": 429}
         except ValidationError as e:
-            self.fleet.count_rejected("invalid")
+            self.ingestor.count_rejected("invalid")
             return {"seq": seq, "error": "invalid batch", "status": 422,
                     "detail": field_errors(e)}  # fmt: skip
         except Exception as e:

@@ -241,6 +241,12 @@ class IngestAck(BaseModel):
     accepted: bool = Field(description="false for a duplicate seq (already applied)")
     duplicate: bool
     estimate: Estimate | None
+    stream_seq: int | None = Field(
+        None,
+        description="scale-out only: the batch's sequence number in the stream, where it is "
+        "durable (applied by a worker soon after; the estimate is then null); null when the "
+        "service applied and committed the batch before answering",
+    )
 
 
 def field_errors(e: ValidationError, prefix: tuple[str, ...] = ()) -> list[dict[str, Any]]:

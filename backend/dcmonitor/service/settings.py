@@ -74,6 +74,23 @@ class Settings(BaseSettings):
         "dcmonitor/+/samples", description="MQTT ingest topic; '+' is the drive id"
     )
     access_log: bool = Field(False, description="log every request (costs ingest throughput)")
+    nats_url: str | None = Field(
+        None,
+        description="scale-out: nats://HOST:PORT of a NATS server with JetStream. Set, "
+        "`dcmonitor serve` is an ingest and API node that publishes batches to the stream "
+        "(acknowledged once durable there) and `dcmonitor worker` applies them; the store "
+        "must then be PostgreSQL. Unset: the embedded single process",
+    )
+    partitions: int = Field(
+        16, ge=1, le=4096, description="scale-out: stream partitions (drives hash onto them)"
+    )
+    lease_s: float = Field(
+        6.0, gt=0.5, le=300, description="scale-out: a worker's lease on a partition, s"
+    )
+    stream_replicas: int = Field(1, ge=1, le=5, description="scale-out: stream replicas")
+    stream_max_age_days: float = Field(
+        7.0, gt=0, description="scale-out: batches are kept in the stream this long, days"
+    )
     config_file: Path | None = Field(None, description="optional JSON file with these settings")
 
     @classmethod
@@ -93,6 +110,17 @@ class Settings(BaseSettings):
         if not (u.startswith(SQLITE_PREFIX) or u.startswith(POSTGRES_PREFIXES)):
             raise ValueError(f"database_url: expected {SQLITE_PREFIX}PATH or "
                              f"postgresql://USER@HOST:PORT/DB ({u})")  # fmt: skip
+
+    def check_scale_out(self) -> None:
+        """``ValueError`` naming the field unless scale-out is configured whole: a NATS URL
+        and a PostgreSQL store (every node and worker must share it)."""
+        if self.nats_url is None:
+            raise ValueError("nats_url: scale-out needs DCMONITOR_NATS_URL=nats://HOST:PORT")
+        if not self.nats_url.startswith(("nats://", "tls://")):
+            raise ValueError(f"nats_url: expected nats://HOST:PORT ({self.nats_url})")
+        if not self.database_url.startswith(POSTGRES_PREFIXES):
+            raise ValueError("database_url: scale-out needs the shared PostgreSQL store, "
+                             f"not {self.database_url}")  # fmt: skip
 
 
 SQLITE_PREFIX = "sqlite:///"

@@ -12,7 +12,7 @@ from dcmonitor.service.deps import (
     ws_recheck,
     ws_refuse,
 )
-from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.ingest import Ingestor
 from dcmonitor.service.refusals import DriveNotFound, refusal
 from dcmonitor.service.schemas import field_errors
 
@@ -24,7 +24,7 @@ CLOSE_UNKNOWN_DRIVE = 4404
 
 @router.websocket("/drives/{drive_id}/stream")
 async def stream(ws: WebSocket, drive_id: str) -> None:
-    fleet: Fleet = ws.app.state.fleet
+    ingestor: Ingestor = ws.app.state.ingestor
     accepted = await ws_principal(ws)
     if accepted is None:
         return
@@ -34,10 +34,8 @@ async def stream(ws: WebSocket, drive_id: str) -> None:
     except AuthError as e:
         await ws_refuse(ws, e)
         return
-    try:
-        fleet.runtime(drive_id)
-    except DriveNotFound as e:
-        await ws.send_json({"error": str(e), "status": 404})
+    if not await ingestor.exists(drive_id):
+        await ws.send_json({"error": str(DriveNotFound(drive_id)), "status": 404})
         await ws.close(code=CLOSE_UNKNOWN_DRIVE)
         return
     try:
@@ -57,12 +55,12 @@ async def stream(ws: WebSocket, drive_id: str) -> None:
             try:
                 batch = parse_one(text)
             except ValidationError as e:
-                fleet.count_rejected("invalid")
+                ingestor.count_rejected("invalid")
                 await ws.send_json({"error": "invalid batch", "status": 422,
                                     "detail": field_errors(e)})  # fmt: skip
                 continue
             try:
-                ack = await fleet.ingest(drive_id, batch, transport="ws")
+                ack = await ingestor.ingest(drive_id, batch, transport="ws")
             except Exception as e:
                 refused = refusal(e)
                 if refused is None:

@@ -8,10 +8,12 @@ from dcmonitor.service.store.base import (
     AlarmUpdate,
     DataEvent,
     DriveRecord,
+    Fenced,
     HistoryRow,
     IngestStats,
     Store,
     StoreError,
+    StreamPosition,
     TokenRecord,
 )
 from dcmonitor.service.store.sql import ROLLUP_MIN_BUCKET_S, ROLLUP_S
@@ -24,11 +26,13 @@ __all__ = [
     "AlarmUpdate",
     "DataEvent",
     "DriveRecord",
+    "Fenced",
     "HistoryRow",
     "IngestStats",
     "SqliteStore",
     "Store",
     "StoreError",
+    "StreamPosition",
     "TokenRecord",
     "open_store",
 ]

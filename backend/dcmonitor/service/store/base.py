@@ -14,6 +14,21 @@ class StoreError(RuntimeError):
     """The store could not do what was asked (not a client error)."""
 
 
+class Fenced(StoreError):
+    """A stream partition's position was written by a worker that no longer owns it
+    (another took it over with a newer epoch): the write is refused whole."""
+
+
+@dataclass(frozen=True)
+class StreamPosition:
+    """Where a batch sits in the scale-out stream: partition ``p``, the stream's sequence
+    number of its message, and the epoch of the worker's lease on the partition."""
+
+    p: int
+    stream_seq: int
+    epoch: int
+
+
 @dataclass(frozen=True)
 class DriveRecord:
     id: str
@@ -136,8 +151,20 @@ class Store(Protocol):
         alarms: list[AlarmUpdate] | None = None,
         samples: int = 0,
         events: list[DataEvent] | None = None,
+        position: StreamPosition | None = None,
     ) -> Callable[[Any], None]:
-        """:meth:`commit_batch`'s write, encoded, for :meth:`submit` or :meth:`write_now`."""
+        """:meth:`commit_batch`'s write, encoded, for :meth:`submit` or :meth:`write_now`;
+        with ``position``, the partition's position moves to it in the same transaction
+        (:class:`Fenced` if the epoch is no longer the partition's)."""
+        ...
+
+    def position_write(self, position: StreamPosition) -> Callable[[Any], None]:
+        """A write that only moves a partition's position (a batch refused or skipped)."""
+        ...
+
+    def claim_partition(self, p: int, owner: str, epoch: int) -> int:
+        """Take partition ``p`` for ``owner`` with ``epoch`` (newer than any before, or
+        :class:`Fenced`); the stream sequence number applied up to, 0 for none."""
         ...
 
     def submit(self, write: Callable[[Any], T]) -> Future[T]:

@@ -17,7 +17,7 @@ from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 POSTGRES = Dialect("postgresql", (psycopg.Error,), begin="BEGIN", least="LEAST",
                    greatest="GREATEST", double="DOUBLE PRECISION")  # fmt: skip
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 _F = "DOUBLE PRECISION"
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
@@ -59,6 +59,11 @@ CREATE TABLE IF NOT EXISTS history_rollup (
     temperature_var_sum {_F} NOT NULL DEFAULT 0, temperature_var_n BIGINT NOT NULL DEFAULT 0,
     implausible_sum {_F} NOT NULL DEFAULT 0, implausible_n BIGINT NOT NULL DEFAULT 0,
     PRIMARY KEY (drive_id, b)
+);
+-- Schema 5: where each stream partition's worker is (scale-out mode, see service/jetstream).
+CREATE TABLE IF NOT EXISTS partitions (
+    p INTEGER PRIMARY KEY, stream_seq BIGINT NOT NULL DEFAULT 0, owner TEXT NOT NULL DEFAULT '',
+    epoch BIGINT NOT NULL DEFAULT 0
 );
 -- Schema 3 on a database of an older version: the temperature's standard deviation (NULL
 -- in older rows) and its rollup (older blocks have no rows with one: 0 and 0).
@@ -107,6 +112,13 @@ class PostgresStore(SqlStore):
     def _prepare(self, c: Conn) -> None:
         c.execute("BEGIN")
         c.execute("SELECT pg_advisory_xact_lock(724651)")  # two services starting at once
+        if c.execute("SELECT to_regclass('schema_version')").fetchone()[0] is not None:
+            row = c.execute("SELECT version FROM schema_version").fetchone()
+            if row is not None and row[0] >= SCHEMA_VERSION:
+                # Up to date: no DDL, whose table locks would deadlock with the writes of
+                # the nodes and workers already running on this database.
+                c.execute("COMMIT")
+                return
         for statement in _SCHEMA.split(";"):
             if statement.strip():
                 c.execute(statement)

@@ -24,9 +24,11 @@ from dcmonitor.service.store.base import (
     AlarmUpdate,
     DataEvent,
     DriveRecord,
+    Fenced,
     HistoryRow,
     IngestStats,
     StoreError,
+    StreamPosition,
     TokenRecord,
 )
 
@@ -352,9 +354,11 @@ class SqlStore:
         alarms: list[AlarmUpdate] | None = None,
         samples: int = 0,
         events: list[DataEvent] | None = None,
+        position: StreamPosition | None = None,
     ) -> Callable[[Conn], None]:
         """:meth:`commit_batch`'s write, its rows and checkpoint encoded, for
-        :meth:`write_now` (or the writer thread)."""
+        :meth:`write_now` (or the writer thread); ``position``: the partition's, moved in
+        the same transaction."""
         data = [
             (drive_id, r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
              int(r.observable), r.temperature_sd_k, r.implausible_fraction)
@@ -367,7 +371,22 @@ class SqlStore:
         return _BatchWrite(self._rollup_sql, drive_id, data, rollup,
                            (drive_id, seq, codec.encode(checkpoint), samples), alarms or [],
                            [(drive_id, e.t, e.kind, json.dumps(e.detail))
-                            for e in events or ()])  # fmt: skip
+                            for e in events or ()], position)  # fmt: skip
+
+    def position_write(self, position: StreamPosition) -> Callable[[Conn], None]:
+        return lambda c: _move_position(c, position)
+
+    def claim_partition(self, p: int, owner: str, epoch: int) -> int:
+        def fn(c: Conn) -> int:
+            c.execute("INSERT INTO partitions (p) VALUES (?) ON CONFLICT (p) DO NOTHING", (p,))
+            row = c.execute("SELECT stream_seq, epoch FROM partitions WHERE p = ?",
+                            (p,)).fetchone()  # fmt: skip
+            if int(row[1]) >= epoch:
+                raise Fenced(f"partition {p}: epoch {epoch} is not after {row[1]}")
+            c.execute("UPDATE partitions SET owner = ?, epoch = ? WHERE p = ?", (owner, epoch, p))
+            return int(row[0])
+
+        return self._write(fn)
 
     def alarms(self, active: bool | None = None, drive_id: str | None = None) -> list[AlarmRecord]:
         where: list[str] = []
@@ -561,14 +580,15 @@ class _BatchWrite:
     commit rather than a few times per batch, while the event loop fills the next group."""
 
     __slots__ = ("rollup_sql", "drive_id", "history", "rollup", "checkpoint", "alarms",
-                 "events")  # fmt: skip
+                 "events", "position")  # fmt: skip
 
     def __init__(self, rollup_sql: str, drive_id: str, history: list[tuple[Any, ...]],
                  rollup: tuple[str, float, float] | None, checkpoint: tuple[Any, ...],
-                 alarms: list[AlarmUpdate], events: list[tuple[Any, ...]]) -> None:  # fmt: skip
+                 alarms: list[AlarmUpdate], events: list[tuple[Any, ...]],
+                 position: StreamPosition | None = None) -> None:  # fmt: skip
         self.rollup_sql, self.drive_id = rollup_sql, drive_id
         self.history, self.rollup, self.checkpoint = history, rollup, checkpoint
-        self.alarms, self.events = alarms, events
+        self.alarms, self.events, self.position = alarms, events, position
 
     def __call__(self, c: Conn) -> None:
         self.write_all(c, [self])
@@ -589,3 +609,21 @@ class _BatchWrite:
         if events:
             c.executemany("INSERT INTO events (drive_id, t, kind, detail) VALUES (?, ?, ?, ?)",
                           events)  # fmt: skip
+        for w in writes:
+            if w.position is not None:
+                _move_position(c, w.position)
+
+
+def _move_position(c: Conn, pos: StreamPosition) -> None:
+    """The partition's position to ``pos`` if ``pos``'s epoch still owns it (else
+    :class:`Fenced`, and the transaction must not commit); never backwards."""
+    cur = c.execute("UPDATE partitions SET stream_seq = ? WHERE p = ? AND epoch = ?"
+                    " AND stream_seq < ?", (pos.stream_seq, pos.p, pos.epoch,
+                                            pos.stream_seq))  # fmt: skip
+    if cur.rowcount == 1:
+        return
+    row = c.execute("SELECT stream_seq, epoch FROM partitions WHERE p = ?", (pos.p,)).fetchone()
+    if row is None or int(row[1]) != pos.epoch:
+        raise Fenced(f"partition {pos.p}: owned by epoch {None if row is None else row[1]}, "
+                     f"not {pos.epoch}")  # fmt: skip
+    # Already at or past it: a message applied before (its checkpoint says so too).

@@ -51,6 +51,10 @@ CREATE TABLE IF NOT EXISTS history_rollup (
     implausible_sum REAL NOT NULL DEFAULT 0, implausible_n INTEGER NOT NULL DEFAULT 0,
     PRIMARY KEY (drive_id, b)
 ) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS partitions (
+    p INTEGER PRIMARY KEY, stream_seq INTEGER NOT NULL DEFAULT 0, owner TEXT NOT NULL DEFAULT '',
+    epoch INTEGER NOT NULL DEFAULT 0
+);
 """
 #: Columns added to tables of an older file, and the schema version that brought them:
 #: 2 the ingest counters, 3 the temperature's standard deviation (NULL in older rows) and

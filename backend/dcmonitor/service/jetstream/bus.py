@@ -1,0 +1,73 @@
+"""The JetStream objects scale-out runs on, and where a drive's batches go.
+
+- Stream ``DCM_BATCHES``: subjects ``dcm.batches.<partition>``, file storage, a batch a
+  message (binary, :func:`dcmonitor.service.batch.encode_binary`) with the drive in the
+  ``dcm-drive`` header, deduplicated by ``Nats-Msg-Id`` = ``<drive>/<seq>`` over
+  ``DUPLICATE_WINDOW_S`` (a gateway's retry within it is never stored twice; after it,
+  the worker knows the drive's seq).
+- Key-value bucket ``dcm_leases``: ``p<k>`` holds the worker that owns partition ``k``
+  and ``w-<id>`` each live worker; an entry not renewed within ``lease_s`` expires.
+- Subjects ``dcm.live.<drive>``: each applied batch's estimate, for every API node.
+"""
+
+from __future__ import annotations
+
+import zlib
+from typing import Any
+
+import nats
+from nats.js import JetStreamContext
+from nats.js.api import KeyValueConfig, StorageType, StreamConfig
+from nats.js.errors import BadRequestError
+from nats.js.kv import KeyValue
+
+STREAM = "DCM_BATCHES"
+SUBJECTS = "dcm.batches"
+LEASES = "dcm_leases"
+LIVE = "dcm.live"
+DRIVE_HEADER = "dcm-drive"
+#: How long the stream remembers a message id to drop a republished batch, s.
+DUPLICATE_WINDOW_S = 120.0
+
+
+def partition_of(drive_id: str, partitions: int) -> int:
+    """The partition a drive's batches go to (stable across processes and versions).
+
+    >>> partition_of("mill-1", 16), partition_of("mill-1", 16) == partition_of("mill-1", 16)
+    (4, True)
+    """
+    return zlib.crc32(drive_id.encode()) % partitions
+
+
+def subject(partition: int) -> str:
+    return f"{SUBJECTS}.{partition}"
+
+
+def message_id(drive_id: str, seq: int) -> str:
+    return f"{drive_id}/{seq}"
+
+
+async def connect(url: str, name: str) -> tuple[Any, JetStreamContext]:
+    """A NATS connection (reconnecting for ever) and its JetStream context."""
+    nc = await nats.connect(url, name=name, max_reconnect_attempts=-1, reconnect_time_wait=0.5)
+    return nc, nc.jetstream()
+
+
+async def ensure_stream(js: JetStreamContext, replicas: int, max_age_s: float) -> None:
+    """Create the batch stream, or bring its limits to these."""
+    config = StreamConfig(name=STREAM, subjects=[f"{SUBJECTS}.*"], storage=StorageType.FILE,
+                          num_replicas=replicas, max_age=max_age_s,
+                          duplicate_window=DUPLICATE_WINDOW_S)  # fmt: skip
+    try:
+        await js.add_stream(config)
+    except BadRequestError:  # exists with other limits
+        await js.update_stream(config)
+
+
+async def leases(js: JetStreamContext, lease_s: float) -> KeyValue:
+    """The lease bucket (created on first use)."""
+    try:
+        return await js.key_value(LEASES)
+    except Exception:  # noqa: BLE001 (not there yet)
+        return await js.create_key_value(KeyValueConfig(bucket=LEASES, history=1, ttl=lease_s,
+                                                        storage=StorageType.FILE))  # fmt: skip

@@ -1,0 +1,95 @@
+"""The ingest node's side of scale-out: a checked batch is published to its drive's
+partition and acknowledged once the stream holds it.
+
+What an ingest node checks is what needs no drive state: the token and its rights, the
+schema, the size and the clock bound, and that the drive exists (cached from the store).
+The seq and time order of a drive's batches is the worker's to judge: a batch it refuses
+is recorded there and counted, but the gateway's ack has already been sent; the ack
+means "durable in the stream" (``IngestAck.stream_seq``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import anyio.to_thread
+import nats.errors
+from nats.js import JetStreamContext
+from nats.js.errors import APIError
+
+from dcmonitor.service import ingest
+from dcmonitor.service.batch import Batch, encode_binary
+from dcmonitor.service.jetstream import bus
+from dcmonitor.service.metrics import Metrics
+from dcmonitor.service.refusals import DriveNotFound, TimeWentBack
+from dcmonitor.service.schemas import IngestAck
+from dcmonitor.service.store import Store, StoreError
+
+#: How long a drive found in the store is taken to exist without asking again, s.
+KNOWN_S = 30.0
+#: How long a publish may wait for the stream's acknowledgement, s.
+PUBLISH_TIMEOUT_S = 5.0
+
+
+class StreamUnavailable(StoreError):
+    """The stream did not acknowledge a batch (503: the gateway retries it)."""
+
+
+class StreamIngest:
+    """Publishes batches for ``dcmonitor serve`` in scale-out mode (the ``ingestor`` the
+    ingest routes, the WebSocket and MQTT use instead of the fleet)."""
+
+    def __init__(self, js: JetStreamContext, store: Store, partitions: int,
+                 max_batch_samples: int) -> None:  # fmt: skip
+        self._js, self._store = js, store
+        self._partitions, self._max_batch = partitions, max_batch_samples
+        self._known: dict[str, float] = {}
+        self.metrics: Metrics | None = None
+
+    async def exists(self, drive_id: str) -> bool:
+        seen = self._known.get(drive_id)
+        if seen is not None and time.monotonic() - seen < KNOWN_S:
+            return True
+        rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
+        if rec is None:
+            self._known.pop(drive_id, None)
+            return False
+        self._known[drive_id] = time.monotonic()
+        return True
+
+    def check(self, drive_id: str, batch: Batch, after_t: float | None = None) -> None:
+        if after_t is not None and batch.t0 <= after_t:
+            raise TimeWentBack(f"t0: {batch.t0!r} s is not after the request's earlier "
+                                      f"batch of the drive ({after_t!r} s)")  # fmt: skip
+        ingest.check_bounds(batch, self._max_batch)
+
+    def count_rejected(self, reason: str) -> None:
+        if self.metrics is not None:
+            self.metrics.rejected.labels(reason).inc()
+
+    async def ingest(self, drive_id: str, batch: Batch, transport: str = "http") -> IngestAck:
+        """Publish one batch; its ack once the stream holds it (a republished one is
+        acknowledged as a duplicate, stored once)."""
+        t0 = time.perf_counter()
+        if not await self.exists(drive_id):
+            self.count_rejected("unknown_drive")
+            raise DriveNotFound(drive_id)
+        self.check(drive_id, batch)
+        headers = {"Nats-Msg-Id": bus.message_id(drive_id, batch.seq), bus.DRIVE_HEADER: drive_id}
+        try:
+            ack = await self._js.publish(bus.subject(bus.partition_of(drive_id, self._partitions)),
+                                         encode_binary(batch), timeout=PUBLISH_TIMEOUT_S,
+                                         stream=bus.STREAM, headers=headers)  # fmt: skip
+        except (nats.errors.Error, APIError, TimeoutError) as e:
+            self.count_rejected("storage")
+            raise StreamUnavailable(f"stream: {type(e).__name__} {e}".strip()) from e
+        if self.metrics is not None:
+            if ack.duplicate:
+                self.metrics.duplicates.inc()
+            else:
+                self.metrics.samples.inc(batch.size)
+                self.metrics.batches.labels(transport).inc()
+            self.metrics.latency.observe(time.perf_counter() - t0)
+        return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=not ack.duplicate,
+                         duplicate=bool(ack.duplicate), estimate=None,
+                         stream_seq=int(ack.seq))  # fmt: skip

@@ -1,0 +1,249 @@
+"""A scale-out worker (``dcmonitor worker``): owns stream partitions by lease and applies
+their batches in stream order, exactly once.
+
+- **Leases.** Each worker keeps ``w-<id>`` in the lease bucket and takes partitions whose
+  ``p<k>`` key is free until it holds its share (``ceil(partitions / live workers)``),
+  giving back what is above it when workers join. A lease not renewed within ``lease_s``
+  expires and another worker takes the partition.
+- **Fencing.** The lease's revision in the bucket is the epoch. Taking a partition
+  records the epoch in PostgreSQL; every commit moves the partition's stream position
+  only where that epoch still owns it, in the batch's own transaction. A worker that
+  lost its lease without knowing it (paused, cut off) therefore cannot commit.
+- **Exactly once.** History, checkpoint and the stream position commit together; a
+  partition resumes after the position, from the checkpoints of its drives. A
+  republished batch is dropped by the stream (message id) or, later, by the drive's seq.
+- **Order.** A partition's batches are applied one after another in stream order;
+  partitions run concurrently, their commits grouped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import os
+import socket
+import uuid
+from dataclasses import dataclass, field
+
+import anyio.to_thread
+import nats.errors
+from nats.js import JetStreamContext
+from nats.js.api import AckPolicy, ConsumerConfig, DeliverPolicy
+from nats.js.errors import KeyWrongLastSequenceError
+from nats.js.kv import KeyValue
+
+from dcmonitor.service.batch import parse_binary
+from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.jetstream import bus
+from dcmonitor.service.refusals import refusal
+from dcmonitor.service.settings import Settings
+from dcmonitor.service.store import Fenced, Store, StoreError, StreamPosition
+
+log = logging.getLogger("dcmonitor.worker")
+#: Messages fetched from a partition at a time.
+FETCH = 64
+#: Wait before a commit that failed for the store is tried again, s.
+RETRY_S = 0.5
+
+
+@dataclass
+class _Owned:
+    epoch: int  # the lease's revision when taken
+    revision: int  # the lease's latest revision (renewals)
+    task: asyncio.Task[None] | None = None
+    drives: set[str] = field(default_factory=set)
+
+
+class Worker:
+    def __init__(self, settings: Settings, store: Store, worker_id: str | None = None) -> None:
+        self.settings, self.store = settings, store
+        self.id = worker_id or f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        self.fleet = Fleet(store, settings.history_resolution_s, settings.waveform_buffer_s,
+                           max_batch_samples=settings.max_batch_samples,
+                           hot_start_rise_k=settings.hot_start_rise_k,
+                           raw_buffer_s=settings.raw_buffer_s)  # fmt: skip
+        self.owned: dict[int, _Owned] = {}
+        self.applied = 0  # batches committed by this worker (for its log and the tests)
+        self._nc: object | None = None
+
+    # -- leases ------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event) -> None:
+        s = self.settings
+        assert s.nats_url is not None
+        nc, js = await bus.connect(s.nats_url, f"dcmonitor-worker-{self.id}")
+        self._nc = nc
+        kv: KeyValue | None = None
+        try:
+            await bus.ensure_stream(js, s.stream_replicas, s.stream_max_age_days * 86400.0)
+            kv = await bus.leases(js, s.lease_s)
+            me = await kv.put(f"w-{self.id}", b"1")
+            log.info("worker %s: started (lease %s s, %d partitions)", self.id, s.lease_s,
+                     s.partitions)  # fmt: skip
+            while not stop.is_set():
+                try:
+                    me = await self._tick(js, kv, me)
+                except (nats.errors.Error, TimeoutError) as e:
+                    log.warning("worker %s: lease round failed: %s", self.id, e)
+                try:
+                    await asyncio.wait_for(stop.wait(), s.lease_s / 3.0)
+                except TimeoutError:
+                    pass
+        finally:  # stopped: the partitions go to the others at once, not after the lease
+            for p in list(self.owned):
+                await self._give_up(p, kv_release=kv)
+            if kv is not None:
+                try:
+                    await kv.delete(f"w-{self.id}")
+                except nats.errors.Error:
+                    pass
+            await nc.close()
+
+    async def _tick(self, js: JetStreamContext, kv: KeyValue, me: int) -> int:
+        me = await kv.update(f"w-{self.id}", b"1", last=me)
+        for p, own in list(self.owned.items()):
+            if own.task is not None and own.task.done():
+                await self._give_up(p, kv_release=kv)  # fenced or failed: let another try
+                continue
+            try:
+                own.revision = await kv.update(f"p{p}", self.id.encode(), last=own.revision)
+            except (KeyWrongLastSequenceError, nats.errors.Error):
+                log.warning("worker %s: lease on partition %d lost", self.id, p)
+                await self._give_up(p, kv_release=None)
+        workers = [k for k in await kv.keys() if k.startswith("w-")]
+        share = math.ceil(self.settings.partitions / max(1, len(workers)))
+        while len(self.owned) > share:  # a worker joined: hand back the highest
+            await self._give_up(max(self.owned), kv_release=kv)
+        for p in range(self.settings.partitions):
+            if len(self.owned) >= share:
+                break
+            if p in self.owned:
+                continue
+            try:
+                rev = await kv.create(f"p{p}", self.id.encode())
+            except KeyWrongLastSequenceError:
+                continue  # another worker's
+            await self._take(js, p, rev)
+        return me
+
+    async def _take(self, js: JetStreamContext, p: int, epoch: int) -> None:
+        try:
+            after = await anyio.to_thread.run_sync(self.store.claim_partition, p, self.id, epoch)
+        except StoreError as e:
+            log.warning("worker %s: partition %d not taken: %s", self.id, p, e)
+            return
+        own = _Owned(epoch, epoch)
+        self.owned[p] = own
+        own.task = asyncio.create_task(self._consume(js, p, own, after))
+        log.info("worker %s: partition %d taken (epoch %d, after stream seq %d)", self.id, p,
+                 epoch, after)  # fmt: skip
+
+    async def _give_up(self, p: int, kv_release: KeyValue | None) -> None:
+        """Stop applying partition ``p`` (its batch in progress finishes first), forget its
+        drives, and with ``kv_release`` free its lease for another worker."""
+        own = self.owned.pop(p)
+        if own.task is not None:
+            own.task.cancel()
+            await asyncio.gather(own.task, return_exceptions=True)
+        self.fleet.forget(sorted(own.drives))
+        if kv_release is not None:
+            try:
+                await kv_release.delete(f"p{p}", last=own.revision)
+            except (KeyWrongLastSequenceError, nats.errors.Error):
+                pass  # already another's, or expiring anyway
+        log.info("worker %s: partition %d given up", self.id, p)
+
+    # -- applying ----------------------------------------------------------------------
+    async def _consume(self, js: JetStreamContext, p: int, own: _Owned, after: int) -> None:
+        config = ConsumerConfig(deliver_policy=DeliverPolicy.BY_START_SEQUENCE,
+                                opt_start_seq=after + 1, ack_policy=AckPolicy.NONE,
+                                inactive_threshold=30.0)  # fmt: skip
+        sub = await js.pull_subscribe(bus.subject(p), stream=bus.STREAM, config=config)
+        try:
+            while True:
+                try:
+                    msgs = await sub.fetch(FETCH, timeout=1.0)
+                except nats.errors.TimeoutError:
+                    continue
+                for m in msgs:
+                    seq = m.metadata.sequence.stream
+                    if seq <= after:
+                        continue
+                    drive_id = (m.headers or {}).get(bus.DRIVE_HEADER, "")
+                    own.drives.add(drive_id)
+                    await self._apply(drive_id, m.data, StreamPosition(p, seq, own.epoch))
+                    after = seq
+        finally:
+            try:
+                await sub.unsubscribe()
+            except nats.errors.Error:
+                pass
+
+    async def _apply(self, drive_id: str, data: bytes, pos: StreamPosition) -> None:
+        """Apply one message until it is committed: a store failure is retried, a refusal
+        is recorded with the position; :class:`Fenced` ends the partition."""
+        while True:
+            try:
+                batch = parse_binary(data, drive_id)
+                await self.fleet.adopt(drive_id)
+                ack = await self.fleet.ingest(drive_id, batch, transport="jetstream",
+                                              position=pos)  # fmt: skip
+                if ack.duplicate:
+                    await self._advance(pos)
+                else:
+                    self.applied += 1
+                    if ack.estimate is not None:
+                        await self._publish_live(drive_id, ack.estimate.model_dump_json())
+                return
+            except Fenced:
+                raise
+            except StoreError as e:
+                log.warning("worker %s: %s seq %d: %s; retrying", self.id, drive_id, pos.stream_seq,
+                            e)  # fmt: skip
+                await asyncio.sleep(RETRY_S)
+            except Exception as e:
+                why = refusal(e)
+                if why is None and not isinstance(e, ValueError):
+                    raise
+                log.warning("worker %s: %s batch at stream seq %d refused: %s", self.id,
+                            drive_id, pos.stream_seq, why[1] if why else e)  # fmt: skip
+                await self._advance(pos)
+                return
+
+    async def _advance(self, pos: StreamPosition) -> None:
+        await asyncio.wrap_future(self.fleet.commit_write(self.store.position_write(pos)))
+
+    async def _publish_live(self, drive_id: str, estimate_json: str) -> None:
+        nc = self._nc
+        if nc is not None:
+            try:
+                await nc.publish(f"{bus.LIVE}.{drive_id}", estimate_json.encode())  # type: ignore[attr-defined]
+            except nats.errors.Error:
+                pass  # live is best effort; the store has it
+
+
+def run_worker(settings: Settings) -> None:
+    """``dcmonitor worker``: run until SIGINT or SIGTERM, then hand the partitions back."""
+    import signal
+
+    from dcmonitor.service.app import _warm_up_kernel
+    from dcmonitor.service.store import open_store
+
+    if settings.nats_url is None:
+        raise SystemExit("dcmonitor worker: DCMONITOR_NATS_URL is not set")
+    store = open_store(settings.database_url)
+    _warm_up_kernel()
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await Worker(settings, store).run(stop)
+
+    try:
+        import uvloop
+
+        uvloop.run(main())
+    finally:
+        store.close()

@@ -1,0 +1,139 @@
+"""Scale-out on NATS JetStream with real processes: batches acknowledged by the stream
+are applied exactly once, whatever happens to the workers and the NATS server."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cluster import Cluster
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.service import checkpoint, ingest
+from dcmonitor.service.batch import Batch
+from dcmonitor.service.runtime import DriveRuntime
+from dcmonitor.service.schemas import DriveConfig
+from dcmonitor.service.settings import Settings
+from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+
+DRIVES = [f"s{k}" for k in range(6)]
+N_BATCHES = 24
+N = 250  # samples per batch (0.25 s at 1 kHz)
+
+
+@pytest.fixture(scope="module")
+def run() -> SyntheticRun:
+    return synthetic_run(MotorParameters(), N_BATCHES * N / 1000.0, noise_seed=41)
+
+
+def _create(node: Any) -> None:
+    for d in DRIVES:
+        r = node.http.post("/api/v1/drives", json={"id": d, "cold_at_creation": False})
+        assert r.status_code == 201, r.text
+
+
+def _send(node: Any, run: SyntheticRun, seqs: range) -> list[dict[str, Any]]:
+    acks = []
+    for seq in seqs:
+        for d in DRIVES:
+            r = node.http.post(f"/api/v1/drives/{d}/samples", json=run.batch(seq, n=N))
+            assert r.status_code == 200, r.text
+            acks.append(r.json())
+    return acks
+
+
+def _applied(cluster: Cluster, batches: int) -> bool:
+    stats = [cluster.store.ingest_stats(d) for d in DRIVES]
+    return all(s is not None and s.batches >= batches for s in stats)
+
+
+def _undisturbed_state(run: SyntheticRun) -> np.ndarray:
+    """The filter's state after every batch, applied in this process without a stream."""
+    rt = DriveRuntime.build("x", DriveConfig(cold_at_creation=False))
+    every = Settings().history_resolution_s
+    for seq in range(N_BATCHES):
+        b = run.batch(seq, n=N)
+        batch = Batch(seq, float(b["t0"]), float(b["dt"]), np.array(b["va"]), np.array(b["ia"]))
+        ingest.apply(rt, batch, every, checkpoint.compose(rt))
+        rt.mark_applied(seq)
+    return np.asarray(rt.estimator.state)
+
+
+def test_a_worker_killed_under_load_loses_nothing_and_applies_nothing_twice(
+    cluster: Cluster, run: SyntheticRun
+) -> None:
+    node = cluster.node()
+    for _ in range(3):
+        cluster.worker()
+    cluster.wait_for("the partitions shared by the three workers", lambda: (
+        len(o := cluster.owned_partitions()) == 8 and len(set(o.values())) == 3))  # fmt: skip
+    _create(node)
+    acks = _send(node, run, range(0, 8))
+    assert all(a["stream_seq"] is not None and a["duplicate"] is False for a in acks)
+    cluster.wait_for("the first batches applied", lambda: _applied(cluster, 4))
+    sender = threading.Thread(target=_send, args=(node, run, range(8, N_BATCHES)))
+    sender.start()
+    victim = cluster.workers[0]
+    victim.kill()  # kill -9 while batches keep coming
+    sender.join(timeout=120)
+    cluster.wait_for("every batch applied", lambda: _applied(cluster, N_BATCHES), 90.0)
+    want = _undisturbed_state(run)
+    for d in DRIVES:
+        stats = cluster.store.ingest_stats(d)
+        assert stats is not None
+        assert (stats.last_seq, stats.batches, stats.samples) == (N_BATCHES - 1, N_BATCHES,
+                                                                  N_BATCHES * N)  # fmt: skip
+        cp = cluster.store.checkpoint(d)
+        assert cp is not None and cp[0] == N_BATCHES - 1
+        # The same state, bit for bit, as without the stream and without the failure.
+        assert np.array_equal(np.asarray(cp[1]["x"]), want), d
+    owners = set(cluster.owned_partitions().values())
+    assert len(owners) == 2  # the survivors took the dead worker's partitions
+
+
+def test_a_batch_retried_on_another_node_is_applied_once(
+    cluster: Cluster, run: SyntheticRun
+) -> None:
+    a, b = cluster.node(), cluster.node()
+    cluster.worker()
+    _create(a)
+    first = a.http.post("/api/v1/drives/s0/samples", json=run.batch(0, n=N)).json()
+    again = b.http.post("/api/v1/drives/s0/samples", json=run.batch(0, n=N)).json()
+    assert first["duplicate"] is False and again["duplicate"] is True
+    assert again["stream_seq"] == first["stream_seq"]  # the stream holds it once
+    b.http.post("/api/v1/drives/s0/samples", json=run.batch(1, n=N))
+    cluster.wait_for("both batches applied", lambda: (
+        (s := cluster.store.ingest_stats("s0")) is not None and s.batches == 2))  # fmt: skip
+    stats = cluster.store.ingest_stats("s0")
+    assert stats is not None and (stats.last_seq, stats.samples) == (1, 2 * N)
+
+
+def test_batches_acknowledged_before_nats_is_killed_are_applied_after_its_restart(
+    cluster: Cluster, run: SyntheticRun
+) -> None:
+    node = cluster.node()
+    _create(node)
+    acks = _send(node, run, range(0, 5))  # no worker yet: they wait in the stream
+    assert len(acks) == 5 * len(DRIVES)
+    cluster.nats.kill()
+    r = node.http.post("/api/v1/drives/s0/samples", json=run.batch(5, n=N))
+    # Not acknowledged while the stream is down. A 503 means "not known to be durable":
+    # the client may still deliver it once NATS is back, and the gateway's retry of the
+    # same seq is then a duplicate, never applied twice.
+    assert r.status_code == 503
+    cluster.nats.start()  # the same port and files
+    cluster.worker()
+    for _ in range(50):
+        r = node.http.post("/api/v1/drives/s0/samples", json=run.batch(5, n=N))
+        if r.status_code == 200:
+            break
+    assert r.status_code == 200, r.text
+    cluster.wait_for("the acknowledged batches applied", lambda: _applied(cluster, 5), 90.0)
+    cluster.wait_for("the retried batch applied", lambda: (
+        (s := cluster.store.ingest_stats("s0")) is not None and s.batches == 6))  # fmt: skip
+    for d in DRIVES:
+        stats = cluster.store.ingest_stats(d)
+        want = (5, 6) if d == "s0" else (4, 5)
+        assert stats is not None and (stats.last_seq, stats.batches) == want
