@@ -1,11 +1,12 @@
-"""`make bench`: kernel throughput vs filterpy, then replay end to end, in one run."""
+"""`make bench`: kernel throughput vs filterpy, replay end to end, the service embedded and
+scaled out, and the dashboard, in one run."""
 
 from __future__ import annotations
 
 import os
 import platform
 
-from benchmarks import dashboard, ingest, kernel, replay
+from benchmarks import dashboard, ingest, kernel, replay, scale_out
 
 
 def main() -> None:
@@ -17,6 +18,8 @@ def main() -> None:
     replay.main()
     print("\n== service ingest and history ==")
     ingest.main()
+    print("\n== scale-out (NATS JetStream, PostgreSQL) ==")
+    scale_out.main()
     print("\n== dashboard ==")
     dashboard.main()
 

@@ -378,7 +378,9 @@ def test_a_database_of_schema_2_is_upgraded_in_place(backend: Backend) -> None:
         columns = {r[1] for r in conn.execute("PRAGMA table_info(history_rollup)").fetchall()}
     else:
         conn = psycopg.connect(backend.url, autocommit=True)
-        assert conn.execute("SELECT version FROM schema_version").fetchall() == [(4,)]
+        assert conn.execute("SELECT version FROM schema_version").fetchall() == [(5,)]
+        # 5: the scale-out partitions table, empty until a worker takes a partition.
+        assert conn.execute("SELECT count(*) FROM partitions").fetchone() == (0,)
         columns = {r[0] for r in conn.execute(
             "SELECT column_name FROM information_schema.columns WHERE table_name ="
             " 'history_rollup' AND table_schema = current_schema()").fetchall()}  # fmt: skip

@@ -34,7 +34,7 @@ def partition_of(drive_id: str, partitions: int) -> int:
     """The partition a drive's batches go to (stable across processes and versions).
 
     >>> partition_of("mill-1", 16), partition_of("mill-1", 16) == partition_of("mill-1", 16)
-    (4, True)
+    (1, True)
     """
     return zlib.crc32(drive_id.encode()) % partitions
 
