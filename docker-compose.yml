@@ -2,6 +2,8 @@
 # Admin token: docker compose exec backend dcmonitor token create --role admin
 # Demo fleet:  DCMONITOR_ADMIN_TOKEN=<that token> docker compose --profile simulator up -d
 # Settings: every DCMONITOR_* variable of the README can be added to backend.environment.
+# Scale-out (docs/scale-out.md): docker compose --profile scale-out up -d adds NATS with
+# JetStream, an ingest and API node on port 8001 and two workers, on the same PostgreSQL.
 name: dcmonitor
 
 x-healthcheck: &backend-healthcheck
@@ -54,5 +56,48 @@ services:
       DCMONITOR_TOKEN: ${DCMONITOR_ADMIN_TOKEN:-}
     restart: unless-stopped
 
+  nats:
+    image: nats:2.10
+    profiles: ["scale-out"]
+    command: ["-js", "-sd", "/data"]
+    volumes:
+      - nats-data:/data
+    restart: unless-stopped
+
+  ingest:
+    image: dcmonitor:latest
+    profiles: ["scale-out"]
+    command: ["dcmonitor", "serve"]
+    depends_on:
+      db:
+        condition: service_healthy
+      nats:
+        condition: service_started
+    environment: &scale-out-env
+      DCMONITOR_HOST: 0.0.0.0
+      DCMONITOR_PORT: "8000"
+      DCMONITOR_DATABASE_URL: postgresql://dcmonitor:${DCMONITOR_DB_PASSWORD:-dcmonitor}@db:5432/dcmonitor
+      DCMONITOR_NATS_URL: nats://nats:4222
+    ports:
+      - "${DCMONITOR_INGEST_PUBLISH:-127.0.0.1:8001}:8000"
+    healthcheck: *backend-healthcheck
+    restart: unless-stopped
+
+  worker:
+    image: dcmonitor:latest
+    profiles: ["scale-out"]
+    command: ["dcmonitor", "worker"]
+    depends_on:
+      db:
+        condition: service_healthy
+      nats:
+        condition: service_started
+    environment: *scale-out-env
+    deploy:
+      replicas: 2
+    stop_grace_period: 30s  # SIGTERM hands the partitions back
+    restart: unless-stopped
+
 volumes:
   db-data:
+  nats-data:

@@ -9,7 +9,7 @@ generator send 1 s batches of 1000 samples for N drives over HTTP. Reports, per 
   per CPU-second;
 - applied samples/s (committed to PostgreSQL by the workers during the run) and the
   workers' samples per CPU-second; the backlog left in the stream at the end;
-- the CPU share of every process (node, workers, nats-server).
+- the CPU share of every role (node, workers, nats-server, PostgreSQL's processes).
 
 Everything shares this machine's 2 cores, the load generator included: the figures say
 what each role costs, not what a cluster of machines would reach.
@@ -39,6 +39,18 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def _postgres_cpu_s() -> float:
+    """CPU seconds so far of every PostgreSQL server process on this machine."""
+    total = 0.0
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            if Path(f"/proc/{pid}/comm").read_text().strip() == "postgres":
+                total += cpu_seconds(int(pid))
+        except OSError:
+            pass  # gone meanwhile
+    return total
 
 
 def _applied(pg_url: str) -> int:
@@ -95,16 +107,19 @@ def one_run(n_drives: int, n_workers: int, seconds: float, conns: int) -> dict[s
             time.sleep(5.0)  # the workers take their leases and compile
             pids = {"node": [node.pid], "workers": [w.pid for w in workers], "nats": [nats.pid]}
             cpu0 = {k: sum(cpu_seconds(p) for p in v) for k, v in pids.items()}
+            pg0 = _postgres_cpu_s()
             applied0 = _applied(pg_url)
             out = subprocess.run(
                 [sys.executable, "-m", "benchmarks.loadgen", url, "http", ",".join(drives),
                  str(seconds), str(conns)],
-                check=True, capture_output=True, text=True,
-                env=os.environ | {"DCMONITOR_TOKEN": token},
+                capture_output=True, text=True, env=os.environ | {"DCMONITOR_TOKEN": token},
             )  # fmt: skip
+            if out.returncode != 0:
+                raise RuntimeError(f"load generator: {out.stderr.strip()[-800:]}")
             r: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
             applied = _applied(pg_url) - applied0
             cpu = {k: sum(cpu_seconds(p) for p in v) - cpu0[k] for k, v in pids.items()}
+            cpu["postgres"] = _postgres_cpu_s() - pg0
             sent = r["samples_per_s"] * r["wall_s"]
             return {
                 "acked_per_s": r["samples_per_s"], "p99_ms": r["p99_ms"],
@@ -113,7 +128,7 @@ def one_run(n_drives: int, n_workers: int, seconds: float, conns: int) -> dict[s
                 "workers_per_cpu_s": applied / cpu["workers"] if cpu["workers"] else 0.0,
                 "backlog_samples": max(sent - applied, 0.0),
                 "cpu_node": cpu["node"] / r["wall_s"], "cpu_workers": cpu["workers"] / r["wall_s"],
-                "cpu_nats": cpu["nats"] / r["wall_s"],
+                "cpu_nats": cpu["nats"] / r["wall_s"], "cpu_pg": cpu["postgres"] / r["wall_s"],
             }  # fmt: skip
     finally:
         for p in reversed(procs):
@@ -131,12 +146,14 @@ def main(n_drives: int = 200, seconds: float = 15.0) -> None:
     rows = [(w, one_run(n_drives, w, seconds, 16)) for w in (1, 2)]
     print(f"scale-out on NATS JetStream, {n_drives} drives x 1 s batches, PostgreSQL, one box")
     print(f"  {'workers':8s} {'acked/s':>11s} {'p99 ms':>7s} {'node/CPU-s':>11s} "
-          f"{'applied/s':>11s} {'workers/CPU-s':>14s} {'CPU node/workers/nats':>22s}")  # fmt: skip
+          f"{'applied/s':>11s} {'workers/CPU-s':>14s} "
+          f"{'CPU node/workers/nats/pg':>25s}")  # fmt: skip
     for w, r in rows:
         print(f"  {w:<8d} {r['acked_per_s']:11,.0f} {r['p99_ms']:7.1f} "
               f"{r['node_per_cpu_s']:11,.0f} {r['applied_per_s']:11,.0f} "
               f"{r['workers_per_cpu_s']:14,.0f} "
-              f"{r['cpu_node']:8.2f}/{r['cpu_workers']:.2f}/{r['cpu_nats']:.2f}")  # fmt: skip
+              f"{r['cpu_node']:11.2f}/{r['cpu_workers']:.2f}/{r['cpu_nats']:.2f}"
+              f"/{r['cpu_pg']:.2f}")  # fmt: skip
     print(
         "  (samples per second; acked = durable in the stream, applied = committed to "
         "PostgreSQL; all on this machine's 2 cores with the load generator)"

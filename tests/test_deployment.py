@@ -31,7 +31,7 @@ def _compose() -> dict[str, Any]:
 def test_compose_has_the_backend_a_database_with_a_volume_and_a_simulator_profile() -> None:
     c = _compose()
     services = c["services"]
-    assert set(services) == {"db", "backend", "simulator"}
+    assert set(services) == {"db", "backend", "simulator", "nats", "ingest", "worker"}
     db, backend, sim = services["db"], services["backend"], services["simulator"]
     assert db["image"].startswith("postgres:")
     assert any(v.endswith(":/var/lib/postgresql/data") for v in db["volumes"])
@@ -45,6 +45,29 @@ def test_compose_has_the_backend_a_database_with_a_volume_and_a_simulator_profil
     assert sim["profiles"] == ["simulator"] and sim["image"] == backend["image"]
     assert "http://backend:8000" in sim["command"]
     assert "DCMONITOR_TOKEN" in sim["environment"]
+
+
+def test_compose_scale_out_profile_runs_nats_an_ingest_node_and_workers() -> None:
+    """What it starts is what tests/scale_out/ runs natively: serve and worker on NATS."""
+    c = _compose()
+    nats, node, worker = (c["services"][k] for k in ("nats", "ingest", "worker"))
+    for s in (nats, node, worker):
+        assert s["profiles"] == ["scale-out"]
+    assert nats["image"].startswith("nats:") and "-js" in nats["command"]
+    store_dir = nats["command"][nats["command"].index("-sd") + 1]
+    assert any(v == f"nats-data:{store_dir}" for v in nats["volumes"])  # file storage kept
+    assert "nats-data" in c["volumes"]
+    assert node["command"] == ["dcmonitor", "serve"] and worker["command"] == [
+        "dcmonitor",
+        "worker",
+    ]
+    for s in (node, worker):
+        env = s["environment"]
+        assert env["DCMONITOR_NATS_URL"] == "nats://nats:4222"
+        assert env["DCMONITOR_DATABASE_URL"] == c["services"]["backend"]["environment"][
+            "DCMONITOR_DATABASE_URL"]  # fmt: skip
+        assert s["depends_on"]["db"]["condition"] == "service_healthy"
+    assert worker["deploy"]["replicas"] >= 2
 
 
 def test_dockerfile_runs_as_a_user_with_a_healthcheck() -> None:

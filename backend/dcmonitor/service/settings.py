@@ -57,8 +57,13 @@ class Settings(BaseSettings):
     anonymous_read: bool = Field(
         False, description="let requests without a token read (a closed plant network only)"
     )
-    rate_limit_per_s: float = Field(1000.0, gt=0, description="requests/s per token, sustained")
-    rate_limit_burst: float = Field(2000.0, ge=1, description="requests per token in a burst")
+    rate_limit_per_s: float = Field(
+        5000.0,
+        gt=0,
+        description="requests/s per token, sustained (a gateway of 1000 drives "
+        "sends 1000/s at one batch a second each)",
+    )
+    rate_limit_burst: float = Field(10000.0, ge=1, description="requests per token in a burst")
     max_body_bytes: int = Field(16 * 2**20, gt=0, description="largest HTTP request body, bytes")
     ws_max_message_bytes: int = Field(
         16 * 2**20, gt=0, description="largest WebSocket message, bytes (close 1009 above)"
