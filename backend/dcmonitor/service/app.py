@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import math
 import time
@@ -39,7 +38,7 @@ from dcmonitor.service.routes import (
     session,
     stream,
 )
-from dcmonitor.service.schemas import ERROR_RESPONSES
+from dcmonitor.service.schemas import ERROR_RESPONSES, Estimate
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import Store, StoreError, open_store
 
@@ -76,12 +75,29 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
     ingestor = StreamIngest(js, store, settings.partitions, settings.max_batch_samples)
     ingestor.metrics = fleet.metrics
 
+    fleet.remote = {}
+
     async def live(msg: Any) -> None:
         drive_id = msg.subject[len(bus.LIVE) + 1 :]
-        if fleet.live.wants(drive_id):
-            fleet.live.publish(drive_id, json.loads(msg.data), alarms_changed=False)
+        try:
+            est = Estimate.model_validate_json(msg.data)
+        except ValueError:
+            log.warning("live: a malformed estimate for %s", drive_id)
+            return
+        if fleet.remote is not None and fleet.has(drive_id):
+            fleet.remote[drive_id] = est
+            if fleet.live.wants(drive_id):
+                fleet.live.publish(drive_id, est.model_dump(), alarms_changed=False)
+
+    async def changed(msg: Any) -> None:  # a drive created, reconfigured or deleted anywhere
+        await fleet.refresh(msg.data.decode())
+
+    async def tell(drive_id: str) -> None:
+        await nc.publish(bus.CHANGED, drive_id.encode())
 
     await nc.subscribe(f"{bus.LIVE}.>", cb=live)
+    await nc.subscribe(bus.CHANGED, cb=changed)
+    fleet.on_change = tell
     return nc, ingestor
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Awaitable, Callable
 from concurrent.futures import Future
 from typing import Any
 
@@ -63,6 +64,11 @@ class Fleet:
         self.live = live or LiveHub()
         self._drives: dict[str, DriveRuntime] = {}
         self.metrics: Metrics | None = None  # set by the app
+        #: Scale-out API node: the estimates the workers published, by drive (else None).
+        self.remote: dict[str, Estimate] | None = None
+        #: Called after a drive is created, reconfigured or deleted (scale-out: tell the
+        #: other nodes and the workers).
+        self.on_change: Callable[[str], Awaitable[None]] | None = None
 
     def _build(self, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
         rise = None
@@ -134,6 +140,9 @@ class Fleet:
         except KeyError:
             raise DriveNotFound(drive_id) from None
 
+    def has(self, drive_id: str) -> bool:
+        return drive_id in self._drives
+
     async def exists(self, drive_id: str) -> bool:
         return drive_id in self._drives
 
@@ -163,6 +172,7 @@ class Fleet:
         if config.cold_at_creation:
             rt.cold.arm("new drive")  # its first run is cold: calibrate Ra0 from it
         self._drives[drive_id] = rt
+        await self._changed(drive_id)
         return rec
 
     async def raw_window(self, drive_id: str, start: float, end: float
@@ -260,6 +270,7 @@ class Fleet:
         await anyio.to_thread.run_sync(self._store.update_drive, rec, events)
         new.lock = rt.lock
         self._drives[drive_id] = new
+        await self._changed(drive_id)
         return rec
 
     async def delete(self, drive_id: str) -> None:
@@ -269,6 +280,36 @@ class Fleet:
             self._drives.pop(drive_id, None)
         finally:
             rt.lock.release()
+        await self._changed(drive_id)
+
+    async def _changed(self, drive_id: str) -> None:
+        if self.on_change is not None:
+            await self.on_change(drive_id)
+
+    async def refresh(self, drive_id: str) -> None:
+        """Another node created, reconfigured or deleted the drive (scale-out): follow the
+        store's record. Only for an API node, whose runtimes hold no estimator state."""
+        rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
+        if rec is None:
+            self._drives.pop(drive_id, None)
+            if self.remote is not None:
+                self.remote.pop(drive_id, None)
+            return
+        cur = self._drives.get(drive_id)
+        config = DriveConfig.model_validate(rec.config)
+        if cur is None or cur.config != config:
+            rt = self._build(drive_id, config)
+            if cur is not None:
+                rt.lock = cur.lock
+            self._drives[drive_id] = rt
+
+    def estimate(self, drive_id: str) -> Estimate | None:
+        """The drive's latest estimate: its runtime's, or on a scale-out API node the one
+        the drive's worker published last (None before the first)."""
+        rt = self.runtime(drive_id)
+        if self.remote is not None:
+            return self.remote.get(drive_id)
+        return rt.estimate()
 
     def commit_write(self, write: Any) -> Future[None]:
         """Commit a store write (``Store.position_write``'s, say) with the next group."""

@@ -7,7 +7,8 @@
   the worker knows the drive's seq).
 - Key-value bucket ``dcm_leases``: ``p<k>`` holds the worker that owns partition ``k``
   and ``w-<id>`` each live worker; an entry not renewed within ``lease_s`` expires.
-- Subjects ``dcm.live.<drive>``: each applied batch's estimate, for every API node.
+- Subjects ``dcm.live.<drive>``: each applied batch's estimate, for every API node;
+  ``dcm.drives.changed``: a drive's configuration changed (:data:`CHANGED`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ STREAM = "DCM_BATCHES"
 SUBJECTS = "dcm.batches"
 LEASES = "dcm_leases"
 LIVE = "dcm.live"
+#: A drive created, reconfigured or deleted on some node: its id. API nodes follow the
+#: store's record; workers drop the runtime and adopt it afresh with its next batch.
+CHANGED = "dcm.drives.changed"
 DRIVE_HEADER = "dcm-drive"
 #: How long the stream remembers a message id to drop a republished batch, s.
 DUPLICATE_WINDOW_S = 120.0

@@ -25,6 +25,7 @@ import os
 import socket
 import uuid
 from dataclasses import dataclass, field
+from typing import Any
 
 import anyio.to_thread
 import nats.errors
@@ -36,7 +37,7 @@ from nats.js.kv import KeyValue
 from dcmonitor.service.batch import parse_binary
 from dcmonitor.service.fleet import Fleet
 from dcmonitor.service.jetstream import bus
-from dcmonitor.service.refusals import refusal
+from dcmonitor.service.refusals import DriveNotFound, refusal
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import Fenced, Store, StoreError, StreamPosition
 
@@ -77,6 +78,11 @@ class Worker:
         try:
             await bus.ensure_stream(js, s.stream_replicas, s.stream_max_age_days * 86400.0)
             kv = await bus.leases(js, s.lease_s)
+
+            async def changed(msg: Any) -> None:  # reconfigured: adopt it afresh
+                self.fleet.forget([msg.data.decode()])
+
+            await nc.subscribe(bus.CHANGED, cb=changed)
             me = await kv.put(f"w-{self.id}", b"1")
             log.info("worker %s: started (lease %s s, %d partitions)", self.id, s.lease_s,
                      s.partitions)  # fmt: skip
@@ -197,6 +203,15 @@ class Worker:
                 return
             except Fenced:
                 raise
+            except DriveNotFound:
+                # Forgotten meanwhile (reconfigured elsewhere): adopt it again, unless the
+                # drive is gone from the store too.
+                if await anyio.to_thread.run_sync(self.store.get_drive, drive_id) is not None:
+                    continue
+                log.warning("worker %s: batch for the deleted drive %s skipped", self.id,
+                            drive_id)  # fmt: skip
+                await self._advance(pos)
+                return
             except StoreError as e:
                 log.warning("worker %s: %s seq %d: %s; retrying", self.id, drive_id, pos.stream_seq,
                             e)  # fmt: skip

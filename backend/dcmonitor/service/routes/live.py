@@ -63,7 +63,7 @@ async def live(ws: WebSocket) -> None:
         first: list[dict[str, Any]] = []
         for drive_id in sorted(drives) if drives is not None else fleet.ids():
             try:
-                est = fleet.runtime(drive_id).estimate()
+                est = fleet.estimate(drive_id)
             except LookupError:
                 continue
             if est is not None:

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 import anyio.to_thread
 from fastapi import APIRouter, HTTPException, Query, Response
 
-from dcmonitor.service.deps import ReadableDriveDep, StoreDep
+from dcmonitor.service.deps import FleetDep, ReadableDriveDep, StoreDep
 from dcmonitor.service.history import to_csv, with_limits
 from dcmonitor.service.schemas import Estimate
 
@@ -18,8 +18,8 @@ router = APIRouter(prefix="/api/v1/drives/{drive_id}", tags=["readings"])
 
 
 @router.get("/estimate")
-def get_estimate(drive: ReadableDriveDep) -> Estimate:
-    est = drive.estimate()
+def get_estimate(drive: ReadableDriveDep, fleet: FleetDep) -> Estimate:
+    est = fleet.estimate(drive.drive_id)
     if est is None:
         raise HTTPException(404, f"drive '{drive.drive_id}' has no samples yet")
     return est
