@@ -42,7 +42,9 @@ def test_node_a_shows_live_what_node_b_ingested(cluster: Cluster, browser: Brows
     page = context.new_page()
     try:
         page.goto(a.url + "/#/drive/x1")
-        count = "document.getElementById('chart-temperature').data[0].x.length"
+        # The chart exists once the page has its drive (0 points until then).
+        count = ("((c) => c && c.data && c.data.length ? c.data[0].x.length : 0)"
+                 "(document.getElementById('chart-temperature'))")  # fmt: skip
         page.wait_for_function(f"{count} > 0", timeout=TIMEOUT_MS)
         before = page.evaluate(count)
         page.wait_for_function(f"{count} > {before}", timeout=TIMEOUT_MS)  # live, not once

@@ -19,8 +19,9 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import Receive, Scope, Send
 
-from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
+from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLimiter
+from dcmonitor.service.batch import parse_many, parse_one
 from dcmonitor.service.deps import refuse_unknown_query
 from dcmonitor.service.fleet import Fleet
 from dcmonitor.service.ingest_asgi import IngestFastPath
@@ -38,7 +39,8 @@ from dcmonitor.service.routes import (
     session,
     stream,
 )
-from dcmonitor.service.schemas import ERROR_RESPONSES, Estimate
+from dcmonitor.service.runtime import DriveRuntime
+from dcmonitor.service.schemas import ERROR_RESPONSES, DriveConfig, Estimate
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import Store, StoreError, open_store
 
@@ -102,7 +104,14 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
 
 
 def _warm_up_kernel() -> None:
-    DriveEstimator().process([1e-3, 2e-3], [0.0, 0.0], [0.0, 0.0])
+    """Compile (or load from numba's cache) everything a batch runs before the port opens:
+    the body scanner, the EKF, the cold calibrator's mean and the thermal limits."""
+    body = b'{"seq":0,"t0":1000.001,"dt":0.001,"va":[1.0,2.0],"ia":[0.5,0.25]}'
+    parse_many(b'[{"drive_id":"w",' + body[1:] + b"]")
+    batch = parse_one(body)
+    rt = DriveRuntime.build("warm-up", DriveConfig())
+    rt.apply(batch, 1.0, rt.estimator.snapshot())
+    rt.estimate()
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
