@@ -110,6 +110,27 @@ def test_a_batch_retried_on_another_node_is_applied_once(
     assert stats is not None and (stats.last_seq, stats.samples) == (1, 2 * N)
 
 
+def test_a_batch_the_worker_refuses_is_recorded_not_dropped(
+    cluster: Cluster, run: SyntheticRun
+) -> None:
+    """The ingest node cannot judge time order; the worker does, after the ack: the refusal
+    is a data event of the drive, and the drive's counters are unchanged by it."""
+    node = cluster.node()
+    cluster.worker()
+    _create(node)
+    _send(node, run, range(0, 3))
+    back = run.batch(1, n=N) | {"seq": 7}  # a new seq whose samples go back in time
+    assert node.http.post("/api/v1/drives/s0/samples", json=back).status_code == 200
+    _send(node, run, range(3, 4))
+    cluster.wait_for("the batches after it applied", lambda: _applied(cluster, 4))
+    events = cluster.store.events("s0", 0.0, 2e9)
+    refused = [e for e in events if e.kind == "batch_refused"]
+    assert len(refused) == 1 and refused[0].detail["seq"] == 7
+    assert refused[0].detail["status"] == 409 and "t0" in refused[0].detail["message"]
+    stats = cluster.store.ingest_stats("s0")
+    assert stats is not None and (stats.last_seq, stats.batches) == (3, 4)
+
+
 def test_batches_acknowledged_before_nats_is_killed_are_applied_after_its_restart(
     cluster: Cluster, run: SyntheticRun
 ) -> None:

@@ -89,3 +89,11 @@ def parse_binary(data: bytes, drive_id: str | None = None) -> Batch:
     arrays = np.frombuffer(data, dtype="<f8", offset=_HEAD.size, count=2 * n)
     return Batch(int(seq), float(t0), float(dt), arrays[:n].astype(np.float64),
                  arrays[n:].astype(np.float64), drive_id)  # fmt: skip
+
+
+def binary_header(data: bytes) -> tuple[int, float] | None:
+    """``(seq, t0 s)`` from a binary batch's header, even of one that does not parse whole."""
+    if len(data) < _HEAD.size or data[:4] != _MAGIC:
+        return None
+    head = _HEAD.unpack_from(data)
+    return int(head[2]), float(head[3])

@@ -23,6 +23,7 @@ import logging
 import math
 import os
 import socket
+import time
 import uuid
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,12 +35,12 @@ from nats.js.api import AckPolicy, ConsumerConfig, DeliverPolicy
 from nats.js.errors import KeyWrongLastSequenceError
 from nats.js.kv import KeyValue
 
-from dcmonitor.service.batch import parse_binary
+from dcmonitor.service.batch import binary_header, parse_binary
 from dcmonitor.service.fleet import Fleet
 from dcmonitor.service.jetstream import bus
 from dcmonitor.service.refusals import DriveNotFound, refusal
 from dcmonitor.service.settings import Settings
-from dcmonitor.service.store import Fenced, Store, StoreError, StreamPosition
+from dcmonitor.service.store import DataEvent, Fenced, Store, StoreError, StreamPosition
 
 log = logging.getLogger("dcmonitor.worker")
 #: Messages fetched from a partition at a time.
@@ -220,13 +221,23 @@ class Worker:
                 why = refusal(e)
                 if why is None and not isinstance(e, ValueError):
                     raise
+                message = why[1] if why else str(e)
                 log.warning("worker %s: %s batch at stream seq %d refused: %s", self.id,
-                            drive_id, pos.stream_seq, why[1] if why else e)  # fmt: skip
-                await self._advance(pos)
+                            drive_id, pos.stream_seq, message)  # fmt: skip
+                # Acknowledged by the ingest node already: never dropped silently.
+                head = binary_header(data)
+                detail = {"seq": None if head is None else head[0],
+                          "status": why[0] if why else 422, "message": message,
+                          "stream_seq": pos.stream_seq}  # fmt: skip
+                t = time.time() if head is None else head[1]
+                event = DataEvent(t, "batch_refused", detail)
+                await self._advance(pos, drive_id, [event])
                 return
 
-    async def _advance(self, pos: StreamPosition) -> None:
-        await asyncio.wrap_future(self.fleet.commit_write(self.store.position_write(pos)))
+    async def _advance(self, pos: StreamPosition, drive_id: str | None = None,
+                       events: list[DataEvent] | None = None) -> None:  # fmt: skip
+        write = self.store.position_write(pos, drive_id, events)
+        await asyncio.wrap_future(self.fleet.commit_write(write))
 
     async def _publish_live(self, drive_id: str, estimate_json: str) -> None:
         nc = self._nc

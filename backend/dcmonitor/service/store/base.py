@@ -158,8 +158,10 @@ class Store(Protocol):
         (:class:`Fenced` if the epoch is no longer the partition's)."""
         ...
 
-    def position_write(self, position: StreamPosition) -> Callable[[Any], None]:
-        """A write that only moves a partition's position (a batch refused or skipped)."""
+    def position_write(self, position: StreamPosition, drive_id: str | None = None,
+                       events: list[DataEvent] | None = None) -> Callable[[Any], None]:  # fmt: skip
+        """A write that moves a partition's position past a batch not applied (refused, or
+        a duplicate), with the drive's ``events`` saying why."""
         ...
 
     def claim_partition(self, p: int, owner: str, epoch: int) -> int:

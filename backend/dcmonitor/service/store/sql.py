@@ -373,8 +373,19 @@ class SqlStore:
                            [(drive_id, e.t, e.kind, json.dumps(e.detail))
                             for e in events or ()], position)  # fmt: skip
 
-    def position_write(self, position: StreamPosition) -> Callable[[Conn], None]:
-        return lambda c: _move_position(c, position)
+    def position_write(
+        self, position: StreamPosition, drive_id: str | None = None,
+        events: list[DataEvent] | None = None,
+    ) -> Callable[[Conn], None]:  # fmt: skip
+        rows = [(drive_id, e.t, e.kind, json.dumps(e.detail)) for e in events or ()]
+
+        def fn(c: Conn) -> None:
+            _move_position(c, position)
+            if rows:
+                c.executemany("INSERT INTO events (drive_id, t, kind, detail) VALUES (?, ?, ?, ?)",
+                              rows)  # fmt: skip
+
+        return fn
 
     def claim_partition(self, p: int, owner: str, epoch: int) -> int:
         def fn(c: Conn) -> int:
