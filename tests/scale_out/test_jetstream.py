@@ -131,6 +131,28 @@ def test_a_batch_the_worker_refuses_is_recorded_not_dropped(
     assert stats is not None and (stats.last_seq, stats.batches) == (3, 4)
 
 
+def test_an_api_node_asks_the_drives_worker_for_its_waveform_and_to_calibrate(
+    cluster: Cluster, run: SyntheticRun
+) -> None:
+    """What only the drive's runtime knows or can do goes to the worker that owns it."""
+    node = cluster.node()
+    cluster.worker()
+    _create(node)
+    _send(node, run, range(0, 3))
+    cluster.wait_for("the batches applied", lambda: _applied(cluster, 3))
+    wave = node.http.get("/api/v1/drives/s0/waveform")
+    assert wave.status_code == 200, wave.text
+    w = wave.json()
+    assert 0 < len(w["t"]) == len(w["va"]) == len(w["ia"]) == len(w["ia_hat"])
+    assert w["t"][-1] == pytest.approx(run.batch(2, n=N)["t0"] + (N - 1) * 0.001)
+    cold = node.http.post("/api/v1/drives/s0/cold")  # the worker arms its calibrator
+    assert cold.status_code == 202 and cold.json()["calibration"] == "armed"
+    assert node.http.get("/api/v1/drives/nope/waveform").status_code == 404
+    cluster.workers[0].stop()  # its partitions handed back, and nobody to take them
+    gone = node.http.get("/api/v1/drives/s0/waveform")
+    assert gone.status_code == 503 and "retry" in gone.json()["detail"]
+
+
 def test_batches_acknowledged_before_nats_is_killed_are_applied_after_its_restart(
     cluster: Cluster, run: SyntheticRun
 ) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import time
@@ -67,8 +68,10 @@ async def _purge_periodically(store: Store, settings: Settings) -> None:
 async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[Any, Any]:
     """Connect an ingest and API node to the stream: batches are published to it, and
     the workers' estimates reach this node's live push from the live subjects."""
+    import nats.errors
+
     from dcmonitor.service.jetstream import bus
-    from dcmonitor.service.jetstream.stream_ingest import StreamIngest
+    from dcmonitor.service.jetstream.stream_ingest import StreamIngest, StreamUnavailable
 
     settings.check_scale_out()
     assert settings.nats_url is not None
@@ -97,9 +100,26 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
     async def tell(drive_id: str) -> None:
         await nc.publish(bus.CHANGED, drive_id.encode())
 
+    async def command(drive_id: str, request: dict[str, Any]) -> dict[str, Any]:
+        p = bus.partition_of(drive_id, settings.partitions)
+        try:
+            msg = await nc.request(f"{bus.COMMANDS}.{p}",
+                                   json.dumps({"drive_id": drive_id, **request}).encode(),
+                                   timeout=bus.COMMAND_TIMEOUT_S)  # fmt: skip
+        except (nats.errors.NoRespondersError, nats.errors.TimeoutError) as e:
+            raise StreamUnavailable(f"no worker answered for partition {p} (one is taking it "
+                                    "over); retry") from e  # fmt: skip
+        answer: dict[str, Any] = json.loads(msg.data)
+        if answer.get("status") == 404:
+            raise DriveNotFound(drive_id)
+        if "error" in answer:
+            raise StreamUnavailable(f"the drive's worker: {answer['error']}")
+        result: dict[str, Any] = answer["result"]
+        return result
+
     await nc.subscribe(f"{bus.LIVE}.>", cb=live)
     await nc.subscribe(bus.CHANGED, cb=changed)
-    fleet.on_change = tell
+    fleet.on_change, fleet.command = tell, command
     return nc, ingestor
 
 

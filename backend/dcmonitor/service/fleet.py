@@ -69,6 +69,9 @@ class Fleet:
         #: Called after a drive is created, reconfigured or deleted (scale-out: tell the
         #: other nodes and the workers).
         self.on_change: Callable[[str], Awaitable[None]] | None = None
+        #: Scale-out API node: sends a command about a drive to the worker that owns it
+        #: (declare cold, waveform) and returns its answer (else None: done here).
+        self.command: Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]] | None = None
 
     def _build(self, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
         rise = None
@@ -186,11 +189,36 @@ class Fleet:
 
     async def declare_cold(self, drive_id: str) -> None:
         """An admin says the motor is at ambient now: calibrate Ra0 from its next run."""
+        if self.command is not None:  # scale-out: the drive's worker holds the calibrator
+            await self.command(drive_id, {"op": "cold"})
+            return
         rt = await self._locked(drive_id)
         try:
             rt.cold.arm("declared cold")
         finally:
             rt.lock.release()
+
+    async def waveform(self, drive_id: str) -> dict[str, Any]:
+        """The last ``waveform_s`` of raw ``va`` (V), ``ia`` (A) and the filter's ``ia_hat``
+        (A) at ``t`` (s): from the drive's runtime, or in scale-out from its worker."""
+        if self.command is not None:
+            return await self.command(drive_id, {"op": "waveform"})
+        rt = await self._locked(drive_id)
+        try:  # a consistent view between batches, copied; replayed outside the lock
+            recent = list(rt.recent)
+        finally:
+            rt.lock.release()
+        return await anyio.to_thread.run_sync(rt.waveform, recent)
+
+    async def serve_command(self, drive_id: str, request: dict[str, Any]) -> dict[str, Any]:
+        """A scale-out worker's side of :attr:`command`, for a drive of its partitions."""
+        await self.adopt(drive_id)
+        if request.get("op") == "cold":
+            await self.declare_cold(drive_id)
+            return {"calibration": "armed"}
+        if request.get("op") == "waveform":
+            return await self.waveform(drive_id)
+        raise ValueError(f"op: unknown command {request.get('op')!r}")
 
     async def _locked(self, drive_id: str) -> DriveRuntime:
         """The drive's present runtime, its lock held (re-read after waiting: a PATCH may

@@ -8,7 +8,9 @@
 - Key-value bucket ``dcm_leases``: ``p<k>`` holds the worker that owns partition ``k``
   and ``w-<id>`` each live worker; an entry not renewed within ``lease_s`` expires.
 - Subjects ``dcm.live.<drive>``: each applied batch's estimate, for every API node;
-  ``dcm.drives.changed``: a drive's configuration changed (:data:`CHANGED`).
+  ``dcm.drives.changed``: a drive's configuration changed (:data:`CHANGED`);
+  ``dcm.cmd.<partition>``: requests about a drive (declare cold, waveform) to the worker
+  that owns its partition.
 """
 
 from __future__ import annotations
@@ -26,6 +28,10 @@ STREAM = "DCM_BATCHES"
 SUBJECTS = "dcm.batches"
 LEASES = "dcm_leases"
 LIVE = "dcm.live"
+#: Commands about a drive (``cmd.<partition>``), answered by the partition's owner.
+COMMANDS = "dcm.cmd"
+#: How long an API node waits for the owner's answer, s.
+COMMAND_TIMEOUT_S = 5.0
 #: A drive created, reconfigured or deleted on some node: its id. API nodes follow the
 #: store's record; workers drop the runtime and adopt it afresh with its next batch.
 CHANGED = "dcm.drives.changed"

@@ -19,6 +19,7 @@ their batches in stream order, exactly once.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import os
@@ -55,6 +56,7 @@ class _Owned:
     revision: int  # the lease's latest revision (renewals)
     task: asyncio.Task[None] | None = None
     drives: set[str] = field(default_factory=set)
+    commands: Any = None  # the subscription to the partition's command subject
 
 
 class Worker:
@@ -142,6 +144,10 @@ class Worker:
         own = _Owned(epoch, epoch)
         self.owned[p] = own
         own.task = asyncio.create_task(self._consume(js, p, own, after))
+        if self._nc is not None:
+            own.commands = await self._nc.subscribe(  # type: ignore[attr-defined]
+                f"{bus.COMMANDS}.{p}", cb=self._command
+            )
         log.info("worker %s: partition %d taken (epoch %d, after stream seq %d)", self.id, p,
                  epoch, after)  # fmt: skip
 
@@ -149,6 +155,11 @@ class Worker:
         """Stop applying partition ``p`` (its batch in progress finishes first), forget its
         drives, and with ``kv_release`` free its lease for another worker."""
         own = self.owned.pop(p)
+        if own.commands is not None:
+            try:
+                await own.commands.unsubscribe()
+            except nats.errors.Error:
+                pass
         if own.task is not None:
             own.task.cancel()
             await asyncio.gather(own.task, return_exceptions=True)
@@ -233,6 +244,21 @@ class Worker:
                 event = DataEvent(t, "batch_refused", detail)
                 await self._advance(pos, drive_id, [event])
                 return
+
+    async def _command(self, msg: Any) -> None:
+        """Answer an API node's request about a drive of an owned partition."""
+        try:
+            request = json.loads(msg.data)
+            drive_id = str(request["drive_id"])
+            reply: dict[str, Any] = {"result": await self.fleet.serve_command(drive_id, request)}
+        except DriveNotFound as e:
+            reply = {"error": str(e), "status": 404}
+        except Exception as e:  # noqa: BLE001 (the asking node reports it)
+            reply = {"error": f"{type(e).__name__}: {e}", "status": 500}
+        try:
+            await msg.respond(json.dumps(reply).encode())
+        except nats.errors.Error:
+            pass  # the asker gave up; it retries
 
     async def _advance(self, pos: StreamPosition, drive_id: str | None = None,
                        events: list[DataEvent] | None = None) -> None:  # fmt: skip

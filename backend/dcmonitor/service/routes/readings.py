@@ -26,12 +26,9 @@ def get_estimate(drive: ReadableDriveDep, fleet: FleetDep) -> Estimate:
 
 
 @router.get("/waveform")
-async def get_waveform(drive: ReadableDriveDep) -> dict[str, Any]:
+async def get_waveform(drive: ReadableDriveDep, fleet: FleetDep) -> dict[str, Any]:
     """The last ~200 ms of raw ``va`` (V), ``ia`` (A) and the filter's ``ia_hat`` (A), ``t`` (s)."""
-    async with drive.lock:  # a consistent view between batches, copied; replayed outside
-        recent = list(drive.recent)
-    wave = await anyio.to_thread.run_sync(drive.waveform, recent)
-    return {"drive_id": drive.drive_id, **wave}
+    return {"drive_id": drive.drive_id, **await fleet.waveform(drive.drive_id)}
 
 
 def _epoch(name: str, value: str | None, default: float) -> float:
