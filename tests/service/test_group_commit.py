@@ -78,3 +78,17 @@ def test_a_bad_batch_fails_alone_in_its_group(store_url: str) -> None:
     assert store.checkpoint("b") is None and store.history("b", 0.0, 1e12) == []
     assert [store.checkpoint(d)[0] for d in ("a", "c")] == [1, 1]  # type: ignore[index]
     store.close()
+
+
+def test_a_write_whose_waiter_gave_up_does_not_stop_the_writer(store_url: str) -> None:
+    """A cancelled wait (a worker handing a partition back mid-commit) must leave the
+    writer thread working for every later write."""
+    store = open_store(store_url)
+    store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+    with store._wlock:  # type: ignore[attr-defined]  # the writer busy with another group
+        fut = store.submit(_write(store, "a", 1))
+        assert fut.cancel()
+    store.commit_batch("a", 2, [HistoryRow(T0 + 2, 60.0, 40.0, 86.0, 7.5, True)], {"seq": 2})
+    stats = store.ingest_stats("a")
+    assert stats is not None and stats.last_seq == 2
+    store.close()

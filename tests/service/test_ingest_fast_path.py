@@ -22,7 +22,7 @@ GATEWAY_A, GATEWAY_A_REC = new_token("gateway", ("a",))
 
 def _client(db_url: str) -> TestClient:
     # A bucket that hardly refills: both apps reach the rate limit at the same request.
-    return api_client(db_url, rate_limit_per_s=0.001, rate_limit_burst=40)
+    return api_client(db_url, rate_limit_per_s=0.001, rate_limit_burst=40, max_body_bytes=30_000)
 
 
 @pytest.fixture
@@ -111,3 +111,11 @@ def test_every_answer_is_the_frameworks(pair: tuple[TestClient, TestClient],
             assert got == want
         codes.append(got[0])
     assert 429 in codes and codes[0] == 404
+    # Over the body limit: a 413 even without a token (the
+    # framework's says so in plain text, the fast path's in JSON naming the limit).
+    big = short_run.batch(0, n=2000)
+    for headers in ({}, {"authorization": f"Bearer {ADMIN}"}):
+        got = fast.post("/api/v1/drives/zz/samples", json=big, headers=headers)
+        want = framework.post("/api/v1/drives/zz/samples", json=big, headers=headers)
+        assert got.status_code == want.status_code == 413
+        assert "max_body_bytes" in got.json()["detail"]

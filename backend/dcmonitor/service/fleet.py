@@ -132,10 +132,17 @@ class Fleet:
         restored = await anyio.to_thread.run_sync(self._restore, rec, True)
         return self._drives.setdefault(drive_id, restored)
 
-    def forget(self, drive_ids: list[str]) -> None:
-        """Drop these drives' runtimes (another worker owns them now); nothing is stored."""
+    async def forget(self, drive_ids: list[str]) -> None:
+        """Drop these drives' runtimes (another worker owns them now, or their record
+        changed); nothing is stored. A batch in progress finishes first (the drive's
+        lock), so that a runtime adopted afresh starts from its commit."""
         for drive_id in drive_ids:
-            self._drives.pop(drive_id, None)
+            rt = self._drives.get(drive_id)
+            if rt is None:
+                continue
+            async with rt.lock:
+                if self._drives.get(drive_id) is rt:
+                    del self._drives[drive_id]
 
     def runtime(self, drive_id: str) -> DriveRuntime:
         try:
@@ -392,7 +399,7 @@ class Fleet:
                 rt.restore(saved)  # nothing of a failed batch remains
                 raise
             try:
-                await _outcome(commit)
+                await outcome(commit)
             except BaseException:
                 if not _succeeded(commit):
                     rt.restore(saved)
@@ -422,7 +429,7 @@ def _succeeded(commit: Future[None]) -> bool:
     return commit.done() and not commit.cancelled() and commit.exception() is None
 
 
-async def _outcome(commit: Future[None]) -> None:
+async def outcome(commit: Future[None]) -> None:
     """Wait for a queued commit, raising its error. Cancelled meanwhile, it still waits for
     the outcome before the cancellation goes on: whether the batch was committed decides
     whether the runtime keeps it (:func:`_succeeded`), so the caller must not guess."""

@@ -68,7 +68,9 @@ class IngestFastPath:
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] == "http" and scope["method"] == "POST" and not scope["query_string"]:
-            path = scope["path"]
+            path, root = scope["path"], scope.get("root_path", "")
+            if root and path.startswith(root):  # mounted below a prefix
+                path = path[len(root) :]
             if path == _MANY_PATH:
                 return await self._answer(self._many, None, scope, receive, send)
             m = _ONE_PATH.fullmatch(path)
@@ -83,6 +85,9 @@ class IngestFastPath:
             headers.setdefault(k, v)  # the first of a repeated header, as Starlette's get()
         extra: list[tuple[bytes, bytes]] = []
         try:
+            length = headers.get(b"content-length")  # the framework's body limit comes first
+            if length is not None and length.isdigit() and int(length) > self.max_body:
+                raise self._too_large()
             status, body = 200, await handler(drive_id, scope, headers, receive)
         except Refused as r:
             status, extra = r.status, r.headers
@@ -104,10 +109,7 @@ class IngestFastPath:
 
     async def _body(self, headers: dict[bytes, bytes], receive: Receive) -> bytes:
         """The JSON body, within the size limit (413) and of a JSON content type (415)."""
-        length = headers.get(b"content-length")
-        too_large = Refused(413, f"request body exceeds {self.max_body} bytes (max_body_bytes)")
-        if length is not None and length.isdigit() and int(length) > self.max_body:
-            raise too_large
+        too_large = self._too_large()
         content_type = _text(headers.get(b"content-type")) or ""
         # JSON only: a text/plain POST is a CORS "simple request" that any web page could
         # send from an operator's browser without a preflight.
@@ -127,6 +129,9 @@ class IngestFastPath:
             parts.append(chunk)
             more = message.get("more_body", False)
         return parts[0] if len(parts) == 1 else b"".join(parts)
+
+    def _too_large(self) -> Refused:
+        return Refused(413, f"request body exceeds {self.max_body} bytes (max_body_bytes)")
 
     def _parse(self, body: bytes, parse: Callable[[bytes], Any]) -> Any:
         try:

@@ -13,9 +13,11 @@ Each batch is answered on ``dcmonitor/<drive>/acks`` with
 The network thread only hands each message to the service's event loop, where it is
 checked, applied and committed like an HTTP batch, many at once (batches of one drive
 in the order they arrived, by the drive's lock). The QoS 1 PUBACK is sent by hand
-(paho's manual acks) once the batch is committed or refused, so a batch the broker
-counts as delivered is durable; the broker sends at most ``RECEIVE_MAXIMUM``
-unacknowledged batches at a time, which bounds what waits in memory. A persistent
+(paho's manual acks) once the batch is committed or refused; a batch that could not be
+stored (503, 500) is answered but not acknowledged, and the broker delivers it again
+after a reconnect. So a batch the broker counts as delivered is durable. The broker
+sends at most ``RECEIVE_MAXIMUM`` unacknowledged batches at a time, which bounds what
+waits in memory. A persistent
 session (a fixed client id, ``clean_start`` off) makes the broker redeliver what the
 service had not yet acknowledged when it stopped.
 """
@@ -128,7 +130,8 @@ class MqttIngest:
             log.exception("mqtt: batch for %s failed", drive_id)
             answer = {"seq": None, "error": f"internal error: {type(e).__name__}", "status": 500}
         self.client.publish(reply_to, json.dumps(answer), qos=1)
-        self.client.ack(msg.mid, msg.qos)
+        if answer.get("status") not in (500, 503):  # not stored: the broker keeps it
+            self.client.ack(msg.mid, msg.qos)
 
     async def _handle(self, drive_id: str, payload: bytes | bytearray,
                       props: Any) -> dict[str, Any]:  # fmt: skip

@@ -37,7 +37,7 @@ from nats.js.errors import KeyWrongLastSequenceError
 from nats.js.kv import KeyValue
 
 from dcmonitor.service.batch import binary_header, parse_binary
-from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.fleet import Fleet, outcome
 from dcmonitor.service.jetstream import bus
 from dcmonitor.service.refusals import DriveNotFound, refusal
 from dcmonitor.service.settings import Settings
@@ -46,8 +46,10 @@ from dcmonitor.service.store import DataEvent, Fenced, Store, StoreError, Stream
 log = logging.getLogger("dcmonitor.worker")
 #: Messages fetched from a partition at a time.
 FETCH = 64
-#: Wait before a commit that failed for the store is tried again, s.
+#: Wait before a batch that failed (the store, or a bug) is tried again, s.
 RETRY_S = 0.5
+#: Tries of one batch before it is recorded as refused and skipped.
+MAX_FAILURES = 20
 
 
 @dataclass
@@ -83,7 +85,7 @@ class Worker:
             kv = await bus.leases(js, s.lease_s)
 
             async def changed(msg: Any) -> None:  # reconfigured: adopt it afresh
-                self.fleet.forget([msg.data.decode()])
+                await self.fleet.forget([msg.data.decode()])
 
             await nc.subscribe(bus.CHANGED, cb=changed)
             me = await kv.put(f"w-{self.id}", b"1")
@@ -92,8 +94,12 @@ class Worker:
             while not stop.is_set():
                 try:
                     me = await self._tick(js, kv, me)
-                except (nats.errors.Error, TimeoutError) as e:
+                except (nats.errors.Error, TimeoutError, KeyWrongLastSequenceError) as e:
                     log.warning("worker %s: lease round failed: %s", self.id, e)
+                    try:  # expired, or renewed without our hearing: announce ourselves anew
+                        me = await kv.put(f"w-{self.id}", b"1")
+                    except (nats.errors.Error, TimeoutError) as again:
+                        log.warning("worker %s: not registered: %s", self.id, again)
                 try:
                     await asyncio.wait_for(stop.wait(), s.lease_s / 3.0)
                 except TimeoutError:
@@ -162,8 +168,10 @@ class Worker:
                 pass
         if own.task is not None:
             own.task.cancel()
-            await asyncio.gather(own.task, return_exceptions=True)
-        self.fleet.forget(sorted(own.drives))
+            (outcome,) = await asyncio.gather(own.task, return_exceptions=True)
+            if isinstance(outcome, Exception):
+                log.error("worker %s: partition %d stopped: %r", self.id, p, outcome)
+        await self.fleet.forget(sorted(own.drives))
         if kv_release is not None:
             try:
                 await kv_release.delete(f"p{p}", last=own.revision)
@@ -200,6 +208,7 @@ class Worker:
     async def _apply(self, drive_id: str, data: bytes, pos: StreamPosition) -> None:
         """Apply one message until it is committed: a store failure is retried, a refusal
         is recorded with the position; :class:`Fenced` ends the partition."""
+        failures = 0
         while True:
             try:
                 batch = parse_binary(data, drive_id)
@@ -225,31 +234,51 @@ class Worker:
                 await self._advance(pos)
                 return
             except StoreError as e:
-                log.warning("worker %s: %s seq %d: %s; retrying", self.id, drive_id, pos.stream_seq,
-                            e)  # fmt: skip
-                await asyncio.sleep(RETRY_S)
+                failures += 1
+                if failures < MAX_FAILURES:
+                    log.warning("worker %s: %s at stream seq %d: %s; retrying", self.id,
+                                drive_id, pos.stream_seq, e)  # fmt: skip
+                    await asyncio.sleep(RETRY_S)
+                    continue
+                # The same write refused again and again: record it and go on, rather than
+                # stop every drive of the partition behind it.
+                await self._refuse(drive_id, data, pos, 503, f"not committed: {e}")
+                return
             except Exception as e:
                 why = refusal(e)
                 if why is None and not isinstance(e, ValueError):
-                    raise
-                message = why[1] if why else str(e)
-                log.warning("worker %s: %s batch at stream seq %d refused: %s", self.id,
-                            drive_id, pos.stream_seq, message)  # fmt: skip
-                # Acknowledged by the ingest node already: never dropped silently.
-                head = binary_header(data)
-                detail = {"seq": None if head is None else head[0],
-                          "status": why[0] if why else 422, "message": message,
-                          "stream_seq": pos.stream_seq}  # fmt: skip
-                t = time.time() if head is None else head[1]
-                event = DataEvent(t, "batch_refused", detail)
-                await self._advance(pos, drive_id, [event])
+                    failures += 1  # a bug met by this batch: it must not stop the partition
+                    log.exception("worker %s: %s at stream seq %d failed", self.id, drive_id,
+                                  pos.stream_seq)  # fmt: skip
+                    if failures < MAX_FAILURES:
+                        await asyncio.sleep(RETRY_S)
+                        continue
+                    why = (500, f"internal error: {type(e).__name__}: {e}", "")
+                await self._refuse(drive_id, data, pos, why[0] if why else 422,
+                                   why[1] if why else str(e))  # fmt: skip
                 return
+
+    async def _refuse(self, drive_id: str, data: bytes, pos: StreamPosition, status: int,
+                      message: str) -> None:  # fmt: skip
+        """Skip a batch with a ``batch_refused`` event of its drive, committed with the
+        position: acknowledged by an ingest node already, it is never dropped silently."""
+        log.warning("worker %s: %s batch at stream seq %d refused: %s", self.id, drive_id,
+                    pos.stream_seq, message)  # fmt: skip
+        head = binary_header(data)
+        detail = {"seq": None if head is None else head[0], "status": status,
+                  "message": message, "stream_seq": pos.stream_seq}  # fmt: skip
+        t = time.time() if head is None else head[1]
+        await self._advance(pos, drive_id, [DataEvent(t, "batch_refused", detail)])
 
     async def _command(self, msg: Any) -> None:
         """Answer an API node's request about a drive of an owned partition."""
         try:
             request = json.loads(msg.data)
             drive_id = str(request["drive_id"])
+            own = self.owned.get(int(msg.subject.rsplit(".", 1)[1]))
+            if own is None:
+                raise StoreError("the partition is being handed over")
+            own.drives.add(drive_id)  # adopted here: forgotten with the partition
             reply: dict[str, Any] = {"result": await self.fleet.serve_command(drive_id, request)}
         except DriveNotFound as e:
             reply = {"error": str(e), "status": 404}
@@ -263,7 +292,7 @@ class Worker:
     async def _advance(self, pos: StreamPosition, drive_id: str | None = None,
                        events: list[DataEvent] | None = None) -> None:  # fmt: skip
         write = self.store.position_write(pos, drive_id, events)
-        await asyncio.wrap_future(self.fleet.commit_write(write))
+        await outcome(self.fleet.commit_write(write))
 
     async def _publish_live(self, drive_id: str, estimate_json: str) -> None:
         nc = self._nc

@@ -19,8 +19,10 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
 
 from dcmonitor.service.batch import parse_many, parse_one
-from dcmonitor.service.deps import FleetDep, PrincipalDep, WritableDriveDep
+from dcmonitor.service.deps import PrincipalDep, WritableDriveDep
+from dcmonitor.service.ingest import Ingestor
 from dcmonitor.service.ingest_asgi import is_json
+from dcmonitor.service.refusals import DriveNotFound
 from dcmonitor.service.schemas import DriveBatch, IngestAck, SampleBatch, field_errors
 
 router = APIRouter(prefix="/api/v1", tags=["ingest"])
@@ -44,32 +46,36 @@ async def _parse(request: Request, parse: Callable[[bytes], T]) -> T:
     try:
         return parse(body)
     except ValidationError as e:
-        request.app.state.fleet.count_rejected("invalid")
+        request.app.state.ingestor.count_rejected("invalid")
         raise RequestValidationError(field_errors(e, ("body",))) from None
 
 
 @router.post("/drives/{drive_id}/samples", response_model=IngestAck,
              openapi_extra=_json_body(SampleBatch.model_json_schema()))  # fmt: skip
-async def post_samples(request: Request, drive: WritableDriveDep, fleet: FleetDep) -> Response:
+async def post_samples(request: Request, drive: WritableDriveDep) -> Response:
     """One batch of the drive's interval means; the answer carries its latest estimate."""
     batch = await _parse(request, parse_one)
-    ack = await fleet.ingest(drive.drive_id, batch)
+    ingestor: Ingestor = request.app.state.ingestor  # the fleet, or in scale-out the stream
+    ack = await ingestor.ingest(drive.drive_id, batch)
     # Serialised once by pydantic-core (FastAPI would validate the model again first).
     return Response(ack.model_dump_json(), media_type="application/json")
 
 
 @router.post("/samples", response_model=list[IngestAck], openapi_extra=_json_body(
     {"type": "array", "items": DriveBatch.model_json_schema()}))  # fmt: skip
-async def post_many(request: Request, p: PrincipalDep, fleet: FleetDep) -> Response:
+async def post_many(request: Request, p: PrincipalDep) -> Response:
     """Batches of several drives (a gateway serving many), applied in list order."""
     batches = await _parse(request, parse_many)
+    ingestor: Ingestor = request.app.state.ingestor
     ids = [b.drive_id or "" for b in batches]  # every one has its id (the schema's)
     for drive_id in ids:
         p.require_samples(drive_id)
     # Checked whole (drives, sizes, seq and time order within the list) before any is applied.
     last_t: dict[str, float] = {}
     for drive_id, b in zip(ids, batches, strict=True):
-        fleet.check(drive_id, b, last_t.get(drive_id))
+        if not await ingestor.exists(drive_id):
+            raise DriveNotFound(drive_id)
+        ingestor.check(drive_id, b, last_t.get(drive_id))
         last_t[drive_id] = b.t_end
-    acks = [await fleet.ingest(drive_id, b) for drive_id, b in zip(ids, batches, strict=True)]
+    acks = [await ingestor.ingest(drive_id, b) for drive_id, b in zip(ids, batches, strict=True)]
     return Response(_ACKS.dump_json(acks), media_type="application/json")

@@ -14,7 +14,7 @@ import math
 import queue
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future
+from concurrent.futures import Future, InvalidStateError
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
@@ -226,13 +226,12 @@ class SqlStore:
                 except self.dialect.errors:
                     pass  # still down: the next group tries again
             for _, fut in group:
-                fut.set_exception(StoreError(f"{self.dialect.name} write failed: {e}"))
+                _settle(fut, None, StoreError(f"{self.dialect.name} write failed: {e}"))
             return
         for fut, value, err in results:
-            if err is None:
-                fut.set_result(value)
-            else:
-                fut.set_exception(err)
+            if isinstance(err, self.dialect.errors):  # the database's refusal: a StoreError
+                err = StoreError(f"{self.dialect.name}: {err}")
+            _settle(fut, value, err)
 
     def write_now(self, writes: list[tuple[Callable[[Conn], Any], Future[Any]]]) -> None:
         """Commit writes (:meth:`prepare_batch`'s), each with its future, on the calling
@@ -390,11 +389,12 @@ class SqlStore:
     def claim_partition(self, p: int, owner: str, epoch: int) -> int:
         def fn(c: Conn) -> int:
             c.execute("INSERT INTO partitions (p) VALUES (?) ON CONFLICT (p) DO NOTHING", (p,))
-            row = c.execute("SELECT stream_seq, epoch FROM partitions WHERE p = ?",
-                            (p,)).fetchone()  # fmt: skip
-            if int(row[1]) >= epoch:
-                raise Fenced(f"partition {p}: epoch {epoch} is not after {row[1]}")
-            c.execute("UPDATE partitions SET owner = ?, epoch = ? WHERE p = ?", (owner, epoch, p))
+            # One statement: two claims at once cannot both win, nor an epoch go backwards.
+            row = c.execute(
+                "UPDATE partitions SET owner = ?, epoch = ? WHERE p = ? AND epoch < ?"
+                " RETURNING stream_seq", (owner, epoch, p, epoch)).fetchone()  # fmt: skip
+            if row is None:
+                raise Fenced(f"partition {p}: a claim with an epoch at or after {epoch} won")
             return int(row[0])
 
         return self._write(fn)
@@ -623,6 +623,20 @@ class _BatchWrite:
         for w in writes:
             if w.position is not None:
                 _move_position(c, w.position)
+
+
+def _settle(fut: Future[Any], value: Any, err: BaseException | None) -> None:
+    """Give a write's future its outcome, unless its waiter gave up (cancelled it): the
+    writer must go on for the others."""
+    if fut.done():
+        return
+    try:
+        if err is None:
+            fut.set_result(value)
+        else:
+            fut.set_exception(err)
+    except InvalidStateError:  # cancelled in between
+        pass
 
 
 def _move_position(c: Conn, pos: StreamPosition) -> None:
