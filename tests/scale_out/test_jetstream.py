@@ -3,7 +3,10 @@ are applied exactly once, whatever happens to the workers and the NATS server.""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -180,3 +183,14 @@ def test_batches_acknowledged_before_nats_is_killed_are_applied_after_its_restar
         stats = cluster.store.ingest_stats(d)
         want = (5, 6) if d == "s0" else (4, 5)
         assert stats is not None and (stats.last_seq, stats.batches) == want
+
+
+def test_a_worker_with_another_partition_count_refuses_to_start(cluster: Cluster) -> None:
+    """Nodes and workers that disagree on the partitions would split a drive's batches
+    between two workers: the stream remembers the count, and a stranger stops at once."""
+    cluster.node()  # makes the stream for 8 partitions
+    exe = str(Path(sys.executable).parent / "dcmonitor")
+    out = subprocess.run([exe, "worker"], env=cluster.env | {"DCMONITOR_PARTITIONS": "4"},
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert out.returncode != 0
+    assert "partitions: 4" in out.stderr and "DCMONITOR_PARTITIONS" in out.stderr

@@ -28,9 +28,22 @@ def compose(rt: DriveRuntime) -> dict[str, Any]:
     return snap
 
 
+def for_estimator(snap: dict[str, Any], estimator: DriveEstimator) -> dict[str, Any]:
+    """``snap`` as ``estimator`` can restore it: a snapshot of another model order keeps
+    its time, temperature and ambient, and starts the rest afresh."""
+    if snap.get("states") == estimator.settings.states:
+        return snap
+    fresh = estimator.snapshot()
+    fresh["carry"] = snap["carry"]
+    fresh["x"][2] = snap["x"][2]
+    fresh["ambient_c"] = snap["ambient_c"]
+    return fresh
+
+
 def resume(rt: DriveRuntime, snap: dict[str, Any]) -> None:
-    """Restore a :func:`compose` (one without a detector's state keeps a fresh one)."""
-    rt.estimator.restore(snap, other_parameters=True)
+    """Restore a :func:`compose` (one without a detector's state keeps a fresh one; one of
+    another model order keeps the temperature, :func:`for_estimator`)."""
+    rt.estimator.restore(for_estimator(snap, rt.estimator), other_parameters=True)
     if rt.cooling is not None and isinstance(snap.get("cooling"), dict):
         rt.cooling.restore(snap["cooling"])
     if rt.refiner is not None and isinstance(snap.get("refinement"), dict):

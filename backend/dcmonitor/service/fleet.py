@@ -273,10 +273,13 @@ class Fleet:
         """:meth:`reconfigure` with the drive's lock held (the caller releases it), the new
         configuration recorded with ``events`` in one transaction."""
         drive_id = rt.drive_id
-        config = DriveConfig.model_validate(rt.config.model_dump() | patch)
         stored = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
         if stored is None:
             raise DriveNotFound(drive_id)
+        # A scale-out API node merges into the record: the worker's cold calibration and
+        # other nodes' changes are there, not in this node's runtime.
+        base = stored.config if self.remote is not None else rt.config.model_dump()
+        config = DriveConfig.model_validate(base | patch)
         rec = DriveRecord(drive_id, config.model_dump(mode="json"), stored.created_at,
                           time.time())  # fmt: skip
         new = self._build(drive_id, config)
@@ -284,14 +287,7 @@ class Fleet:
         new.recent = rt.recent
         new.applied = rt.applied
         new.start, new.resumed = rt.start, rt.resumed
-        snap = rt.estimator.snapshot()
-        if config.estimator.states != rt.config.estimator.states:
-            # Another model order: keep time and temperature, restart the rest.
-            fresh = new.estimator.snapshot()
-            fresh["carry"] = snap["carry"]
-            fresh["x"][2] = snap["x"][2]
-            fresh["ambient_c"] = snap["ambient_c"]
-            snap = fresh
+        snap = checkpoint.for_estimator(rt.estimator.snapshot(), new.estimator)
         new.estimator.restore(snap, other_parameters=True)
         if rt.cooling is not None and new.cooling is not None:  # its learnt model stays
             new.cooling.restore(rt.cooling.snapshot())

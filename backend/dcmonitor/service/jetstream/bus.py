@@ -21,7 +21,7 @@ from typing import Any
 import nats
 from nats.js import JetStreamContext
 from nats.js.api import KeyValueConfig, StorageType, StreamConfig
-from nats.js.errors import BadRequestError
+from nats.js.errors import BadRequestError, NotFoundError
 from nats.js.kv import KeyValue
 
 STREAM = "DCM_BATCHES"
@@ -63,10 +63,22 @@ async def connect(url: str, name: str) -> tuple[Any, JetStreamContext]:
     return nc, nc.jetstream()
 
 
-async def ensure_stream(js: JetStreamContext, replicas: int, max_age_s: float) -> None:
-    """Create the batch stream, or bring its limits to these."""
+async def ensure_stream(js: JetStreamContext, replicas: int, max_age_s: float,
+                        partitions: int) -> None:  # fmt: skip
+    """Create the batch stream, or bring its limits to these. ``ValueError`` naming the
+    setting if the stream was made for another number of partitions: nodes and workers
+    that disagree on it would send a drive's batches to two workers."""
+    description = f"dcmonitor batches, partitions={partitions}"
+    try:
+        info = await js.stream_info(STREAM)
+    except NotFoundError:
+        info = None
+    if info is not None and info.config.description not in (None, description):
+        raise ValueError(f"partitions: {partitions}, but the stream {STREAM} was made for "
+                         f"'{info.config.description}' (set DCMONITOR_PARTITIONS alike "
+                         "everywhere)")  # fmt: skip
     config = StreamConfig(name=STREAM, subjects=[f"{SUBJECTS}.*"], storage=StorageType.FILE,
-                          num_replicas=replicas, max_age=max_age_s,
+                          num_replicas=replicas, max_age=max_age_s, description=description,
                           duplicate_window=DUPLICATE_WINDOW_S)  # fmt: skip
     try:
         await js.add_stream(config)

@@ -10,6 +10,7 @@ means "durable in the stream" (``IngestAck.stream_seq``).
 
 from __future__ import annotations
 
+import asyncio
 import time
 
 import anyio.to_thread
@@ -44,12 +45,24 @@ class StreamIngest:
         self._js, self._store = js, store
         self._partitions, self._max_batch = partitions, max_batch_samples
         self._known: dict[str, float] = {}
+        self._looking: dict[str, asyncio.Future[bool]] = {}
         self.metrics: Metrics | None = None
 
     async def exists(self, drive_id: str) -> bool:
+        """Whether the drive exists (cached for ``KNOWN_S``). One lookup at a time per
+        drive, its waiters resumed in the order they came: two batches of a drive that
+        arrive together are published in that order."""
         seen = self._known.get(drive_id)
         if seen is not None and time.monotonic() - seen < KNOWN_S:
             return True
+        pending = self._looking.get(drive_id)
+        if pending is None:
+            pending = asyncio.ensure_future(self._look_up(drive_id))
+            self._looking[drive_id] = pending
+            pending.add_done_callback(lambda _: self._looking.pop(drive_id, None))
+        return await asyncio.shield(pending)
+
+    async def _look_up(self, drive_id: str) -> bool:
         rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
         if rec is None:
             self._known.pop(drive_id, None)

@@ -81,7 +81,9 @@ class Worker:
         self._nc = nc
         kv: KeyValue | None = None
         try:
-            await bus.ensure_stream(js, s.stream_replicas, s.stream_max_age_days * 86400.0)
+            await bus.ensure_stream(
+                js, s.stream_replicas, s.stream_max_age_days * 86400.0, s.partitions
+            )
             kv = await bus.leases(js, s.lease_s)
 
             async def changed(msg: Any) -> None:  # reconfigured: adopt it afresh
@@ -326,5 +328,7 @@ def run_worker(settings: Settings) -> None:
         import uvloop
 
         uvloop.run(main())
+    except ValueError as e:  # a setting that does not fit the stream
+        raise SystemExit(f"dcmonitor worker: {e}") from None
     finally:
         store.close()
