@@ -366,12 +366,8 @@ class Fleet:
             self.count_rejected((refusal(e) or (500, "", "storage"))[2])
             raise
         if self.metrics is not None:
-            if ack.duplicate:
-                self.metrics.duplicates.inc()
-            else:
-                self.metrics.samples.inc(batch.size)
-                self.metrics.batches.labels(transport).inc()
-            self.metrics.latency.observe(time.perf_counter() - t0)
+            self.metrics.ingested(bool(ack.duplicate), batch.size, transport,
+                                  time.perf_counter() - t0)  # fmt: skip
         return ack
 
     async def _ingest(self, drive_id: str, batch: Batch,

@@ -43,6 +43,16 @@ class Metrics:
             self.rejected.labels(reason)  # exported at 0 from the start
         self.registry.register(_FleetCollector(fleet_view))
 
+    def ingested(self, duplicate: bool, samples: int, transport: str, seconds: float) -> None:
+        """One batch acknowledged: applied (or, in scale-out, stored in the stream), or a
+        duplicate; ``seconds`` from its arrival to its ack."""
+        if duplicate:
+            self.duplicates.inc()
+        else:
+            self.samples.inc(samples)
+            self.batches.labels(transport).inc()
+        self.latency.observe(seconds)
+
     def exposition(self) -> bytes:
         return generate_latest(self.registry)
 

@@ -97,12 +97,8 @@ class StreamIngest:
             self.count_rejected("storage")
             raise StreamUnavailable(f"stream: {type(e).__name__} {e}".strip()) from e
         if self.metrics is not None:
-            if ack.duplicate:
-                self.metrics.duplicates.inc()
-            else:
-                self.metrics.samples.inc(batch.size)
-                self.metrics.batches.labels(transport).inc()
-            self.metrics.latency.observe(time.perf_counter() - t0)
+            self.metrics.ingested(bool(ack.duplicate), batch.size, transport,
+                                  time.perf_counter() - t0)  # fmt: skip
         return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=not ack.duplicate,
                          duplicate=bool(ack.duplicate), estimate=None,
                          stream_seq=int(ack.seq))  # fmt: skip
