@@ -134,7 +134,7 @@ def main(n_drives: int = 1000, seconds: float = 15.0) -> None:
                     assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
             per_drive_kb = (_rss_mb(server.proc.pid) - base) * 1024.0 / n_drives
             rows = []
-            for transport, conns in (("http", 16), ("gateway", 4), ("ws", 16)):
+            for transport, conns in (("http", 16), ("binary", 16), ("gateway", 4), ("ws", 16)):
                 drives = [f"{transport}{k:04d}" for k in range(n_drives)]
                 with httpx.Client(base_url=server.url, headers=server.headers) as c:
                     for d in drives:
@@ -149,7 +149,8 @@ def main(n_drives: int = 1000, seconds: float = 15.0) -> None:
             server.stop()
         hist = history_query_ms(tmp)
     labels = {"http": "HTTP, one drive per request", "gateway": "HTTP, 10 drives per request "
-              "(a gateway)", "ws": "WebSocket, one connection per drive"}  # fmt: skip
+              "(a gateway)", "ws": "WebSocket, one connection per drive",
+              "binary": "HTTP, one drive per request, binary batches"}  # fmt: skip
     print(f"{'ingest, ' + str(n_drives) + ' drives x 1 s batches':55s} {'samples/s':>14s}"
           f" {'p99 ack ms':>11s} {'per server CPU-s':>17s}")  # fmt: skip
     for transport, r in rows:

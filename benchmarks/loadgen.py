@@ -8,7 +8,8 @@ Prints one JSON object: batches, samples/s, p99 ack latency (ms), wall time (s).
 
     python -m benchmarks.loadgen URL TRANSPORT DRIVE_IDS_CSV SECONDS CONNS [PER_REQUEST]
 
-TRANSPORT is ``http`` (one drive per request), ``gateway`` (``PER_REQUEST`` drives'
+TRANSPORT is ``http`` (one drive per request), ``binary`` (the same, binary bodies),
+``gateway`` (``PER_REQUEST`` drives'
 batches in one ``POST /api/v1/samples``) or ``ws``. The token is ``DCMONITOR_TOKEN``'s.
 """
 
@@ -26,6 +27,7 @@ import uvloop
 from websockets.asyncio.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.service.batch import BINARY_MEDIA_TYPE, Batch, encode_binary
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, synthetic_run
 
 BATCH = 1000  # samples per batch: 1 s at 1 kHz
@@ -44,6 +46,17 @@ def payload(n: int = BATCH) -> tuple[bytes, bytes]:
             json.dumps(run.ia[-n:].round(5).tolist()).encode())  # fmt: skip
 
 
+def binary_payload(n: int = BATCH) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`payload`'s samples as float64 arrays (for the binary batches)."""
+    va, ia = payload(n)
+    return np.array(json.loads(va)), np.array(json.loads(ia))
+
+
+def binary_batch(seq: int, va: np.ndarray, ia: np.ndarray) -> bytes:
+    """Batch ``seq`` in the binary form (``application/vnd.dcmonitor.batch``)."""
+    return encode_binary(Batch(seq, T_BASE + seq + 0.001, 0.001, va, ia))
+
+
 def batch(seq: int, va: bytes, ia: bytes, drive: str | None = None,
           t0: float | None = None) -> bytes:  # fmt: skip
     """A batch body; by default batch ``seq`` is second ``seq`` after ``T_BASE``."""
@@ -55,20 +68,25 @@ def batch(seq: int, va: bytes, ia: bytes, drive: str | None = None,
 
 
 async def _http(url: str, groups: list[list[str]], stop_at: float, lat: list[float],
-                seqs: dict[str, int]) -> None:  # fmt: skip
+                seqs: dict[str, int], binary: bool = False) -> None:  # fmt: skip
     va, ia = payload()
+    bva, bia = binary_payload()
     u = urlsplit(url)
     reader, writer = await asyncio.open_connection(u.hostname, u.port)
+    media = BINARY_MEDIA_TYPE if binary else "application/json"
     try:
         while time.monotonic() < stop_at:
             for group in groups:
-                if len(group) == 1:
+                if binary:
+                    path = f"/api/v1/drives/{group[0]}/samples"
+                    body = binary_batch(seqs[group[0]], bva, bia)
+                elif len(group) == 1:
                     path, body = f"/api/v1/drives/{group[0]}/samples", batch(seqs[group[0]], va, ia)
                 else:
                     path = "/api/v1/samples"
                     body = b"[" + b",".join(batch(seqs[d], va, ia, d) for d in group) + b"]"
                 req = (f"POST {path} HTTP/1.1\r\nhost: {u.netloc}\r\n{AUTH}"
-                       "content-type: application/json\r\n"
+                       f"content-type: {media}\r\n"
                        f"content-length: {len(body)}\r\n\r\n").encode()  # fmt: skip
                 t0 = time.perf_counter()
                 writer.write(req + body)
@@ -118,9 +136,10 @@ async def run(url: str, transport: str, drives: list[str], seconds: float, conns
     if transport == "ws":
         await asyncio.gather(*(_ws(url, s, stop_at, lat, seqs) for s in slices))
     else:
-        n = 1 if transport == "http" else per_request
+        n = per_request if transport == "gateway" else 1
         await asyncio.gather(*(_http(url, [s[k : k + n] for k in range(0, len(s), n)],
-                                     stop_at, lat, seqs) for s in slices))  # fmt: skip
+                                     stop_at, lat, seqs, transport == "binary")
+                               for s in slices))  # fmt: skip
     wall = time.perf_counter() - t0
     batches = sum(seqs.values())
     return {"batches": batches, "samples_per_s": batches * BATCH / wall,

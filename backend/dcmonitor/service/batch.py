@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,8 +19,11 @@ from pydantic import TypeAdapter
 from dcmonitor.service.schemas import DriveBatch, SampleBatch
 
 FloatArray = NDArray[np.float64]
-#: The binary form (stream messages): magic, version, seq, t0 (s), dt (s), n, then ``va``
-#: (V) and ``ia`` (A) as n little-endian float64 each.
+#: The binary form (stream messages, and the ingest body of ``BINARY_MEDIA_TYPE``):
+#: 40 bytes of header, then ``va`` (V) and ``ia`` (A) as n little-endian float64 each.
+#: The header, little-endian: magic ``DCMB``, version (u8, 1), 3 bytes of padding, seq
+#: (u64), t0 (f64, epoch s), dt (f64, s), n (u32), 4 bytes of padding.
+BINARY_MEDIA_TYPE = "application/vnd.dcmonitor.batch"
 _MAGIC, _VERSION = b"DCMB", 1
 _HEAD = struct.Struct("<4sBxxxQddI4x")
 _ONE = TypeAdapter(SampleBatch)
@@ -97,3 +101,39 @@ def binary_header(data: bytes) -> tuple[int, float] | None:
         return None
     head = _HEAD.unpack_from(data)
     return int(head[2]), float(head[3])
+
+
+class BinaryBatchError(ValueError):
+    """A binary batch body refused: ``errors`` as pydantic words them (loc, msg, type)."""
+
+    def __init__(self, errors: list[dict[str, Any]]) -> None:
+        super().__init__("; ".join(f"{e['loc']}: {e['msg']}" for e in errors))
+        self.errors = errors
+
+
+def parse_binary_body(data: bytes) -> Batch:
+    """A gateway's binary batch (``BINARY_MEDIA_TYPE``), checked against the same bounds
+    as ``SampleBatch`` (:class:`BinaryBatchError` naming the field and index)."""
+
+    def refuse(loc: list[str | int], msg: str, kind: str) -> BinaryBatchError:
+        return BinaryBatchError([{"loc": loc, "msg": msg, "type": kind}])
+
+    try:
+        batch = parse_binary(data)
+    except ValueError as e:
+        raise refuse([], str(e), "binary_invalid") from None
+    if batch.seq >= 2**63:
+        raise refuse(["seq"], "Input should be less than 9223372036854775808", "less_than")
+    if not (0.0 < batch.t0 < 1e11):
+        raise refuse(["t0"], "t0 must be an epoch time in s, 0 < t0 < 1e11", "finite_number")
+    if not (1e-6 < batch.dt <= 1.0):
+        raise refuse(["dt"], "dt must be a sample interval in s, 1e-6 < dt <= 1", "less_than_equal")
+    if batch.size < 1:
+        raise refuse(["va"], "List should have at least 1 item after validation", "too_short")
+    for name, arr in (("va", batch.va), ("ia", batch.ia)):
+        ok = np.isfinite(arr) & (np.abs(arr) <= 1e5)
+        if not ok.all():
+            k = int(np.argmin(ok))
+            raise refuse([name, k], f"Input should be a finite number within +-1e5 "
+                                    f"({float(arr[k])})", "finite_number")  # fmt: skip
+    return batch

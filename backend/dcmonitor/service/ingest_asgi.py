@@ -22,7 +22,14 @@ from typing import Any
 from pydantic import TypeAdapter, ValidationError
 
 from dcmonitor.service.auth import AuthError, Principal, RateLimited, admit, bearer
-from dcmonitor.service.batch import Batch, parse_many, parse_one
+from dcmonitor.service.batch import (
+    BINARY_MEDIA_TYPE,
+    Batch,
+    BinaryBatchError,
+    parse_binary_body,
+    parse_many,
+    parse_one,
+)
 from dcmonitor.service.refusals import DriveNotFound, refusal
 from dcmonitor.service.schemas import IngestAck, field_errors
 
@@ -44,6 +51,10 @@ class Refused(Exception):
                  ) -> None:  # fmt: skip
         super().__init__(status, detail)
         self.status, self.detail, self.headers = status, detail, headers or []
+
+
+def is_binary(content_type: str) -> bool:
+    return content_type.split(";", 1)[0].strip().lower() == BINARY_MEDIA_TYPE
 
 
 def is_json(content_type: str) -> bool:
@@ -107,15 +118,18 @@ class IngestFastPath:
         except (AuthError, RateLimited) as e:
             raise _auth_refusal(e) from None
 
-    async def _body(self, headers: dict[bytes, bytes], receive: Receive) -> bytes:
-        """The JSON body, within the size limit (413) and of a JSON content type (415)."""
+    async def _body(self, headers: dict[bytes, bytes], receive: Receive,
+                    binary: bool = False) -> bytes:  # fmt: skip
+        """The body, within the size limit (413) and of a JSON content type (415; with
+        ``binary``, ``BINARY_MEDIA_TYPE`` too)."""
         too_large = self._too_large()
         content_type = _text(headers.get(b"content-type")) or ""
-        # JSON only: a text/plain POST is a CORS "simple request" that any web page could
-        # send from an operator's browser without a preflight.
-        if not is_json(content_type):
+        # JSON (or our binary type) only: a text/plain POST is a CORS "simple request" that
+        # any web page could send from an operator's browser without a preflight.
+        if not (is_json(content_type) or (binary and is_binary(content_type))):
             raise Refused(415, f"content-type: {content_type or 'none'!s}; batches are "
-                               "application/json")  # fmt: skip
+                               "application/json"
+                          + (f" or {BINARY_MEDIA_TYPE}" if binary else ""))  # fmt: skip
         parts: list[bytes] = []
         size, more = 0, True
         while more:
@@ -139,6 +153,9 @@ class IngestFastPath:
         except ValidationError as e:
             self.state.ingestor.count_rejected("invalid")
             raise Refused(422, field_errors(e, ("body",))) from None
+        except BinaryBatchError as e:
+            self.state.ingestor.count_rejected("invalid")
+            raise Refused(422, [{**x, "loc": ["body", *x["loc"]]} for x in e.errors]) from None
 
     async def _ingest(self, drive_id: str, batch: Batch) -> IngestAck:
         try:
@@ -162,7 +179,11 @@ class IngestFastPath:
             raise _auth_refusal(e) from None
         if not await ingestor.exists(drive_id):
             raise Refused(404, str(DriveNotFound(drive_id)))
-        batch = self._parse(await self._body(headers, receive), parse_one)
+        body = await self._body(headers, receive, binary=True)
+        if is_binary(_text(headers.get(b"content-type")) or ""):
+            batch = self._parse(body, parse_binary_body)
+        else:
+            batch = self._parse(body, parse_one)
         ack = await self._ingest(drive_id, batch)
         return ack.model_dump_json().encode()
 

@@ -18,10 +18,16 @@ from fastapi import APIRouter, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import TypeAdapter, ValidationError
 
-from dcmonitor.service.batch import parse_many, parse_one
+from dcmonitor.service.batch import (
+    BINARY_MEDIA_TYPE,
+    BinaryBatchError,
+    parse_binary_body,
+    parse_many,
+    parse_one,
+)
 from dcmonitor.service.deps import PrincipalDep, WritableDriveDep
 from dcmonitor.service.ingest import Ingestor
-from dcmonitor.service.ingest_asgi import is_json
+from dcmonitor.service.ingest_asgi import is_binary, is_json
 from dcmonitor.service.refusals import DriveNotFound
 from dcmonitor.service.schemas import DriveBatch, IngestAck, SampleBatch, field_errors
 
@@ -30,31 +36,46 @@ T = TypeVar("T")
 _ACKS = TypeAdapter(list[IngestAck])
 
 
-def _json_body(schema: dict[str, Any]) -> dict[str, Any]:
-    """``openapi_extra`` declaring a required JSON request body of ``schema``."""
-    return {"requestBody": {"required": True, "content": {"application/json": {"schema": schema}}}}
+def _json_body(schema: dict[str, Any], binary: bool = False) -> dict[str, Any]:
+    """``openapi_extra`` declaring a required JSON request body of ``schema`` (and with
+    ``binary``, the binary batch as well)."""
+    content: dict[str, Any] = {"application/json": {"schema": schema}}
+    if binary:
+        content[BINARY_MEDIA_TYPE] = {"schema": {
+            "type": "string", "format": "binary",
+            "description": "the same batch in binary: a 40-byte little-endian header (magic "
+            "DCMB, version 1 as u8, 3 padding bytes, seq u64, t0 f64 epoch s, dt f64 s, n u32, "
+            "4 padding bytes), then va (V) and ia (A) as n float64 each"}}  # fmt: skip
+    return {"requestBody": {"required": True, "content": content}}
 
 
-async def _parse(request: Request, parse: Callable[[bytes], T]) -> T:
+async def _parse(request: Request, parse: Callable[[bytes], T],
+                 binary: Callable[[bytes], T] | None = None) -> T:  # fmt: skip
     # JSON only: a text/plain POST is a CORS "simple request" that any web page could
     # send from an operator's browser without a preflight.
     content_type = request.headers.get("content-type", "")
-    if not is_json(content_type):
+    binary_body = binary is not None and is_binary(content_type)
+    if not (is_json(content_type) or binary_body):
         raise HTTPException(415, f"content-type: {content_type or 'none'!s}; batches are "
-                                 "application/json")  # fmt: skip
+                                 "application/json"
+                            + (f" or {BINARY_MEDIA_TYPE}" if binary else ""))  # fmt: skip
     body = await request.body()
     try:
-        return parse(body)
+        return binary(body) if binary is not None and binary_body else parse(body)
     except ValidationError as e:
         request.app.state.ingestor.count_rejected("invalid")
         raise RequestValidationError(field_errors(e, ("body",))) from None
+    except BinaryBatchError as e:
+        request.app.state.ingestor.count_rejected("invalid")
+        raise RequestValidationError([{**x, "loc": ["body", *x["loc"]]}
+                                      for x in e.errors]) from None  # fmt: skip
 
 
 @router.post("/drives/{drive_id}/samples", response_model=IngestAck,
-             openapi_extra=_json_body(SampleBatch.model_json_schema()))  # fmt: skip
+             openapi_extra=_json_body(SampleBatch.model_json_schema(), binary=True))  # fmt: skip
 async def post_samples(request: Request, drive: WritableDriveDep) -> Response:
     """One batch of the drive's interval means; the answer carries its latest estimate."""
-    batch = await _parse(request, parse_one)
+    batch = await _parse(request, parse_one, parse_binary_body)
     ingestor: Ingestor = request.app.state.ingestor  # the fleet, or in scale-out the stream
     ack = await ingestor.ingest(drive.drive_id, batch)
     # Serialised once by pydantic-core (FastAPI would validate the model again first).
