@@ -165,10 +165,13 @@ class Fleet:
         out = []
         for drive_id, rt in sorted(dict(self._drives).items()):
             try:
-                est = rt.estimate()
+                est = rt.estimate() if self.remote is None else self.remote.get(drive_id)
             except Exception:  # a batch in progress on another thread: this scrape skips it
                 est = None
-            out.append((drive_id, est, sum(lv != "ok" for lv in rt.alarm_state.values())))
+            alarms = sum(lv != "ok" for lv in rt.alarm_state.values())
+            if self.remote is not None:  # scale-out: the worker's alarm level, as published
+                alarms = 0 if est is None or est.alarm == "ok" else 1
+            out.append((drive_id, est, alarms))
         return out
 
     async def create(self, drive_id: str, config: DriveConfig) -> DriveRecord:
