@@ -76,9 +76,7 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
     settings.check_scale_out()
     assert settings.nats_url is not None
     nc, js = await bus.connect(settings.nats_url, "dcmonitor-api")
-    await bus.ensure_stream(
-        js, settings.stream_replicas, settings.stream_max_age_days * 86400.0, settings.partitions
-    )
+    await bus.ensure_stream(js, settings)
     ingestor = StreamIngest(js, store, settings.partitions, settings.max_batch_samples)
     ingestor.metrics = fleet.metrics
 

@@ -154,7 +154,7 @@ class Fleet:
         return drive_id in self._drives
 
     async def exists(self, drive_id: str) -> bool:
-        return drive_id in self._drives
+        return self.has(drive_id)
 
     def ids(self) -> list[str]:
         return sorted(self._drives)

@@ -17,7 +17,7 @@ import json
 import math
 import re
 from collections.abc import Awaitable, Callable, MutableMapping
-from typing import Any
+from typing import Any, TypeVar
 
 from pydantic import TypeAdapter, ValidationError
 
@@ -42,6 +42,7 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 _ONE_PATH = re.compile(r"/api/v1/drives/([A-Za-z0-9_.-]{1,64})/samples")
 _MANY_PATH = "/api/v1/samples"
 _ACKS = TypeAdapter(list[IngestAck])
+T = TypeVar("T")
 
 
 class Refused(Exception):
@@ -61,6 +62,54 @@ def is_json(content_type: str) -> bool:
     media = content_type.split(";", 1)[0].strip().lower()
     return media == "application/json" or (media.startswith("application/") and
                                            media.endswith("+json"))  # fmt: skip
+
+
+def media_refusal(content_type: str, binary: bool) -> str | None:
+    """The 415 message for a body of ``content_type``; None if it is JSON (or with
+    ``binary``, a binary batch). JSON only, otherwise: a text/plain POST is a CORS "simple
+    request" that any web page could send from an operator's browser without a
+    preflight."""
+    if is_json(content_type) or (binary and is_binary(content_type)):
+        return None
+    return (f"content-type: {content_type or 'none'!s}; batches are application/json"
+            + (f" or {BINARY_MEDIA_TYPE}" if binary else ""))  # fmt: skip
+
+
+class InvalidBody(ValueError):
+    """A body refused by the schema: ``detail`` as the 422 lists it (loc, msg, type)."""
+
+    def __init__(self, detail: list[dict[str, Any]]) -> None:
+        super().__init__(detail)
+        self.detail = detail
+
+
+def parse_body(ingestor: Any, body: bytes, content_type: str, parse: Callable[[bytes], T],
+               binary: Callable[[bytes], T] | None = None) -> T:  # fmt: skip
+    """``body`` parsed by ``parse`` (or ``binary`` for a binary batch); a refusal is
+    counted and raised as :class:`InvalidBody` located under ``body``."""
+    try:
+        if binary is not None and is_binary(content_type):
+            return binary(body)
+        return parse(body)
+    except ValidationError as e:
+        ingestor.count_rejected("invalid")
+        raise InvalidBody(field_errors(e, ("body",))) from None
+    except BinaryBatchError as e:
+        ingestor.count_rejected("invalid")
+        raise InvalidBody([{**x, "loc": ["body", *x["loc"]]} for x in e.errors]) from None
+
+
+async def check_whole(ingestor: Any, batches: list[Batch]) -> list[str]:
+    """Every batch of a multi-drive body checked (the drive exists; sizes, seq and time
+    order, within the list too) before any is applied; their drive ids. Raises refusals."""
+    ids = [b.drive_id or "" for b in batches]  # every one has its id (the schema's)
+    last_t: dict[str, float] = {}
+    for drive_id, b in zip(ids, batches, strict=True):
+        if not await ingestor.exists(drive_id):
+            raise DriveNotFound(drive_id)
+        ingestor.check(drive_id, b, last_t.get(drive_id))
+        last_t[drive_id] = b.t_end
+    return ids
 
 
 def _auth_refusal(e: AuthError | RateLimited) -> Refused:
@@ -123,13 +172,9 @@ class IngestFastPath:
         """The body, within the size limit (413) and of a JSON content type (415; with
         ``binary``, ``BINARY_MEDIA_TYPE`` too)."""
         too_large = self._too_large()
-        content_type = _text(headers.get(b"content-type")) or ""
-        # JSON (or our binary type) only: a text/plain POST is a CORS "simple request" that
-        # any web page could send from an operator's browser without a preflight.
-        if not (is_json(content_type) or (binary and is_binary(content_type))):
-            raise Refused(415, f"content-type: {content_type or 'none'!s}; batches are "
-                               "application/json"
-                          + (f" or {BINARY_MEDIA_TYPE}" if binary else ""))  # fmt: skip
+        refused = media_refusal(_text(headers.get(b"content-type")) or "", binary)
+        if refused is not None:
+            raise Refused(415, refused)
         parts: list[bytes] = []
         size, more = 0, True
         while more:
@@ -147,15 +192,13 @@ class IngestFastPath:
     def _too_large(self) -> Refused:
         return Refused(413, f"request body exceeds {self.max_body} bytes (max_body_bytes)")
 
-    def _parse(self, body: bytes, parse: Callable[[bytes], Any]) -> Any:
+    def _parse(self, body: bytes, headers: dict[bytes, bytes], parse: Callable[[bytes], Any],
+               binary: Callable[[bytes], Any] | None = None) -> Any:  # fmt: skip
         try:
-            return parse(body)
-        except ValidationError as e:
-            self.state.ingestor.count_rejected("invalid")
-            raise Refused(422, field_errors(e, ("body",))) from None
-        except BinaryBatchError as e:
-            self.state.ingestor.count_rejected("invalid")
-            raise Refused(422, [{**x, "loc": ["body", *x["loc"]]} for x in e.errors]) from None
+            return parse_body(self.state.ingestor, body,
+                              _text(headers.get(b"content-type")) or "", parse, binary)  # fmt: skip
+        except InvalidBody as e:
+            raise Refused(422, e.detail) from None
 
     async def _ingest(self, drive_id: str, batch: Batch) -> IngestAck:
         try:
@@ -180,10 +223,7 @@ class IngestFastPath:
         if not await ingestor.exists(drive_id):
             raise Refused(404, str(DriveNotFound(drive_id)))
         body = await self._body(headers, receive, binary=True)
-        if is_binary(_text(headers.get(b"content-type")) or ""):
-            batch = self._parse(body, parse_binary_body)
-        else:
-            batch = self._parse(body, parse_one)
+        batch = self._parse(body, headers, parse_one, parse_binary_body)
         ack = await self._ingest(drive_id, batch)
         return ack.model_dump_json().encode()
 
@@ -193,20 +233,15 @@ class IngestFastPath:
         in list order."""
         ingestor = self.state.ingestor
         p = self._principal(scope, headers)
-        batches: list[Batch] = self._parse(await self._body(headers, receive), parse_many)
-        ids = [b.drive_id or "" for b in batches]  # every one has its id (the schema's)
+        batches: list[Batch] = self._parse(await self._body(headers, receive), headers,
+                                           parse_many)  # fmt: skip
         try:
-            for drive_id in ids:
-                p.require_samples(drive_id)
+            for b in batches:
+                p.require_samples(b.drive_id or "")
         except AuthError as e:
             raise _auth_refusal(e) from None
-        last_t: dict[str, float] = {}
         try:
-            for drive_id, b in zip(ids, batches, strict=True):
-                if not await ingestor.exists(drive_id):
-                    raise DriveNotFound(drive_id)
-                ingestor.check(drive_id, b, last_t.get(drive_id))
-                last_t[drive_id] = b.t_end
+            ids = await check_whole(ingestor, batches)
         except Exception as e:
             why = refusal(e)
             if why is None:

@@ -24,6 +24,8 @@ from nats.js.api import KeyValueConfig, StorageType, StreamConfig
 from nats.js.errors import BadRequestError, NotFoundError
 from nats.js.kv import KeyValue
 
+from dcmonitor.service.settings import Settings
+
 STREAM = "DCM_BATCHES"
 SUBJECTS = "dcm.batches"
 LEASES = "dcm_leases"
@@ -63,11 +65,12 @@ async def connect(url: str, name: str) -> tuple[Any, JetStreamContext]:
     return nc, nc.jetstream()
 
 
-async def ensure_stream(js: JetStreamContext, replicas: int, max_age_s: float,
-                        partitions: int) -> None:  # fmt: skip
-    """Create the batch stream, or bring its limits to these. ``ValueError`` naming the
+async def ensure_stream(js: JetStreamContext, settings: Settings) -> None:
+    """Create the batch stream, or bring its limits to the settings'. ``ValueError`` naming the
     setting if the stream was made for another number of partitions: nodes and workers
     that disagree on it would send a drive's batches to two workers."""
+    partitions, replicas = settings.partitions, settings.stream_replicas
+    max_age_s = settings.stream_max_age_days * 86400.0
     description = f"dcmonitor batches, partitions={partitions}"
     try:
         info = await js.stream_info(STREAM)

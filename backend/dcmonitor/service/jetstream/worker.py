@@ -81,9 +81,7 @@ class Worker:
         self._nc = nc
         kv: KeyValue | None = None
         try:
-            await bus.ensure_stream(
-                js, s.stream_replicas, s.stream_max_age_days * 86400.0, s.partitions
-            )
+            await bus.ensure_stream(js, s)
             kv = await bus.leases(js, s.lease_s)
 
             async def changed(msg: Any) -> None:  # reconfigured: adopt it afresh

@@ -16,20 +16,18 @@ from typing import Any, TypeVar
 
 from fastapi import APIRouter, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
-from pydantic import TypeAdapter, ValidationError
+from pydantic import TypeAdapter
 
 from dcmonitor.service.batch import (
     BINARY_MEDIA_TYPE,
-    BinaryBatchError,
     parse_binary_body,
     parse_many,
     parse_one,
 )
 from dcmonitor.service.deps import PrincipalDep, WritableDriveDep
 from dcmonitor.service.ingest import Ingestor
-from dcmonitor.service.ingest_asgi import is_binary, is_json
-from dcmonitor.service.refusals import DriveNotFound
-from dcmonitor.service.schemas import DriveBatch, IngestAck, SampleBatch, field_errors
+from dcmonitor.service.ingest_asgi import InvalidBody, check_whole, media_refusal, parse_body
+from dcmonitor.service.schemas import DriveBatch, IngestAck, SampleBatch
 
 router = APIRouter(prefix="/api/v1", tags=["ingest"])
 T = TypeVar("T")
@@ -51,24 +49,15 @@ def _json_body(schema: dict[str, Any], binary: bool = False) -> dict[str, Any]:
 
 async def _parse(request: Request, parse: Callable[[bytes], T],
                  binary: Callable[[bytes], T] | None = None) -> T:  # fmt: skip
-    # JSON only: a text/plain POST is a CORS "simple request" that any web page could
-    # send from an operator's browser without a preflight.
     content_type = request.headers.get("content-type", "")
-    binary_body = binary is not None and is_binary(content_type)
-    if not (is_json(content_type) or binary_body):
-        raise HTTPException(415, f"content-type: {content_type or 'none'!s}; batches are "
-                                 "application/json"
-                            + (f" or {BINARY_MEDIA_TYPE}" if binary else ""))  # fmt: skip
-    body = await request.body()
+    refused = media_refusal(content_type, binary is not None)
+    if refused is not None:
+        raise HTTPException(415, refused)
     try:
-        return binary(body) if binary is not None and binary_body else parse(body)
-    except ValidationError as e:
-        request.app.state.ingestor.count_rejected("invalid")
-        raise RequestValidationError(field_errors(e, ("body",))) from None
-    except BinaryBatchError as e:
-        request.app.state.ingestor.count_rejected("invalid")
-        raise RequestValidationError([{**x, "loc": ["body", *x["loc"]]}
-                                      for x in e.errors]) from None  # fmt: skip
+        return parse_body(request.app.state.ingestor, await request.body(), content_type,
+                          parse, binary)  # fmt: skip
+    except InvalidBody as e:
+        raise RequestValidationError(e.detail) from None
 
 
 @router.post("/drives/{drive_id}/samples", response_model=IngestAck,
@@ -88,15 +77,8 @@ async def post_many(request: Request, p: PrincipalDep) -> Response:
     """Batches of several drives (a gateway serving many), applied in list order."""
     batches = await _parse(request, parse_many)
     ingestor: Ingestor = request.app.state.ingestor
-    ids = [b.drive_id or "" for b in batches]  # every one has its id (the schema's)
-    for drive_id in ids:
-        p.require_samples(drive_id)
-    # Checked whole (drives, sizes, seq and time order within the list) before any is applied.
-    last_t: dict[str, float] = {}
-    for drive_id, b in zip(ids, batches, strict=True):
-        if not await ingestor.exists(drive_id):
-            raise DriveNotFound(drive_id)
-        ingestor.check(drive_id, b, last_t.get(drive_id))
-        last_t[drive_id] = b.t_end
+    for b in batches:
+        p.require_samples(b.drive_id or "")
+    ids = await check_whole(ingestor, batches)  # all of them, before any is applied
     acks = [await ingestor.ingest(drive_id, b) for drive_id, b in zip(ids, batches, strict=True)]
     return Response(_ACKS.dump_json(acks), media_type="application/json")

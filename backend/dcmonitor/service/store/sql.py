@@ -54,6 +54,7 @@ _ROLLUP_COLS = ["t_last", "n"] + [f"{f}_{s}" for f in HISTORY_FIELDS
 _HISTORY_COLS = ["temperature_c", "rise_k", "speed_rad_s", "current_rms_a", "observable",
                  "temperature_sd_k", "implausible_fraction"]  # fmt: skip
 # Columns named, not positional: an upgraded table has its added columns at the end.
+_INSERT_EVENT = "INSERT INTO events (drive_id, t, kind, detail) VALUES (?, ?, ?, ?)"
 _UPSERT_CHECKPOINT = (
     "INSERT INTO checkpoints (drive_id, seq, snapshot, batches, samples)"
     " VALUES (?, ?, ?, 1, ?) ON CONFLICT (drive_id) DO UPDATE SET seq = excluded.seq,"
@@ -242,15 +243,12 @@ class SqlStore:
             self._run_group(writes)
 
     def _write(self, fn: Callable[[Conn], T]) -> T:
-        return self._submit(fn).result()
+        return self.submit(fn).result()
 
     def submit(self, write: Callable[[Conn], T]) -> Future[T]:
         """Queue a write (:meth:`prepare_batch`'s) for the writer thread."""
-        return self._submit(write)
-
-    def _submit(self, fn: Callable[[Conn], T]) -> Future[T]:
         fut: Future[T] = Future()
-        self._queue.put((fn, fut))
+        self._queue.put((write, fut))
         return fut
 
     def _reader(self) -> _Rows:
@@ -316,9 +314,7 @@ class SqlStore:
         def fn(c: Conn) -> None:
             c.execute("UPDATE drives SET config = ?, updated_at = ? WHERE id = ?",
                       (json.dumps(record.config), record.updated_at, record.id))  # fmt: skip
-            c.executemany("INSERT INTO events (drive_id, t, kind, detail) VALUES (?, ?, ?, ?)",
-                          [(record.id, e.t, e.kind, json.dumps(e.detail))
-                           for e in events or ()])  # fmt: skip
+            c.executemany(_INSERT_EVENT, _event_rows(record.id, events))
 
         self._write(fn)
 
@@ -369,20 +365,18 @@ class SqlStore:
                       (math.floor(rows[-1].t / ROLLUP_S) + 1) * ROLLUP_S)  # fmt: skip
         return _BatchWrite(self._rollup_sql, drive_id, data, rollup,
                            (drive_id, seq, codec.encode(checkpoint), samples), alarms or [],
-                           [(drive_id, e.t, e.kind, json.dumps(e.detail))
-                            for e in events or ()], position)  # fmt: skip
+                           _event_rows(drive_id, events), position)  # fmt: skip
 
     def position_write(
         self, position: StreamPosition, drive_id: str | None = None,
         events: list[DataEvent] | None = None,
     ) -> Callable[[Conn], None]:  # fmt: skip
-        rows = [(drive_id, e.t, e.kind, json.dumps(e.detail)) for e in events or ()]
+        rows = _event_rows(drive_id, events)
 
         def fn(c: Conn) -> None:
             _move_position(c, position)
             if rows:
-                c.executemany("INSERT INTO events (drive_id, t, kind, detail) VALUES (?, ?, ?, ?)",
-                              rows)  # fmt: skip
+                c.executemany(_INSERT_EVENT, rows)
 
         return fn
 
@@ -618,11 +612,14 @@ class _BatchWrite:
                 _apply_alarm(c, w.drive_id, a)
         events = [e for w in writes for e in w.events]
         if events:
-            c.executemany("INSERT INTO events (drive_id, t, kind, detail) VALUES (?, ?, ?, ?)",
-                          events)  # fmt: skip
+            c.executemany(_INSERT_EVENT, events)
         for w in writes:
             if w.position is not None:
                 _move_position(c, w.position)
+
+
+def _event_rows(drive_id: str | None, events: list[DataEvent] | None) -> list[tuple[Any, ...]]:
+    return [(drive_id, e.t, e.kind, json.dumps(e.detail)) for e in events or ()]
 
 
 def _settle(fut: Future[Any], value: Any, err: BaseException | None) -> None:
