@@ -31,11 +31,21 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids = task / "children"
+        if kids.exists():
+            out += [int(k) for k in kids.read_text().split()]
+    return out
+
+
 def cpu_seconds(pid: int) -> float:
-    """User plus system CPU time of process ``pid`` and all its threads so far, s (from
-    /proc: the load generator's share is not in it)."""
+    """User plus system CPU time of process ``pid``, its threads and its child processes
+    (a sharded service's) so far, s (from /proc: the load generator's share is not in it)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    own = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return own + sum(cpu_seconds(k) for k in _children(pid))
 
 
 def _rss_mb(pid: int) -> float:

@@ -220,6 +220,8 @@ def cmd_serve(args: argparse.Namespace) -> None:
 
     from dcmonitor.service.app import create_app
     from dcmonitor.service.settings import Settings
+    from dcmonitor.service.shards.supervisor import serve as serve_sharded
+    from dcmonitor.service.shards.supervisor import worker_count
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     try:
@@ -227,6 +229,10 @@ def cmd_serve(args: argparse.Namespace) -> None:
         settings.check_database_url()
     except (ValidationError, ValueError) as e:
         raise CliError(str(e)) from e
+    count = worker_count(settings)
+    if count > 1:  # every core: processes sharing the drives
+        logging.basicConfig(level=logging.INFO, format="%(message)s")
+        sys.exit(serve_sharded(settings, count))
     uvicorn.run(create_app(settings), **uvicorn_options(settings), log_level="info")
 
 

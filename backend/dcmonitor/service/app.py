@@ -43,6 +43,9 @@ from dcmonitor.service.routes import (
 from dcmonitor.service.runtime import DriveRuntime
 from dcmonitor.service.schemas import ERROR_RESPONSES, DriveConfig, Estimate
 from dcmonitor.service.settings import Settings
+from dcmonitor.service.shards.mesh import Mesh
+from dcmonitor.service.shards.route import ShardRouter
+from dcmonitor.service.shards.supervisor import Place
 from dcmonitor.service.store import Store, StoreError, open_store
 
 log = logging.getLogger("dcmonitor.app")
@@ -80,7 +83,7 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
     ingestor = StreamIngest(js, store, settings.partitions, settings.max_batch_samples)
     ingestor.metrics = fleet.metrics
 
-    fleet.remote = {}
+    fleet.remote, fleet.owns = {}, lambda _: False  # the workers own every drive
 
     async def live(msg: Any) -> None:
         drive_id = msg.subject[len(bus.LIVE) + 1 :]
@@ -134,7 +137,13 @@ def _warm_up_kernel() -> None:
     rt.estimate()
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+async def _no_others() -> list[list[Any]]:
+    return []
+
+
+def create_app(settings: Settings | None = None, place: Place | None = None) -> FastAPI:
+    """The service; ``place``: which process of a sharded service this is (None: the
+    only one)."""
     settings = settings or Settings()
 
     @asynccontextmanager
@@ -144,6 +153,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                       max_batch_samples=settings.max_batch_samples,
                       hot_start_rise_k=settings.hot_start_rise_k,
                       raw_buffer_s=settings.raw_buffer_s)  # fmt: skip
+        router = mesh = None
+        if place is not None:  # this process applies its share of the drives
+            router = ShardRouter(fleet, store, settings.max_batch_samples)
+            mesh = Mesh(place.run_dir, place.index, place.count, router.handle)
+            router.attach(mesh)
         fleet.load()
         # Compile (or load from numba's cache) the EKF kernel before serving: a first batch
         # must not wait seconds for it, nor a gateway time out meanwhile.
@@ -151,14 +165,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
         fleet.metrics = Metrics(fleet.metrics_view)
         app.state.ingestor = fleet
+        app.state.gather_counters = _no_others
+        if router is not None and mesh is not None:
+            app.state.ingestor, app.state.gather_counters = router, router.gather_counters
+            await mesh.start()
         nats_conn = None
         if settings.nats_url:  # scale-out: an ingest and API node
             nats_conn, app.state.ingestor = await _scale_out(settings, store, fleet)
         app.state.auth = Authenticator(store, anonymous_read=settings.anonymous_read)
         app.state.limiter = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
-        purger = asyncio.create_task(_purge_periodically(store, settings))
+        first = place is None or place.index == 0  # what the service does once: the first
+        purger = asyncio.create_task(_purge_periodically(store, settings)) if first else None
         mqtt_ingest = None
-        if settings.mqtt_url:
+        if settings.mqtt_url and first:
             from dcmonitor.service.mqtt import MqttIngest
 
             mqtt_ingest = MqttIngest(settings.mqtt_url, settings.mqtt_topic, app.state.ingestor,
@@ -170,7 +189,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if mqtt_ingest is not None:
                 await anyio.to_thread.run_sync(mqtt_ingest.stop)
-            purger.cancel()
+            if purger is not None:
+                purger.cancel()
+            if mesh is not None:
+                await mesh.close()
             if nats_conn is not None:
                 await nats_conn.close()
             store.close()

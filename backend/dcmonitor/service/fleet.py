@@ -32,7 +32,7 @@ from dcmonitor.service.raw_buffer import RawBuffer
 from dcmonitor.service.refusals import DriveExists, DriveNotFound, refusal
 from dcmonitor.service.runtime import DriveRuntime
 from dcmonitor.service.schemas import DriveConfig, Estimate, IngestAck
-from dcmonitor.service.store import DataEvent, DriveRecord, Store, StreamPosition
+from dcmonitor.service.store import DataEvent, DriveRecord, Store, StreamPosition, codec
 
 log = logging.getLogger("dcmonitor.fleet")
 #: Batches up to this many samples are filtered on the event loop (well under a
@@ -64,13 +64,23 @@ class Fleet:
         self.live = live or LiveHub()
         self._drives: dict[str, DriveRuntime] = {}
         self.metrics: Metrics | None = None  # set by the app
-        #: Scale-out API node: the estimates the workers published, by drive (else None).
-        self.remote: dict[str, Estimate] | None = None
+        #: Whether a drive's batches are applied in this process (None: all of them). A
+        #: scale-out API node owns none, a process of a sharded service its share.
+        self.owns: Callable[[str], bool] | None = None
+        #: The estimates of drives owned elsewhere, as their owners published them (an
+        #: ``Estimate``, or its JSON until first read); None: every drive is owned here.
+        self.remote: dict[str, Estimate | bytes] | None = None
+        #: Sharded service: a change of a drive owned by another process (reconfigure,
+        #: commission, delete) is done by that process, through :attr:`command`.
+        self.route = False
+        #: Called with (drive id, estimate, alarms changed) after each applied batch (a
+        #: sharded service tells its other processes).
+        self.on_estimate: Callable[[str, Estimate, bool], None] | None = None
         #: Called after a drive is created, reconfigured or deleted (scale-out: tell the
         #: other nodes and the workers).
         self.on_change: Callable[[str], Awaitable[None]] | None = None
-        #: Scale-out API node: sends a command about a drive to the worker that owns it
-        #: (declare cold, waveform) and returns its answer (else None: done here).
+        #: Sends a command about a drive owned elsewhere to its owner (a scale-out worker,
+        #: or another process of a sharded service) and returns its answer (else None).
         self.command: Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]] | None = None
 
     def _build(self, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
@@ -82,10 +92,17 @@ class Fleet:
         rt.raw = RawBuffer(self._raw_s)
         return rt
 
+    def _mine(self, drive_id: str) -> bool:
+        return self.owns is None or self.owns(drive_id)
+
     def load(self) -> None:
-        """Build every stored drive's estimator and resume it from its checkpoint."""
+        """Build every stored drive's estimator and resume it from its checkpoint (a drive
+        owned by another process: its configuration only)."""
         for rec in self._store.list_drives():
-            self._drives[rec.id] = self._restore(rec)
+            if self._mine(rec.id):
+                self._drives[rec.id] = self._restore(rec)
+            else:
+                self._drives[rec.id] = self._build(rec.id, DriveConfig.model_validate(rec.config))
 
     def _restore(self, rec: DriveRecord, first: bool = False) -> DriveRuntime:
         """A stored drive's runtime, resumed from its checkpoint (blocking store reads).
@@ -165,11 +182,12 @@ class Fleet:
         out = []
         for drive_id, rt in sorted(dict(self._drives).items()):
             try:
-                est = rt.estimate() if self.remote is None else self.remote.get(drive_id)
+                mine = self._mine(drive_id)
+                est = rt.estimate() if mine else self._remote(drive_id)
             except Exception:  # a batch in progress on another thread: this scrape skips it
                 est = None
             alarms = sum(lv != "ok" for lv in rt.alarm_state.values())
-            if self.remote is not None:  # scale-out: the worker's alarm level, as published
+            if not mine:  # owned elsewhere: its owner's alarm level, as published
                 alarms = 0 if est is None or est.alarm == "ok" else 1
             out.append((drive_id, est, alarms))
         return out
@@ -191,6 +209,10 @@ class Fleet:
     async def raw_window(self, drive_id: str, start: float, end: float
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         """The drive's raw samples in [start, end], epoch s (copies; :class:`SpanError`)."""
+        if self.command is not None and not self._mine(drive_id):
+            got = await self.command(drive_id, {"op": "raw", "start": start, "end": end})
+            arrays = codec.decode(got["arrays"])
+            return arrays["t"], arrays["va"], arrays["ia"]
         rt = await self._locked(drive_id)
         try:
             return rt.raw.window(start, end)
@@ -199,7 +221,7 @@ class Fleet:
 
     async def declare_cold(self, drive_id: str) -> None:
         """An admin says the motor is at ambient now: calibrate Ra0 from its next run."""
-        if self.command is not None:  # scale-out: the drive's worker holds the calibrator
+        if self.command is not None and not self._mine(drive_id):  # its owner's calibrator
             await self.command(drive_id, {"op": "cold"})
             return
         rt = await self._locked(drive_id)
@@ -210,8 +232,8 @@ class Fleet:
 
     async def waveform(self, drive_id: str) -> dict[str, Any]:
         """The last ``waveform_s`` of raw ``va`` (V), ``ia`` (A) and the filter's ``ia_hat``
-        (A) at ``t`` (s): from the drive's runtime, or in scale-out from its worker."""
-        if self.command is not None:
+        (A) at ``t`` (s): from the drive's runtime, or from its owner's."""
+        if self.command is not None and not self._mine(drive_id):
             return await self.command(drive_id, {"op": "waveform"})
         rt = await self._locked(drive_id)
         try:  # a consistent view between batches, copied; replayed outside the lock
@@ -221,14 +243,34 @@ class Fleet:
         return await anyio.to_thread.run_sync(rt.waveform, recent)
 
     async def serve_command(self, drive_id: str, request: dict[str, Any]) -> dict[str, Any]:
-        """A scale-out worker's side of :attr:`command`, for a drive of its partitions."""
+        """The owner's side of :attr:`command`: a scale-out worker's for a drive of its
+        partitions, a sharded service's process for one of its drives."""
         await self.adopt(drive_id)
-        if request.get("op") == "cold":
+        op = request.get("op")
+        if op == "cold":
             await self.declare_cold(drive_id)
             return {"calibration": "armed"}
-        if request.get("op") == "waveform":
+        if op == "waveform":
             return await self.waveform(drive_id)
-        raise ValueError(f"op: unknown command {request.get('op')!r}")
+        if op == "estimate":
+            est = self.estimate(drive_id)
+            return {"estimate": None if est is None else est.model_dump_json()}
+        if op == "raw":
+            t, va, ia = await self.raw_window(drive_id, float(request["start"]),
+                                              float(request["end"]))  # fmt: skip
+            return {"arrays": codec.encode({"t": t, "va": va, "ia": ia})}
+        if op == "reconfigure":
+            return _record_out(await self.reconfigure(drive_id, request["patch"]))
+        if op == "commission":
+            uncertainty = {k: FieldUncertainty.model_validate(v)
+                           for k, v in request["uncertainty"].items()}  # fmt: skip
+            return _record_out(await self.commission(
+                drive_id, MotorParameters.model_validate(request["motor"]), uncertainty,
+                request["note"], request["by"]))  # fmt: skip
+        if op == "delete":
+            await self.delete(drive_id)
+            return {}
+        raise ValueError(f"op: unknown command {op!r}")
 
     async def _locked(self, drive_id: str) -> DriveRuntime:
         """The drive's present runtime, its lock held (re-read after waiting: a PATCH may
@@ -247,6 +289,10 @@ class Fleet:
         """Configure a commissioned ``motor`` with a ``commissioned`` event of every changed
         field (old values read under the drive's lock). An uncertainty of ``Ra0`` becomes
         the estimator's ``ra0_relative_sd`` (at least the calibrated 0.005)."""
+        if self.route and self.command is not None and not self._mine(drive_id):
+            return _record_in(await self.command(drive_id, {
+                "op": "commission", "motor": motor.model_dump(), "note": note, "by": by,
+                "uncertainty": {k: v.model_dump() for k, v in uncertainty.items()}}))  # fmt: skip
         rt = await self._locked(drive_id)
         try:
             patch: dict[str, Any] = {"motor": motor.model_dump()}
@@ -265,6 +311,12 @@ class Fleet:
 
     async def reconfigure(self, drive_id: str, patch: dict[str, Any]) -> DriveRecord:
         """Merge ``patch`` into the configuration; the thermal memory carries over."""
+        if self.route and self.command is not None and not self._mine(drive_id):
+            stored = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
+            if stored is None:
+                raise DriveNotFound(drive_id)
+            DriveConfig.model_validate(stored.config | patch)  # refused here, naming the field
+            return _record_in(await self.command(drive_id, {"op": "reconfigure", "patch": patch}))
         rt = await self._locked(drive_id)
         try:
             return await self._reconfigure_locked(rt, patch, None)
@@ -281,7 +333,7 @@ class Fleet:
             raise DriveNotFound(drive_id)
         # A scale-out API node merges into the record: the worker's cold calibration and
         # other nodes' changes are there, not in this node's runtime.
-        base = stored.config if self.remote is not None else rt.config.model_dump()
+        base = rt.config.model_dump() if self._mine(drive_id) else stored.config
         config = DriveConfig.model_validate(base | patch)
         rec = DriveRecord(drive_id, config.model_dump(mode="json"), stored.created_at,
                           time.time())  # fmt: skip
@@ -308,6 +360,9 @@ class Fleet:
         return rec
 
     async def delete(self, drive_id: str) -> None:
+        if self.route and self.command is not None and not self._mine(drive_id):
+            await self.command(drive_id, {"op": "delete"})
+            return
         rt = await self._locked(drive_id)
         try:
             await anyio.to_thread.run_sync(self._store.delete_drive, drive_id)
@@ -321,8 +376,15 @@ class Fleet:
             await self.on_change(drive_id)
 
     async def refresh(self, drive_id: str) -> None:
-        """Another node created, reconfigured or deleted the drive (scale-out): follow the
-        store's record. Only for an API node, whose runtimes hold no estimator state."""
+        """Another node or process created, reconfigured or deleted the drive: follow the
+        store's record (a drive of this process's that it does not hold yet: adopted)."""
+        if self._mine(drive_id):
+            if self.owns is not None and drive_id not in self._drives:
+                try:
+                    await self.adopt(drive_id)
+                except DriveNotFound:
+                    pass
+            return
         rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
         if rec is None:
             self._drives.pop(drive_id, None)
@@ -338,12 +400,30 @@ class Fleet:
             self._drives[drive_id] = rt
 
     def estimate(self, drive_id: str) -> Estimate | None:
-        """The drive's latest estimate: its runtime's, or on a scale-out API node the one
-        the drive's worker published last (None before the first)."""
+        """The drive's latest estimate: its runtime's, or for a drive owned elsewhere the
+        one its owner published last (None before the first)."""
         rt = self.runtime(drive_id)
-        if self.remote is not None:
-            return self.remote.get(drive_id)
+        if not self._mine(drive_id):
+            return self._remote(drive_id)
         return rt.estimate()
+
+    async def latest_estimate(self, drive_id: str) -> Estimate | None:
+        """:meth:`estimate`, but in a sharded service asked of the drive's process: that of
+        the batch it acknowledged last, not the one it told the others a moment ago."""
+        if self.route and self.command is not None and not self._mine(drive_id):
+            self.runtime(drive_id)  # an unknown drive: 404 here
+            got = await self.command(drive_id, {"op": "estimate"})
+            return None if got["estimate"] is None else Estimate.model_validate_json(
+                got["estimate"])  # fmt: skip
+        return self.estimate(drive_id)
+
+    def _remote(self, drive_id: str) -> Estimate | None:
+        if self.remote is None:
+            return None
+        est = self.remote.get(drive_id)
+        if isinstance(est, bytes):  # decoded when first read, not as each one arrives
+            est = self.remote[drive_id] = Estimate.model_validate_json(est)
+        return est
 
     def commit_write(self, write: Any) -> Future[None]:
         """Commit a store write (``Store.position_write``'s, say) with the next group."""
@@ -352,6 +432,9 @@ class Fleet:
     def check(self, drive_id: str, batch: Batch, after_t: float | None = None) -> None:
         """Refuse a batch before anything is applied (:func:`ingest.check`)."""
         ingest.check(self.runtime(drive_id), batch, self._max_batch, after_t)
+
+    async def precheck(self, batches: list[tuple[str, Batch]]) -> None:
+        """Nothing more: :meth:`check` judged every batch with its drive's state."""
 
     def count_rejected(self, reason: str) -> None:
         """A batch refused before it reached :meth:`ingest` (validation, rights), counted."""
@@ -407,10 +490,21 @@ class Fleet:
             est = done.estimate
             if est is not None and self.live.wants(drive_id):
                 self.live.publish(drive_id, est.model_dump(), alarms_changed=bool(done.changes))
+            if est is not None and self.on_estimate is not None:
+                self.on_estimate(drive_id, est, bool(done.changes))
             return IngestAck(drive_id=drive_id, seq=batch.seq, accepted=True, duplicate=False,
                              estimate=est)  # fmt: skip
         finally:
             rt.lock.release()
+
+
+def _record_out(rec: DriveRecord) -> dict[str, Any]:
+    return {"id": rec.id, "config": rec.config, "created_at": rec.created_at,
+            "updated_at": rec.updated_at}  # fmt: skip
+
+
+def _record_in(got: dict[str, Any]) -> DriveRecord:
+    return DriveRecord(got["id"], got["config"], got["created_at"], got["updated_at"])
 
 
 def _keep(rt: DriveRuntime, batch: Batch, done: ingest.Applied) -> None:

@@ -42,6 +42,7 @@ class Ingestor(Protocol):
     async def exists(self, drive_id: str) -> bool: ...
     def check(self, drive_id: str, batch: Batch, after_t: float | None = None) -> None: ...
     def count_rejected(self, reason: str) -> None: ...
+    async def precheck(self, batches: list[tuple[str, Batch]]) -> None: ...
     async def ingest(self, drive_id: str, batch: Batch, transport: str = "http") -> IngestAck: ...
 
 
@@ -54,15 +55,30 @@ def check(rt: DriveRuntime, batch: Batch, max_batch: int,
     """Refuse a batch before anything is applied (size, time bounds, seq and time order);
     ``after_t``: the end (s) of an earlier batch of the same request, if any."""
     check_bounds(batch, max_batch)
+    check_order(rt, batch.seq, batch.t0, after_t)
+
+
+def check_order(rt: DriveRuntime, seq: int, t0: float, after_t: float | None = None) -> None:
+    """Refuse a batch ``seq`` starting at ``t0`` (s) that is older than the drive's last
+    (a retry of an applied one passes: it is acknowledged as a duplicate)."""
     last = rt.estimator.last_time_s if after_t is None else after_t
-    if rt.is_duplicate(batch.seq):
+    if rt.is_duplicate(seq):
         return
-    if rt.last_seq is not None and batch.seq < rt.last_seq:
+    if rt.last_seq is not None and seq < rt.last_seq:
         raise TimeWentBack(
-            f"seq: {batch.seq} is older than the last applied {rt.last_seq} and was never applied"
+            f"seq: {seq} is older than the last applied {rt.last_seq} and was never applied"
         )
-    if last is not None and batch.t0 <= last:
-        raise TimeWentBack(f"t0: {batch.t0!r} s is not after the drive's last sample ({last!r} s)")
+    if last is not None and t0 <= last:
+        raise TimeWentBack(f"t0: {t0!r} s is not after the drive's last sample ({last!r} s)")
+
+
+def check_stateless(batch: Batch, max_batch: int, after_t: float | None) -> None:
+    """What a process that does not hold the drive checks: :func:`check_bounds`, and that
+    the batch starts after ``after_t`` (s), the end of the request's earlier batch of it."""
+    if after_t is not None and batch.t0 <= after_t:
+        raise TimeWentBack(f"t0: {batch.t0!r} s is not after the request's earlier "
+                           f"batch of the drive ({after_t!r} s)")  # fmt: skip
+    check_bounds(batch, max_batch)
 
 
 def check_bounds(batch: Batch, max_batch: int) -> None:

@@ -109,6 +109,7 @@ async def check_whole(ingestor: Any, batches: list[Batch]) -> list[str]:
             raise DriveNotFound(drive_id)
         ingestor.check(drive_id, b, last_t.get(drive_id))
         last_t[drive_id] = b.t_end
+    await ingestor.precheck(list(zip(ids, batches, strict=True)))
     return ids
 
 
@@ -171,7 +172,6 @@ class IngestFastPath:
                     binary: bool = False) -> bytes:  # fmt: skip
         """The body, within the size limit (413) and of a JSON content type (415; with
         ``binary``, ``BINARY_MEDIA_TYPE`` too)."""
-        too_large = self._too_large()
         refused = media_refusal(_text(headers.get(b"content-type")) or "", binary)
         if refused is not None:
             raise Refused(415, refused)
@@ -184,7 +184,7 @@ class IngestFastPath:
             chunk = message.get("body", b"")
             size += len(chunk)
             if size > self.max_body:
-                raise too_large
+                raise self._too_large()
             parts.append(chunk)
             more = message.get("more_body", False)
         return parts[0] if len(parts) == 1 else b"".join(parts)

@@ -53,8 +53,53 @@ class Metrics:
             self.batches.labels(transport).inc()
         self.latency.observe(seconds)
 
-    def exposition(self) -> bytes:
-        return generate_latest(self.registry)
+    def counter_samples(self) -> list[list[Any]]:
+        """``[name, labels, value]`` of every counter and histogram sample (``_created``
+        left out): what another process of a sharded service adds to its own."""
+        out: list[list[Any]] = []
+        for metric in (self.samples, self.batches, self.duplicates, self.rejected, self.latency):
+            for fam in metric.collect():
+                out.extend([x.name, x.labels, x.value] for x in fam.samples
+                           if not x.name.endswith("_created"))  # fmt: skip
+        return out
+
+    def exposition(self, others: list[list[Any]] | None = None) -> bytes:
+        """The text format; with ``others`` (:meth:`counter_samples` of the other processes
+        of a sharded service) the counters are the whole service's."""
+        if not others:
+            return generate_latest(self.registry)
+        summed: dict[tuple[str, tuple[tuple[str, str], ...]], float] = {}
+        for name, labels, value in others:
+            key = (name, tuple(sorted(labels.items())))
+            summed[key] = summed.get(key, 0.0) + value
+        total = CollectorRegistry(auto_describe=False)
+        total.register(_Summed(self.registry, summed))
+        return generate_latest(total)
+
+
+class _Summed(Collector):
+    """``registry``'s families with the other processes' counter values added."""
+
+    def __init__(self, registry: CollectorRegistry,
+                 summed: dict[tuple[str, tuple[tuple[str, str], ...]], float]) -> None:  # fmt: skip
+        self._registry, self._summed = registry, summed
+
+    def describe(self) -> list[Any]:
+        return []
+
+    def collect(self) -> Iterator[Any]:
+        left = dict(self._summed)
+        for fam in self._registry.collect():
+            if fam.type not in ("counter", "histogram"):
+                yield fam
+                continue
+            fam.samples = [x._replace(value=x.value + left.pop(
+                (x.name, tuple(sorted(x.labels.items()))), 0.0)) for x in fam.samples]  # fmt: skip
+            for (name, labels), value in list(left.items()):  # label values only elsewhere
+                if name.startswith(fam.name + "_"):
+                    fam.add_sample(name, dict(labels), value)
+                    del left[(name, labels)]
+            yield fam
 
 
 class _FleetCollector(Collector):

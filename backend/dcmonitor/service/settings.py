@@ -79,6 +79,11 @@ class Settings(BaseSettings):
         "dcmonitor/+/samples", description="MQTT ingest topic; '+' is the drive id"
     )
     access_log: bool = Field(False, description="log every request (costs ingest throughput)")
+    workers: int = Field(
+        0, ge=0, le=256,
+        description="embedded mode: processes sharing the drives, each on a core (0: one per "
+        "CPU core; 1: a single process). Scale-out nodes are one process each",
+    )  # fmt: skip
     nats_url: str | None = Field(
         None,
         description="scale-out: nats://HOST:PORT of a NATS server with JetStream. Set, "

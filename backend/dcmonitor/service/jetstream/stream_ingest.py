@@ -22,7 +22,7 @@ from dcmonitor.service import ingest
 from dcmonitor.service.batch import Batch, encode_binary
 from dcmonitor.service.jetstream import bus
 from dcmonitor.service.metrics import Metrics
-from dcmonitor.service.refusals import DriveNotFound, TimeWentBack
+from dcmonitor.service.refusals import DriveNotFound
 from dcmonitor.service.schemas import IngestAck
 from dcmonitor.service.store import Store, StoreError
 
@@ -71,10 +71,10 @@ class StreamIngest:
         return True
 
     def check(self, drive_id: str, batch: Batch, after_t: float | None = None) -> None:
-        if after_t is not None and batch.t0 <= after_t:
-            raise TimeWentBack(f"t0: {batch.t0!r} s is not after the request's earlier "
-                                      f"batch of the drive ({after_t!r} s)")  # fmt: skip
-        ingest.check_bounds(batch, self._max_batch)
+        ingest.check_stateless(batch, self._max_batch, after_t)
+
+    async def precheck(self, batches: list[tuple[str, Batch]]) -> None:
+        """Nothing more: the seq and time order are the workers' to judge."""
 
     def count_rejected(self, reason: str) -> None:
         if self.metrics is not None:

@@ -19,7 +19,10 @@ async def metrics(request: Request, p: PrincipalDep) -> PlainTextResponse:
     drive the temperature (degC, K), speed (rad/s), current and limit (A), time to limit and
     estimate age (s), observability and active alarms. A viewer or admin token scrapes it."""
     p.require_role("admin", "viewer", "anonymous")
-    body = await anyio.to_thread.run_sync(request.app.state.fleet.metrics.exposition)
+    # A sharded service: the counters of its other processes too, so that any process's
+    # answer is the whole service's.
+    others = await request.app.state.gather_counters()
+    body = await anyio.to_thread.run_sync(request.app.state.fleet.metrics.exposition, others)
     return PlainTextResponse(body, media_type=CONTENT_TYPE_LATEST)
 
 

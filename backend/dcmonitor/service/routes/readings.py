@@ -18,8 +18,8 @@ router = APIRouter(prefix="/api/v1/drives/{drive_id}", tags=["readings"])
 
 
 @router.get("/estimate")
-def get_estimate(drive: ReadableDriveDep, fleet: FleetDep) -> Estimate:
-    est = fleet.estimate(drive.drive_id)
+async def get_estimate(drive: ReadableDriveDep, fleet: FleetDep) -> Estimate:
+    est = await fleet.latest_estimate(drive.drive_id)
     if est is None:
         raise HTTPException(404, f"drive '{drive.drive_id}' has no samples yet")
     return est
