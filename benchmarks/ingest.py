@@ -56,10 +56,10 @@ def _rss_mb(pid: int) -> float:
 
 
 class Server:
-    def __init__(self, db: Path) -> None:
+    def __init__(self, db: Path, **extra_env: str) -> None:
         self.port = _free_port()
         env = os.environ | {"DCMONITOR_PORT": str(self.port),
-                            "DCMONITOR_DATABASE_URL": f"sqlite:///{db}"}  # fmt: skip
+                            "DCMONITOR_DATABASE_URL": f"sqlite:///{db}"} | extra_env  # fmt: skip
         exe = Path(sys.executable).parent / "dcmonitor"
         made = subprocess.run([str(exe), "token", "create", "--role", "admin"], env=env,
                               check=True, capture_output=True, text=True)  # fmt: skip
@@ -132,39 +132,52 @@ def history_query_ms(tmp: Path) -> float:
         server.stop()
 
 
+def _run(server: Server, transport: str, conns: int, n_drives: int,
+         seconds: float) -> dict[str, float]:  # fmt: skip
+    drives = [f"{transport}{k:04d}" for k in range(n_drives)]
+    with httpx.Client(base_url=server.url, headers=server.headers) as c:
+        for d in drives:
+            assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
+    cpu0 = cpu_seconds(server.proc.pid)
+    r = load(server, drives, transport, seconds, conns)
+    cpu = cpu_seconds(server.proc.pid) - cpu0
+    r["server_cpu_s"] = cpu
+    r["samples_per_cpu_s"] = r["samples_per_s"] * r["wall_s"] / cpu if cpu else 0.0
+    return r
+
+
 def main(n_drives: int = 1000, seconds: float = 15.0) -> None:
+    cores = os.cpu_count() or 1
+    rows = []
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
-        server = Server(tmp / "ingest.db")
-        try:
-            base = _rss_mb(server.proc.pid)
-            drives = [f"d{k:04d}" for k in range(n_drives)]
-            with httpx.Client(base_url=server.url, headers=server.headers) as c:
-                for d in drives:
-                    assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
-            per_drive_kb = (_rss_mb(server.proc.pid) - base) * 1024.0 / n_drives
-            rows = []
-            for transport, conns in (("http", 16), ("binary", 16), ("gateway", 4), ("ws", 16)):
-                drives = [f"{transport}{k:04d}" for k in range(n_drives)]
+        # The default (a process per core) beside a single process, the same load.
+        for workers in ("1", "0"):
+            server = Server(tmp / f"ingest{workers}.db", DCMONITOR_WORKERS=workers)
+            try:
+                base = _rss_mb(server.proc.pid)
+                idle = [f"idle{k:04d}" for k in range(n_drives)]
                 with httpx.Client(base_url=server.url, headers=server.headers) as c:
-                    for d in drives:
+                    for d in idle:
                         assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
-                cpu0 = cpu_seconds(server.proc.pid)
-                r = load(server, drives, transport, seconds, conns)
-                cpu = cpu_seconds(server.proc.pid) - cpu0
-                r["server_cpu_s"] = cpu
-                r["samples_per_cpu_s"] = r["samples_per_s"] * r["wall_s"] / cpu if cpu else 0.0
-                rows.append((transport, r))
-        finally:
-            server.stop()
+                if workers == "1":
+                    per_drive_kb = (_rss_mb(server.proc.pid) - base) * 1024.0 / n_drives
+                for transport, conns in (("http", 16), ("binary", 16), ("gateway", 4),
+                                         ("ws", 16)):  # fmt: skip
+                    where = "1 process" if workers == "1" else f"{cores} processes"
+                    rows.append((transport, where,
+                                 _run(server, transport, conns, n_drives, seconds)))  # fmt: skip
+            finally:
+                server.stop()
         hist = history_query_ms(tmp)
     labels = {"http": "HTTP, one drive per request", "gateway": "HTTP, 10 drives per request "
               "(a gateway)", "ws": "WebSocket, one connection per drive",
-              "binary": "HTTP, one drive per request, binary batches"}  # fmt: skip
+              "binary": "HTTP, one drive per request, binary"}  # fmt: skip
     print(f"{'ingest, ' + str(n_drives) + ' drives x 1 s batches':55s} {'samples/s':>14s}"
           f" {'p99 ack ms':>11s} {'per server CPU-s':>17s}")  # fmt: skip
-    for transport, r in rows:
-        print(f"  {labels[transport]:53s} {r['samples_per_s']:14,.0f} {r['p99_ms']:11.1f}"
+    for transport, where, r in rows:
+        label = f"{labels[transport]} ({where})"
+        print(f"  {label:53s} {r['samples_per_s']:14,.0f} {r['p99_ms']:11.1f}"
               f" {r['samples_per_cpu_s']:17,.0f}")  # fmt: skip
     print(
         "  (goal: 2,000,000 samples/s with p99 <= 50 ms, both cores; the load generator "
@@ -173,7 +186,7 @@ def main(n_drives: int = 1000, seconds: float = 15.0) -> None:
     print(
         f"{'history: 24 h at 1 s to 1000 points (median of 20)':55s} {hist:12.1f} ms  (goal < 50)"
     )
-    print(f"{'server memory per idle drive':55s} {per_drive_kb:12.0f} kB")
+    print(f"{'server memory per idle drive (1 process)':55s} {per_drive_kb:12.0f} kB")
 
 
 if __name__ == "__main__":

@@ -209,7 +209,7 @@ class Fleet:
     async def raw_window(self, drive_id: str, start: float, end: float
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         """The drive's raw samples in [start, end], epoch s (copies; :class:`SpanError`)."""
-        if self.command is not None and not self._mine(drive_id):
+        if self.route and self.command is not None and not self._mine(drive_id):
             got = await self.command(drive_id, {"op": "raw", "start": start, "end": end})
             arrays = codec.decode(got["arrays"])
             return arrays["t"], arrays["va"], arrays["ia"]

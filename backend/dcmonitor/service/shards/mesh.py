@@ -92,25 +92,20 @@ class _Framed(asyncio.Protocol):
 
 
 class _Client(_Framed):
-    """This process's end of the connection to one peer: replies matched to requests."""
+    """This process's end of the connection to one peer: replies handed to its link."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, link: _Link) -> None:
         super().__init__()
-        self.name = name
-        self.waiting: dict[int, asyncio.Future[tuple[dict[str, Any], bytes]]] = {}
+        self._link = link
 
     def frame(self, head: dict[str, Any], body: bytes) -> None:
-        fut = self.waiting.pop(head.get("re", -1), None)
+        fut = self._link.waiting.pop(head.get("re", -1), None)
         if fut is not None and not fut.done():
             fut.set_result((head, body))
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.transport = None
-        lost = PeerUnavailable(f"{self.name}: connection lost")
-        for fut in self.waiting.values():
-            if not fut.done():
-                fut.set_exception(lost)
-        self.waiting.clear()
+        self._link.lost(PeerUnavailable(f"{self._link.path.name}: connection lost"))
 
 
 class _Served(_Framed):
@@ -137,79 +132,92 @@ class _Served(_Framed):
                 self.send({**reply, "re": rid}, out)
 
 
-def _ignore_failure(fut: asyncio.Future[Any]) -> None:
-    if not fut.cancelled():
-        fut.exception()  # retrieved: a peer not up yet is retried with the next notice
-
-
 def _expire(fut: asyncio.Future[Any], message: str) -> None:
     if not fut.done():
         fut.set_exception(PeerUnavailable(message))
 
 
 class _Link:
-    """The connection to one peer, opened when first needed (and again after a loss)."""
+    """The connection to one peer, opened when first needed (and again after a loss).
+
+    Frames leave in the order they were sent, whether the connection was open or not: a
+    frame sent before it is open waits with the others in order, so that two batches of
+    a drive are never swapped on the way to its owner."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self.waiting: dict[int, asyncio.Future[tuple[dict[str, Any], bytes]]] = {}
         self._client: _Client | None = None
-        self._opening: asyncio.Lock = asyncio.Lock()
+        self._pending: list[bytes] = []
+        self._opener: asyncio.Future[None] | None = None
         self._next = 0
 
-    def _connected(self) -> _Client | None:
+    def _write(self, frame: bytes, keep: bool = True) -> None:
+        """Write ``frame`` now if connected with nothing waiting, else after the frames
+        already waiting for the connection (``keep`` False: a notice, dropped then)."""
         c = self._client
-        return c if c is not None and c.transport is not None else None
+        if c is not None and c.transport is not None and not self._pending:
+            c.transport.write(frame)
+            return
+        if keep:
+            self._pending.append(frame)
+        if self._opener is None or self._opener.done():
+            self._opener = asyncio.ensure_future(self._open())
 
-    async def _open(self) -> _Client:
-        async with self._opening:
-            c = self._connected()
-            if c is not None:
-                return c
-            loop = asyncio.get_running_loop()
-            deadline = time.monotonic() + CONNECT_WAIT_S
-            while True:
-                try:
-                    _, c = await loop.create_unix_connection(lambda: _Client(self.path.name),
-                                                             str(self.path))  # fmt: skip
-                    break
-                except OSError as e:
-                    if time.monotonic() > deadline:
-                        raise PeerUnavailable(f"{self.path.name}: {e}") from e
-                    await asyncio.sleep(0.1)
-            self._client = c
-            return c
+    async def _open(self) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = time.monotonic() + CONNECT_WAIT_S
+        while True:
+            try:
+                _, c = await loop.create_unix_connection(lambda: _Client(self), str(self.path))
+                break
+            except OSError as e:
+                if time.monotonic() > deadline:
+                    self._pending.clear()
+                    self.lost(PeerUnavailable(f"{self.path.name}: {e}"))
+                    return
+                await asyncio.sleep(0.1)
+        self._client = c
+        pending, self._pending = self._pending, []
+        if pending and c.transport is not None:
+            c.transport.write(b"".join(pending))
+
+    def lost(self, error: PeerUnavailable) -> None:
+        """The connection is gone (or never came): whoever waits for an answer gets
+        ``error``."""
+        self._client = None
+        for fut in self.waiting.values():
+            if not fut.done():
+                fut.set_exception(error)
+        self.waiting.clear()
 
     async def request(self, header: dict[str, Any], body: bytes,
                       timeout_s: float) -> tuple[dict[str, Any], bytes]:  # fmt: skip
-        c = self._connected() or await self._open()
         self._next += 1
         rid = self._next
         loop = asyncio.get_running_loop()
         fut: asyncio.Future[tuple[dict[str, Any], bytes]] = loop.create_future()
-        c.waiting[rid] = fut
+        self.waiting[rid] = fut
         timer = loop.call_later(timeout_s, _expire, fut,
                                 f"{self.path.name}: no answer in {timeout_s:.0f} s")  # fmt: skip
         try:
-            c.send({**header, "id": rid}, body)
+            self._write(_frame({**header, "id": rid}, body))
             return await fut
         finally:
             timer.cancel()
-            c.waiting.pop(rid, None)
+            self.waiting.pop(rid, None)
 
     def notify(self, header: dict[str, Any], body: bytes) -> None:
         """Send a notice if connected; one to a peer not connected (yet, or any more) is
         dropped, and the connection opened for the next."""
-        c = self._connected()
-        if c is None:
-            if not self._opening.locked():
-                asyncio.ensure_future(self._open()).add_done_callback(_ignore_failure)
-            return
-        c.send(header, body)
+        self._write(_frame(header, body), keep=False)
 
     def close(self) -> None:
-        c = self._connected()
+        c = self._client
         if c is not None and c.transport is not None:
             c.transport.close()
+        if self._opener is not None:
+            self._opener.cancel()
 
 
 class Mesh:
