@@ -9,7 +9,11 @@ estimate, its commands, the fleet's counters, refusals that change nothing).
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+import os
+import signal
+import socket
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -178,3 +182,65 @@ def test_commands_reach_the_drives_process(sharded: ServeProcess) -> None:
             r = call(sharded, "POST", f"/api/v1/drives/{d}/samples", json=batch(3))
             assert r.status_code == 404, r.text
     assert call(sharded, "GET", "/api/v1/drives").json() == []
+
+
+def _gone(pids: list[int]) -> bool:
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            continue
+        if state != "Z":
+            return False
+    return True
+
+
+def _refused(port: int) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), 1).close()
+    except ConnectionRefusedError:
+        return True
+    return False
+
+
+def _until(what: Callable[[], bool], why: str, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not what():
+        assert time.monotonic() < deadline, why
+        time.sleep(0.05)
+
+
+def test_killed_the_service_stops_whole_and_resumes(sharded: ServeProcess) -> None:
+    for d in DRIVES:
+        assert call(sharded, "POST", "/api/v1/drives", json={"id": d}).status_code == 201
+    last = ingest_every_way(sharded, range(3))
+    assert sharded.proc is not None
+    kids = children(sharded.proc.pid)
+    os.kill(sharded.proc.pid, signal.SIGKILL)
+    sharded.proc.wait(timeout=10)
+    _until(lambda: _gone(kids), "a process outlived its supervisor")
+    _until(lambda: _refused(sharded.port), "the port is still served")
+    sharded.proc = None
+    sharded.stop()
+    sharded.start()
+    for d in DRIVES:  # every acknowledged batch is there, and the drives go on
+        for _ in range(3):
+            assert call(sharded, "GET", f"/api/v1/drives/{d}/estimate").json()["t"] == last[d]["t"]
+    ingest_every_way(sharded, range(3, 4))
+
+
+def test_one_process_dying_stops_the_service_for_a_restart(sharded: ServeProcess) -> None:
+    for d in DRIVES:
+        assert call(sharded, "POST", "/api/v1/drives", json={"id": d}).status_code == 201
+    last = ingest_every_way(sharded, range(2))
+    assert sharded.proc is not None
+    kids = children(sharded.proc.pid)
+    os.kill(kids[1], signal.SIGKILL)  # half the drives' process: the service stops whole
+    assert sharded.proc.wait(timeout=40) != 0
+    _until(lambda: _gone(kids), "a process outlived its supervisor")
+    sharded.proc = None
+    sharded.stop()
+    sharded.start()  # what a service manager does
+    for d in DRIVES:
+        assert call(sharded, "GET", f"/api/v1/drives/{d}/estimate").json()["t"] == last[d]["t"]
+    ingest_every_way(sharded, range(2, 3))

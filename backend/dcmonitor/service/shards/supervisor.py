@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import errno
 import logging
 import os
 import shutil
@@ -32,6 +33,8 @@ log = logging.getLogger("dcmonitor.shards")
 
 _ENV = "DCMONITOR_SHARD_PLACE"  # "index/count/fd/parent pid/run_dir", for the processes only
 _PR_SET_PDEATHSIG = 1
+#: How long the supervisor waits for its port to be free, s.
+BIND_WAIT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -57,10 +60,7 @@ def serve(settings: Settings, count: int) -> int:
     from dcmonitor.service.store import open_store
 
     open_store(settings.database_url).close()  # the schema, once, before they start
-    sock = socket.socket(socket.AF_INET6 if ":" in settings.host else socket.AF_INET)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind((settings.host, settings.port))
-    sock.listen(2048)
+    sock = _bind(settings.host, settings.port)
     sock.set_inheritable(True)
     run_dir = Path(tempfile.mkdtemp(prefix="dcmonitor-shards-"))
     port = sock.getsockname()[1]
@@ -109,6 +109,24 @@ def serve(settings: Settings, count: int) -> int:
             if p.poll() is None:
                 p.kill()
         shutil.rmtree(run_dir, ignore_errors=True)
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    """The listening socket. A port still held by the processes of a service just killed
+    (their last threads exiting) is waited for, up to ``BIND_WAIT_S``."""
+    deadline = time.monotonic() + BIND_WAIT_S
+    while True:
+        sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+            sock.listen(2048)
+            return sock
+        except OSError as e:
+            sock.close()
+            if e.errno != errno.EADDRINUSE or time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
 
 
 def run_process() -> None:
