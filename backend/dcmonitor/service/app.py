@@ -169,6 +169,7 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
         if router is not None and mesh is not None:
             app.state.ingestor, app.state.gather_counters = router, router.gather_counters
             await mesh.start()
+            await mesh.wait_for_peers()  # the port opens once every process has loaded
         nats_conn = None
         if settings.nats_url:  # scale-out: an ingest and API node
             nats_conn, app.state.ingestor = await _scale_out(settings, store, fleet)

@@ -182,6 +182,15 @@ class _Link:
         if pending and c.transport is not None:
             c.transport.write(b"".join(pending))
 
+    async def connected(self) -> None:
+        """Wait until the peer accepts (it has loaded its drives), up to ``CONNECT_WAIT_S``."""
+        if self._client is None:
+            if self._opener is None or self._opener.done():
+                self._opener = asyncio.ensure_future(self._open())
+            await asyncio.shield(self._opener)
+        if self._client is None:
+            raise PeerUnavailable(f"{self.path.name}: not started")
+
     def lost(self, error: PeerUnavailable) -> None:
         """The connection is gone (or never came): whoever waits for an answer gets
         ``error``."""
@@ -252,6 +261,13 @@ class Mesh:
             path.unlink()  # a socket file left by a killed process
         loop = asyncio.get_running_loop()
         self._server = await loop.create_unix_server(lambda: _Served(self), str(path))
+
+    async def wait_for_peers(self) -> None:
+        """Until every peer serves its socket, which it opens once it has loaded its drives:
+        no process takes requests before all have (a drive created meanwhile would be
+        loaded by its owner as one whose checkpoint is missing, and start hot)."""
+        for link in self._links.values():
+            await link.connected()
 
     def spawn(self, work: Coroutine[Any, Any, None]) -> None:
         task = asyncio.ensure_future(work)
