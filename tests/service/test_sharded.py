@@ -162,6 +162,11 @@ def test_commands_reach_the_drives_process(sharded: ServeProcess) -> None:
         assert call(sharded, "POST", "/api/v1/drives", json={"id": d}).status_code == 201
     ingest_every_way(sharded, range(2))
     for d in DRIVES:
+        for _ in range(TRIES):  # the owner's raw buffer and last sample, from any process
+            held = call(sharded, "GET", f"/api/v1/drives/{d}/commissioning/raw").json()
+            assert held["start"] == T0 + RUN.t[0] and held["end"] == T0 + RUN.t[1999], held
+            stats = call(sharded, "GET", f"/api/v1/drives/{d}/ingest").json()
+            assert (stats["last_seq"], stats["last_t"]) == (1, T0 + RUN.t[1999])
         r = call(sharded, "PATCH", f"/api/v1/drives/{d}", json={"ambient_c": 31.5})
         assert r.status_code == 200 and r.json()["ambient_c"] == 31.5, r.text
         bad = call(sharded, "PATCH", f"/api/v1/drives/{d}", json={"limits": {"trip_rise_k": -1}})

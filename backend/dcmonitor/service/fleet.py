@@ -255,6 +255,8 @@ class Fleet:
         if op == "estimate":
             est = self.estimate(drive_id)
             return {"estimate": None if est is None else est.model_dump_json()}
+        if op == "held":
+            return await self.held(drive_id)
         if op == "raw":
             t, va, ia = await self.raw_window(drive_id, float(request["start"]),
                                               float(request["end"]))  # fmt: skip
@@ -407,6 +409,18 @@ class Fleet:
             return self._remote(drive_id)
         return rt.estimate()
 
+    async def held(self, drive_id: str) -> dict[str, Any]:
+        """The span of raw samples the drive's runtime holds (``raw``: [start, end] epoch s,
+        or None) and its last sample's time (``last_t``, epoch s, or None); in a sharded
+        service its owner's."""
+        if self.route and self.command is not None and not self._mine(drive_id):
+            self.runtime(drive_id)  # an unknown drive: 404 here
+            return await self.command(drive_id, {"op": "held"})
+        rt = self.runtime(drive_id)
+        extent = rt.raw.extent()
+        return {"raw": None if extent is None else list(extent),
+                "last_t": rt.estimator.last_time_s}  # fmt: skip
+
     async def latest_estimate(self, drive_id: str) -> Estimate | None:
         """:meth:`estimate`, but in a sharded service asked of the drive's process: that of
         the batch it acknowledged last, not the one it told the others a moment ago."""
@@ -487,6 +501,8 @@ class Fleet:
             _keep(rt, batch, done)
             if rt.config_changed:
                 await anyio.to_thread.run_sync(ingest.write_calibrated_record, self._store, rt)
+                if self.route:  # the other processes follow the calibrated record
+                    await self._changed(drive_id)
             est = done.estimate
             if est is not None and self.live.wants(drive_id):
                 self.live.publish(drive_id, est.model_dump(), alarms_changed=bool(done.changes))

@@ -56,10 +56,11 @@ async def commissioning_proposal(
 
 
 @router.get("/{drive_id}/commissioning/raw")
-async def commissioning_raw(drive: ConfigurableDriveDep) -> dict[str, float | None]:
+async def commissioning_raw(drive: ConfigurableDriveDep,
+                            fleet: FleetDep) -> dict[str, float | None]:  # fmt: skip
     """Which span of the drive's own raw samples the service still holds (epoch s; nulls
     when none): a test fitted from a span must lie in it."""
-    held = drive.raw.extent()
+    held = (await fleet.held(drive.drive_id))["raw"]
     return {
         "start": held[0] if held else None,
         "end": held[1] if held else None,

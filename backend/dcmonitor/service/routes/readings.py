@@ -91,13 +91,13 @@ async def get_history(
 
 
 @router.get("/ingest")
-async def get_ingest(drive: ReadableDriveDep, store: StoreDep) -> dict[str, Any]:
+async def get_ingest(drive: ReadableDriveDep, store: StoreDep, fleet: FleetDep) -> dict[str, Any]:
     """What was applied: ``last_seq``, ``batches`` and ``samples`` (each batch exactly once,
     counted in the same commit as its effect), and the last sample's time ``last_t`` (epoch s)."""
     stats = await anyio.to_thread.run_sync(store.ingest_stats, drive.drive_id)
     return {"drive_id": drive.drive_id, "last_seq": stats.last_seq if stats else None,
             "batches": stats.batches if stats else 0, "samples": stats.samples if stats else 0,
-            "last_t": drive.estimator.last_time_s}  # fmt: skip
+            "last_t": (await fleet.held(drive.drive_id))["last_t"]}  # fmt: skip
 
 
 @router.get("/events")
