@@ -92,8 +92,10 @@ def test_a_worker_killed_under_load_loses_nothing_and_applies_nothing_twice(
         assert cp is not None and cp[0] == N_BATCHES - 1
         # The same state, bit for bit, as without the stream and without the failure.
         assert np.array_equal(np.asarray(cp[1]["x"]), want), d
-    owners = set(cluster.owned_partitions().values())
-    assert len(owners) == 2  # the survivors took the dead worker's partitions
+    # The survivors take the dead worker's partitions, those without drives too (their
+    # leases run out on their own, not when a batch comes).
+    cluster.wait_for("the dead worker's partitions taken", lambda: len(set(
+        cluster.owned_partitions().values())) == 2, 30.0)  # fmt: skip
 
 
 def test_a_batch_retried_on_another_node_is_applied_once(

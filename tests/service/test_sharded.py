@@ -55,6 +55,11 @@ def call(server: ServeProcess, method: str, path: str, **kw: Any) -> httpx.Respo
         return c.request(method, path, **kw)
 
 
+def create_drives(server: ServeProcess) -> None:
+    for d in DRIVES:
+        assert call(server, "POST", "/api/v1/drives", json={"id": d}).status_code == 201
+
+
 def batch(seq: int, drive: str | None = None) -> dict[str, Any]:
     sl = slice(seq * 1000, (seq + 1) * 1000)
     out = {"seq": seq, "t0": T0 + RUN.t[sl][0], "dt": 0.001, "va": RUN.va[sl].tolist(),
@@ -118,8 +123,7 @@ def test_every_process_answers_for_every_drive(sharded: ServeProcess, tmp_path: 
     # The same run through the single process: the same estimates, bit for bit.
     single = ServeProcess(tmp_path / "single.db", DCMONITOR_WORKERS="1").start()
     try:
-        for d in DRIVES:
-            assert single.http.post("/api/v1/drives", json={"id": d}).status_code == 201
+        create_drives(single)
         expected = ingest_every_way(single, range(8))
     finally:
         single.close()
@@ -143,8 +147,7 @@ def test_every_process_answers_for_every_drive(sharded: ServeProcess, tmp_path: 
 
 
 def test_a_refused_gateway_body_changes_nothing_on_either_process(sharded: ServeProcess) -> None:
-    for d in DRIVES:
-        assert call(sharded, "POST", "/api/v1/drives", json={"id": d}).status_code == 201
+    create_drives(sharded)
     ingest_every_way(sharded, range(2))
     for bad in DRIVES:  # each drive's batch in turn goes back in time: the whole body refused
         body = [batch(2, d) for d in DRIVES]
@@ -158,8 +161,7 @@ def test_a_refused_gateway_body_changes_nothing_on_either_process(sharded: Serve
 
 
 def test_commands_reach_the_drives_process(sharded: ServeProcess) -> None:
-    for d in DRIVES:
-        assert call(sharded, "POST", "/api/v1/drives", json={"id": d}).status_code == 201
+    create_drives(sharded)
     ingest_every_way(sharded, range(2))
     for d in DRIVES:
         for _ in range(TRIES):  # the owner's raw buffer and last sample, from any process
@@ -215,37 +217,28 @@ def _until(what: Callable[[], bool], why: str, timeout_s: float = 10.0) -> None:
         time.sleep(0.05)
 
 
-def test_killed_the_service_stops_whole_and_resumes(sharded: ServeProcess) -> None:
-    for d in DRIVES:
-        assert call(sharded, "POST", "/api/v1/drives", json={"id": d}).status_code == 201
-    last = ingest_every_way(sharded, range(3))
-    assert sharded.proc is not None
-    kids = children(sharded.proc.pid)
-    os.kill(sharded.proc.pid, signal.SIGKILL)
-    sharded.proc.wait(timeout=10)
+def _killed_then_restarted(server: ServeProcess, victim: int | None) -> None:
+    """SIGKILL for the supervisor (``victim`` None) or one of its processes; every
+    process is gone after it, then the service is started again on its file."""
+    assert server.proc is not None
+    kids = children(server.proc.pid)
+    os.kill(server.proc.pid if victim is None else kids[victim], signal.SIGKILL)
+    code = server.proc.wait(timeout=40)
+    assert code != 0  # killed, or stopped whole because one of its processes died
     _until(lambda: _gone(kids), "a process outlived its supervisor")
-    _until(lambda: _refused(sharded.port), "the port is still served")
-    sharded.proc = None
-    sharded.stop()
-    sharded.start()
+    _until(lambda: _refused(server.port), "the port is still served")
+    server.proc = None
+    server.stop()
+    server.start()  # what a service manager does
+
+
+@pytest.mark.parametrize("victim", [None, 1], ids=["supervisor", "one process"])
+def test_killed_the_service_stops_whole_and_resumes(sharded: ServeProcess,
+                                                    victim: int | None) -> None:  # fmt: skip
+    create_drives(sharded)
+    last = ingest_every_way(sharded, range(3))
+    _killed_then_restarted(sharded, victim)
     for d in DRIVES:  # every acknowledged batch is there, and the drives go on
         for _ in range(3):
             assert call(sharded, "GET", f"/api/v1/drives/{d}/estimate").json()["t"] == last[d]["t"]
     ingest_every_way(sharded, range(3, 4))
-
-
-def test_one_process_dying_stops_the_service_for_a_restart(sharded: ServeProcess) -> None:
-    for d in DRIVES:
-        assert call(sharded, "POST", "/api/v1/drives", json={"id": d}).status_code == 201
-    last = ingest_every_way(sharded, range(2))
-    assert sharded.proc is not None
-    kids = children(sharded.proc.pid)
-    os.kill(kids[1], signal.SIGKILL)  # half the drives' process: the service stops whole
-    assert sharded.proc.wait(timeout=40) != 0
-    _until(lambda: _gone(kids), "a process outlived its supervisor")
-    sharded.proc = None
-    sharded.stop()
-    sharded.start()  # what a service manager does
-    for d in DRIVES:
-        assert call(sharded, "GET", f"/api/v1/drives/{d}/estimate").json()["t"] == last[d]["t"]
-    ingest_every_way(sharded, range(2, 3))
