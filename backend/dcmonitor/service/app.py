@@ -155,7 +155,7 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
                       raw_buffer_s=settings.raw_buffer_s)  # fmt: skip
         router = mesh = None
         if place is not None:  # this process applies its share of the drives
-            router = ShardRouter(fleet, store, settings.max_batch_samples)
+            router = ShardRouter(fleet, settings.max_batch_samples)
             mesh = Mesh(place.run_dir, place.index, place.count, router.handle)
             router.attach(mesh)
         fleet.load()

@@ -20,10 +20,11 @@ import json
 import logging
 import struct
 import time
-import zlib
 from collections.abc import Awaitable, Callable, Coroutine
 from pathlib import Path
 from typing import Any, cast
+
+from dcmonitor.service.jetstream.bus import partition_of
 
 log = logging.getLogger("dcmonitor.shards")
 
@@ -48,7 +49,7 @@ def socket_path(run_dir: Path, index: int) -> Path:
 
 def shard_of(drive_id: str, count: int) -> int:
     """The index of the process that owns ``drive_id`` (the stream's partition hash)."""
-    return zlib.crc32(drive_id.encode()) % count
+    return partition_of(drive_id, count)
 
 
 def _frame(header: dict[str, Any], body: bytes) -> bytes:

@@ -7,8 +7,8 @@ another's is checked as far as it can be without the drive's state, then sent to
 owner, which applies and commits it before answering: the ack means what it means in
 one process. Commands about a drive (waveform, declare cold, raw samples, reconfigure,
 commission, delete) go to its owner through :attr:`Fleet.command`. Each owner tells the
-others its drives' estimates after every batch (one notice per event-loop turn) and
-every change of a drive, so that fleet-wide views, the live push and the metrics of any
+others its drives' new estimates (together, every ``LIVE_NOTICE_S``) and every change
+of a drive, so that fleet-wide views, the live push and the metrics of any
 process show the whole fleet.
 """
 
@@ -27,7 +27,7 @@ from dcmonitor.service.raw_buffer import SpanError
 from dcmonitor.service.refusals import DriveExists, DriveNotFound, TimeWentBack
 from dcmonitor.service.schemas import Estimate, IngestAck
 from dcmonitor.service.shards.mesh import Mesh, PeerUnavailable
-from dcmonitor.service.store import Store, StoreError
+from dcmonitor.service.store import StoreError
 
 log = logging.getLogger("dcmonitor.shards")
 #: How often a process tells the others its drives' new estimates, s (the live push
@@ -71,8 +71,8 @@ class ShardRouter:
     """The ingestor of a sharded process (what the transports hand batches to), its
     fleet's command and change hooks, and the server of its peers' requests."""
 
-    def __init__(self, fleet: Fleet, store: Store, max_batch_samples: int) -> None:
-        self.fleet, self._store, self._max_batch = fleet, store, max_batch_samples
+    def __init__(self, fleet: Fleet, max_batch_samples: int) -> None:
+        self.fleet, self._max_batch = fleet, max_batch_samples
         self.mesh: Mesh | None = None
         self._live: dict[str, tuple[Estimate, bool]] = {}
         self._flush_scheduled = False
