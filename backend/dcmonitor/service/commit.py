@@ -11,11 +11,15 @@ commit, measured); a networked store's writer thread groups them as they queue.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 from collections.abc import Callable
-from concurrent.futures import Future
-from typing import Any
+from typing import Any, Union
 
 from dcmonitor.service.store import Store, StoreError
+
+#: A write's outcome: the loop's own future where it commits inline, else the writer
+#: thread's (``asyncio.wrap_future`` takes either).
+Commit = Union["asyncio.Future[None]", "concurrent.futures.Future[None]"]
 
 
 class GroupCommitter:
@@ -23,15 +27,16 @@ class GroupCommitter:
 
     def __init__(self, store: Store) -> None:
         self._store = store
-        self._pending: list[tuple[Callable[[Any], Any], Future[Any]]] = []
+        self._pending: list[tuple[Callable[[Any], Any], asyncio.Future[None]]] = []
 
-    def commit(self, write: Callable[[Any], None]) -> Future[None]:
+    def commit(self, write: Callable[[Any], None]) -> Commit:
         """Queue ``write``; the future completes once it is durable (or fails)."""
         if not self._store.inline_writes:
             return self._store.submit(write)
-        fut: Future[None] = Future()
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
         if not self._pending:
-            asyncio.get_running_loop().call_soon(self._flush)
+            loop.call_soon(self._flush)
         self._pending.append((write, fut))
         return fut
 

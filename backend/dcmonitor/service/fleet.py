@@ -14,7 +14,6 @@ import asyncio
 import logging
 import time
 from collections.abc import Awaitable, Callable
-from concurrent.futures import Future
 from typing import Any
 
 import anyio.to_thread
@@ -25,7 +24,7 @@ from dcmonitor.physics.motor_file import FieldUncertainty, motor_changes
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.service import checkpoint, ingest
 from dcmonitor.service.batch import Batch
-from dcmonitor.service.commit import GroupCommitter
+from dcmonitor.service.commit import Commit, GroupCommitter
 from dcmonitor.service.live import LiveHub
 from dcmonitor.service.metrics import Metrics
 from dcmonitor.service.raw_buffer import RawBuffer
@@ -439,7 +438,7 @@ class Fleet:
             est = self.remote[drive_id] = Estimate.model_validate_json(est)
         return est
 
-    def commit_write(self, write: Any) -> Future[None]:
+    def commit_write(self, write: Any) -> Commit:
         """Commit a store write (``Store.position_write``'s, say) with the next group."""
         return self._committer.commit(write)
 
@@ -530,11 +529,11 @@ def _keep(rt: DriveRuntime, batch: Batch, done: ingest.Applied) -> None:
     rt.raw.append(batch.t0, batch.dt, batch.va, batch.ia)
 
 
-def _succeeded(commit: Future[None]) -> bool:
+def _succeeded(commit: Commit) -> bool:
     return commit.done() and not commit.cancelled() and commit.exception() is None
 
 
-async def outcome(commit: Future[None]) -> None:
+async def outcome(commit: Commit) -> None:
     """Wait for a queued commit, raising its error. Cancelled meanwhile, it still waits for
     the outcome before the cancellation goes on: whether the batch was committed decides
     whether the runtime keeps it (:func:`_succeeded`), so the caller must not guess."""

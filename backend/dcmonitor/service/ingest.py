@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import logging
 import time
-from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.service import alarms as alarm_logic
 from dcmonitor.service.batch import Batch
-from dcmonitor.service.commit import GroupCommitter
+from dcmonitor.service.commit import Commit, GroupCommitter
 from dcmonitor.service.refusals import TimeWentBack
 from dcmonitor.service.runtime import DriveRuntime
 from dcmonitor.service.schemas import Estimate, IngestAck
@@ -148,7 +147,7 @@ def apply(rt: DriveRuntime, batch: Batch, every_s: float, before: dict[str, Any]
 
 
 def submit(committer: GroupCommitter, store: Store, rt: DriveRuntime, batch: Batch,
-           applied: Applied, position: StreamPosition | None = None) -> Future[None]:  # fmt: skip
+           applied: Applied, position: StreamPosition | None = None) -> Commit:  # fmt: skip
     """Queue the batch's transaction (with its stream ``position``, in scale-out); the
     future completes once it is durable."""
     return committer.commit(store.prepare_batch(

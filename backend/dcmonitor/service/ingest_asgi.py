@@ -13,6 +13,7 @@ unknown parameter). Everything else goes to the app unchanged.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -64,6 +65,7 @@ def is_json(content_type: str) -> bool:
                                            media.endswith("+json"))  # fmt: skip
 
 
+@functools.lru_cache(maxsize=64)  # a gateway sends the same header every time
 def media_refusal(content_type: str, binary: bool) -> str | None:
     """The 415 message for a body of ``content_type``; None if it is JSON (or with
     ``binary``, a binary batch). JSON only, otherwise: a text/plain POST is a CORS "simple

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import asyncio
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol, TypeVar, Union
 
 T = TypeVar("T")
+#: A write's outcome: the writer thread's future, or the event loop's own where the loop
+#: commits inline (:meth:`Store.write_now`).
+WriteFuture = Union[Future[Any], "asyncio.Future[Any]"]
 
 
 class StoreError(RuntimeError):
@@ -173,7 +177,7 @@ class Store(Protocol):
         """Queue a write for the writer thread; the future completes once it is durable."""
         ...
 
-    def write_now(self, writes: list[tuple[Callable[[Any], Any], Future[Any]]]) -> None:
+    def write_now(self, writes: Sequence[tuple[Callable[[Any], Any], WriteFuture]]) -> None:
         """Commit writes, each with its future, on the calling thread in one transaction."""
         ...
 

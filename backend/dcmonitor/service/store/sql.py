@@ -9,6 +9,7 @@ a :class:`Dialect` supplies the few expressions the two engines spell apart.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import queue
@@ -30,6 +31,7 @@ from dcmonitor.service.store.base import (
     StoreError,
     StreamPosition,
     TokenRecord,
+    WriteFuture,
 )
 
 T = TypeVar("T")
@@ -188,11 +190,11 @@ class SqlStore:
             with self._wlock:
                 self._run_group(group)
 
-    def _run_group(self, group: list[tuple[Callable[[Conn], Any], Future[Any]]]) -> None:
+    def _run_group(self, group: Sequence[tuple[Callable[[Conn], Any], WriteFuture]]) -> None:
         """One transaction for the ``group``, each future given its write's outcome; the
         caller holds ``_wlock``. Batches go together, a statement per table; if one of them
         fails, each write goes on its own (one bad write must not sink the group)."""
-        results: list[tuple[Future[Any], Any, BaseException | None]] = []
+        results: list[tuple[WriteFuture, Any, BaseException | None]] = []
         batches = [(fn, fut) for fn, fut in group if isinstance(fn, _BatchWrite)]
         others = [(fn, fut) for fn, fut in group if not isinstance(fn, _BatchWrite)]
         try:
@@ -234,7 +236,7 @@ class SqlStore:
                 err = StoreError(f"{self.dialect.name}: {err}")
             _settle(fut, value, err)
 
-    def write_now(self, writes: list[tuple[Callable[[Conn], Any], Future[Any]]]) -> None:
+    def write_now(self, writes: Sequence[tuple[Callable[[Conn], Any], WriteFuture]]) -> None:
         """Commit writes (:meth:`prepare_batch`'s), each with its future, on the calling
         thread in one transaction, serialised with the writer thread: where
         ``inline_writes``, the event loop commits the batches it filtered in one turn
@@ -622,7 +624,7 @@ def _event_rows(drive_id: str | None, events: list[DataEvent] | None) -> list[tu
     return [(drive_id, e.t, e.kind, json.dumps(e.detail)) for e in events or ()]
 
 
-def _settle(fut: Future[Any], value: Any, err: BaseException | None) -> None:
+def _settle(fut: WriteFuture, value: Any, err: BaseException | None) -> None:
     """Give a write's future its outcome, unless its waiter gave up (cancelled it): the
     writer must go on for the others."""
     if fut.done():
@@ -632,7 +634,7 @@ def _settle(fut: Future[Any], value: Any, err: BaseException | None) -> None:
             fut.set_result(value)
         else:
             fut.set_exception(err)
-    except InvalidStateError:  # cancelled in between
+    except (InvalidStateError, asyncio.InvalidStateError):  # cancelled in between
         pass
 
 
