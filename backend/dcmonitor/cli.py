@@ -227,6 +227,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
     try:
         settings = Settings(**overrides)
         settings.check_database_url()
+        settings.check_opcua()
     except (ValidationError, ValueError) as e:
         raise CliError(str(e)) from e
     count = worker_count(settings)

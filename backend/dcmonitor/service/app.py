@@ -185,9 +185,20 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
                                      app.state.auth, asyncio.get_running_loop(),
                                      limiter=app.state.limiter)  # fmt: skip
             mqtt_ingest.start()
+        plant = None
+        if settings.opcua_url and first:  # one OPC UA server per node, whatever owns a drive
+            from dcmonitor.service.opcua.server import OpcUaServer
+
+            settings.check_opcua()
+            plant = OpcUaServer(settings.opcua_url, settings.opcua_cert_dir, fleet,
+                                app.state.auth, insecure=settings.opcua_insecure,
+                                stale_s=settings.opcua_stale_s)  # fmt: skip
+            await plant.start()
         try:
             yield
         finally:
+            if plant is not None:
+                await plant.stop()
             if mqtt_ingest is not None:
                 await anyio.to_thread.run_sync(mqtt_ingest.stop)
             if purger is not None:

@@ -11,6 +11,7 @@ import json
 import os
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
@@ -101,6 +102,26 @@ class Settings(BaseSettings):
     stream_max_age_days: float = Field(
         7.0, gt=0, description="scale-out: batches are kept in the stream this long, days"
     )
+    opcua_url: str | None = Field(
+        None,
+        description="OPC UA server for PLCs and SCADA: opc.tcp://HOST:PORT/PATH to listen on, "
+        "e.g. opc.tcp://0.0.0.0:4840/dcmonitor (off if unset)",
+    )
+    opcua_cert_dir: Path = Field(
+        Path("data/opcua"),
+        description="where the OPC UA application certificate and key are made and kept "
+        "(relative to the cwd)",
+    )
+    opcua_insecure: bool = Field(
+        False,
+        description="also offer an OPC UA endpoint without security (None): signing and "
+        "encryption are then up to the network. Off: Basic256Sha256 Sign & Encrypt only",
+    )
+    opcua_stale_s: float = Field(
+        10.0, gt=0, le=3600,
+        description="a drive whose newest estimate is older than this has its OPC UA values "
+        "marked BadNoCommunication, s",
+    )  # fmt: skip
     config_file: Path | None = Field(None, description="optional JSON file with these settings")
 
     @classmethod
@@ -120,6 +141,19 @@ class Settings(BaseSettings):
         if not (u.startswith(SQLITE_PREFIX) or u.startswith(POSTGRES_PREFIXES)):
             raise ValueError(f"database_url: expected {SQLITE_PREFIX}PATH or "
                              f"postgresql://USER@HOST:PORT/DB ({u})")  # fmt: skip
+
+    def check_opcua(self) -> None:
+        """``ValueError`` naming the field unless ``opcua_url`` is ``opc.tcp://HOST:PORT[/PATH]``."""
+        if self.opcua_url is None:
+            return
+        try:
+            u = urlsplit(self.opcua_url)
+            port = u.port
+        except ValueError as e:
+            raise ValueError(f"opcua_url: {e} ({self.opcua_url})") from None
+        if u.scheme != "opc.tcp" or not u.hostname or port is None:
+            raise ValueError("opcua_url: expected opc.tcp://HOST:PORT[/PATH], e.g. "
+                             f"opc.tcp://0.0.0.0:4840/dcmonitor ({self.opcua_url})")  # fmt: skip
 
     def check_scale_out(self) -> None:
         """``ValueError`` naming the field unless scale-out is configured whole: a NATS URL
