@@ -2,6 +2,8 @@
 # Admin token: docker compose exec backend dcmonitor token create --role admin
 # Demo fleet:  DCMONITOR_ADMIN_TOKEN=<that token> docker compose --profile simulator up -d
 # Settings: every DCMONITOR_* variable of the README can be added to backend.environment.
+# OPC UA for the plant's PLCs and SCADA: opc.tcp://localhost:4840/dcmonitor (README,
+# "Connecting the plant"); its certificate is kept in the opcua-certs volume.
 # Scale-out (docs/scale-out.md): docker compose --profile scale-out up -d adds NATS with
 # JetStream, an ingest and API node on port 8001 and two workers, on the same PostgreSQL.
 name: dcmonitor
@@ -33,6 +35,9 @@ services:
     build: .
     image: dcmonitor:latest
     command: ["dcmonitor", "serve"]
+    # The OPC UA certificate names the host: a fixed name keeps it valid (and trusted by
+    # the plant's clients) when the container is recreated.
+    hostname: dcmonitor
     depends_on:
       db:
         condition: service_healthy
@@ -40,8 +45,13 @@ services:
       DCMONITOR_HOST: 0.0.0.0
       DCMONITOR_PORT: "8000"
       DCMONITOR_DATABASE_URL: postgresql://dcmonitor:${DCMONITOR_DB_PASSWORD:-dcmonitor}@db:5432/dcmonitor
+      DCMONITOR_OPCUA_URL: opc.tcp://0.0.0.0:4840/dcmonitor
+      DCMONITOR_OPCUA_CERT_DIR: /home/dcmonitor/opcua
+    volumes:
+      - opcua-certs:/home/dcmonitor/opcua
     ports:
       - "${DCMONITOR_PUBLISH:-127.0.0.1:8000}:8000"
+      - "${DCMONITOR_OPCUA_PUBLISH:-127.0.0.1:4840}:4840"
     healthcheck: *backend-healthcheck
     restart: unless-stopped
 
@@ -101,3 +111,4 @@ services:
 volumes:
   db-data:
   nats-data:
+  opcua-certs:

@@ -9,6 +9,7 @@ profile's command streams to it.
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -18,7 +19,7 @@ from typing import Any
 import httpx2 as httpx
 import yaml
 
-from serving import ServeProcess, pg_schema
+from serving import ServeProcess, free_port, pg_schema
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,6 +46,11 @@ def test_compose_has_the_backend_a_database_with_a_volume_and_a_simulator_profil
     assert sim["profiles"] == ["simulator"] and sim["image"] == backend["image"]
     assert "http://backend:8000" in sim["command"]
     assert "DCMONITOR_TOKEN" in sim["environment"]
+    # OPC UA: published, its certificate in a named volume, on a host name that stays.
+    assert env["DCMONITOR_OPCUA_URL"].startswith("opc.tcp://0.0.0.0:4840/")
+    assert any(p.endswith(":4840") for p in backend["ports"])
+    assert f"opcua-certs:{env['DCMONITOR_OPCUA_CERT_DIR']}" in backend["volumes"]
+    assert "opcua-certs" in c["volumes"] and backend["hostname"]
 
 
 def test_compose_scale_out_profile_runs_nats_an_ingest_node_and_workers() -> None:
@@ -77,13 +83,22 @@ def test_dockerfile_runs_as_a_user_with_a_healthcheck() -> None:
     assert any(ln.startswith("HEALTHCHECK") for ln in lines)
     assert any(ln.startswith("COPY frontend") for ln in lines)
     assert lines[-1] == 'CMD ["dcmonitor", "serve"]'
-    assert "DCMONITOR_FRONTEND_DIR=/app/frontend" in (ROOT / "Dockerfile").read_text()
+    text = (ROOT / "Dockerfile").read_text()
+    assert "DCMONITOR_FRONTEND_DIR=/app/frontend" in text
+    # The OPC UA certificate folder exists, owned by the user (a named volume takes it over).
+    assert "install -d -o dcmonitor -g dcmonitor" in text and "/home/dcmonitor/opcua" in text
+    assert "DCMONITOR_OPCUA_CERT_DIR=/home/dcmonitor/opcua" in text
 
 
-def _native_env(compose_env: dict[str, str], db_url: str, port: int) -> dict[str, str]:
+def _native_env(compose_env: dict[str, str], db_url: str, port: int,
+                tmp: Path | None = None) -> dict[str, str]:  # fmt: skip
     env = dict(os.environ) | {k: str(v) for k, v in compose_env.items()}
     env["DCMONITOR_DATABASE_URL"] = db_url  # the compose file's db host is a container
     env["DCMONITOR_PORT"] = str(port)
+    if "DCMONITOR_OPCUA_URL" in env and tmp is not None:  # a free port, a folder of the test's
+        url = env["DCMONITOR_OPCUA_URL"]
+        env["DCMONITOR_OPCUA_URL"] = url.replace(":4840/", f":{free_port()}/")
+        env["DCMONITOR_OPCUA_CERT_DIR"] = str(tmp / "opcua")
     return env
 
 
@@ -92,7 +107,7 @@ def test_what_compose_starts_runs_natively(tmp_path: Path) -> None:
     backend = c["services"]["backend"]
     with pg_schema() as db_url:
         server = ServeProcess(tmp_path / "unused.db")  # a free port, and its token command
-        env = _native_env(backend["environment"], db_url, server.port)
+        env = _native_env(backend["environment"], db_url, server.port, tmp_path)
         server.env = env
         server.admin_token = server.token("admin")
         server.headers = {"authorization": f"Bearer {server.admin_token}"}
@@ -121,6 +136,10 @@ def test_what_compose_starts_runs_natively(tmp_path: Path) -> None:
             assert {d["id"] for d in drives} == {"mill-1", "extruder-2"}
             est = server.http.get("/api/v1/drives/mill-1/estimate").json()
             assert est["speed_rad_s"] > 5.0  # it ran, on PostgreSQL
+            # Its OPC UA server listens, with a certificate made where the volume is.
+            ua_port = int(env["DCMONITOR_OPCUA_URL"].rsplit(":", 1)[1].split("/")[0])
+            socket.create_connection(("127.0.0.1", ua_port), timeout=5).close()
+            assert (tmp_path / "opcua" / "server-cert.der").stat().st_size > 500
         finally:
             proc.terminate()
             proc.wait(timeout=15)
