@@ -12,6 +12,8 @@ from typing import Any
 import pytest
 
 from dcmonitor.service.store import DriveRecord, HistoryRow, SqliteStore, Store, open_store
+from dcmonitor.service.store.postgres import SCHEMA_VERSION as PG_SCHEMA_VERSION
+from dcmonitor.service.store.sqlite import SCHEMA_VERSION as SQLITE_SCHEMA_VERSION
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S
 from serving import PG_URL, pg_schema
 
@@ -374,11 +376,13 @@ def test_a_database_of_schema_2_is_upgraded_in_place(backend: Backend) -> None:
     store.close()
     if backend.kind == "sqlite":
         conn = sqlite3.connect(path)
-        assert conn.execute("PRAGMA user_version").fetchone() == (4,)
+        assert conn.execute("PRAGMA user_version").fetchone() == (SQLITE_SCHEMA_VERSION,)
         columns = {r[1] for r in conn.execute("PRAGMA table_info(history_rollup)").fetchall()}
     else:
         conn = psycopg.connect(backend.url, autocommit=True)
-        assert conn.execute("SELECT version FROM schema_version").fetchall() == [(5,)]
+        assert conn.execute("SELECT version FROM schema_version").fetchall() == [
+            (PG_SCHEMA_VERSION,)
+        ]
         # 5: the scale-out partitions table, empty until a worker takes a partition.
         assert conn.execute("SELECT count(*) FROM partitions").fetchone() == (0,)
         columns = {r[0] for r in conn.execute(

@@ -39,6 +39,7 @@ from dcmonitor.service.routes import (
     readings,
     session,
     stream,
+    webhooks,
 )
 from dcmonitor.service.runtime import DriveRuntime
 from dcmonitor.service.schemas import ERROR_RESPONSES, DriveConfig, Estimate
@@ -47,6 +48,7 @@ from dcmonitor.service.shards.mesh import Mesh
 from dcmonitor.service.shards.route import ShardRouter
 from dcmonitor.service.shards.supervisor import Place
 from dcmonitor.service.store import Store, StoreError, open_store
+from dcmonitor.service.webhooks.dispatcher import WebhookDispatcher
 
 log = logging.getLogger("dcmonitor.app")
 #: How often old history is deleted, s.
@@ -63,6 +65,9 @@ async def _purge_periodically(store: Store, settings: Settings) -> None:
                 now - settings.rollup_retention_days * 86400.0)  # fmt: skip
             if rows or blocks:
                 log.info("retention: %d history rows and %d rollup blocks deleted", rows, blocks)
+            await anyio.to_thread.run_sync(  # the webhook log ages with the history
+                store.purge_deliveries, now - settings.history_retention_days * 86400.0
+            )
         except StoreError as e:
             log.warning("retention: %s", e)
         await asyncio.sleep(PURGE_EVERY_S)
@@ -185,6 +190,15 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
                                      app.state.auth, asyncio.get_running_loop(),
                                      limiter=app.state.limiter)  # fmt: skip
             mqtt_ingest.start()
+        dispatcher = None
+        if first or settings.nats_url:  # every scale-out API node shares the outbox
+            dispatcher = WebhookDispatcher(store, settings.webhook_timeout_s,
+                                           settings.webhook_expire_s,
+                                           settings.webhook_retry_base_s,
+                                           settings.webhook_retry_max_s)  # fmt: skip
+            dispatcher.start()
+            fleet.on_alarms = dispatcher.poke
+        app.state.webhooks = dispatcher
         plant = None
         if settings.opcua_url and first:  # one OPC UA server per node, whatever owns a drive
             from dcmonitor.service.opcua.server import OpcUaServer
@@ -199,6 +213,8 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
         finally:
             if plant is not None:
                 await plant.stop()
+            if dispatcher is not None:
+                await dispatcher.stop()
             if mqtt_ingest is not None:
                 await anyio.to_thread.run_sync(mqtt_ingest.stop)
             if purger is not None:
@@ -213,7 +229,7 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
                   dependencies=[Depends(refuse_unknown_query)], responses=ERROR_RESPONSES,
                   max_body_size=settings.max_body_bytes)  # fmt: skip
     routers = (session, drives, commissioning, ingest, readings, stream, alarms, live,
-               operations)  # fmt: skip
+               operations, webhooks)  # fmt: skip
     for module in routers:
         router = module.router
         app.include_router(router)

@@ -75,6 +75,9 @@ class Fleet:
         #: Called with (drive id, estimate, alarms changed) after each applied batch (a
         #: sharded service tells its other processes).
         self.on_estimate: Callable[[str, Estimate, bool], None] | None = None
+        #: Called after a batch whose alarm changes (and their webhook deliveries) were
+        #: committed here.
+        self.on_alarms: Callable[[], None] | None = None
         #: Called after a drive is created, reconfigured or deleted (scale-out: tell the
         #: other nodes and the workers).
         self.on_change: Callable[[str], Awaitable[None]] | None = None
@@ -502,6 +505,8 @@ class Fleet:
                 await anyio.to_thread.run_sync(ingest.write_calibrated_record, self._store, rt)
                 if self.route:  # the other processes follow the calibrated record
                     await self._changed(drive_id)
+            if done.alarms and self.on_alarms is not None:
+                self.on_alarms()
             est = done.estimate
             if est is not None and self.live.wants(drive_id):
                 self.live.publish(drive_id, est.model_dump(), alarms_changed=bool(done.changes))

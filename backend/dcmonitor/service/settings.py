@@ -122,6 +122,18 @@ class Settings(BaseSettings):
         description="a drive whose newest estimate is older than this has its OPC UA values "
         "marked BadNoCommunication, s",
     )  # fmt: skip
+    webhook_timeout_s: float = Field(
+        10.0, gt=0, le=300, description="a webhook receiver must answer within this, s"
+    )
+    webhook_expire_s: float = Field(
+        86400.0, gt=0, description="an alarm change's delivery is retried this long, s"
+    )
+    webhook_retry_base_s: float = Field(
+        1.0, gt=0, le=3600, description="delay after a failed delivery, doubling each time, s"
+    )
+    webhook_retry_max_s: float = Field(
+        600.0, gt=0, description="the longest delay between two attempts of a delivery, s"
+    )
     config_file: Path | None = Field(None, description="optional JSON file with these settings")
 
     @classmethod

@@ -18,11 +18,15 @@ from dcmonitor.service.store.base import (
 )
 from dcmonitor.service.store.sql import ROLLUP_MIN_BUCKET_S, ROLLUP_S
 from dcmonitor.service.store.sqlite import SqliteStore
+from dcmonitor.service.store.webhooks import Attempt, Delivery, DeliveryRecord, WebhookRecord
 
 __all__ = [
     "ROLLUP_MIN_BUCKET_S",
     "ROLLUP_S",
     "AlarmRecord",
+    "Attempt",
+    "Delivery",
+    "DeliveryRecord",
     "AlarmUpdate",
     "DataEvent",
     "DriveRecord",
@@ -34,6 +38,7 @@ __all__ = [
     "StoreError",
     "StreamPosition",
     "TokenRecord",
+    "WebhookRecord",
     "open_store",
 ]
 

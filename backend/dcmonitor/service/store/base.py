@@ -6,7 +6,10 @@ import asyncio
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import Any, Protocol, TypeVar, Union
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar, Union
+
+if TYPE_CHECKING:
+    from dcmonitor.service.store.webhooks import Attempt, Delivery, DeliveryRecord, WebhookRecord
 
 T = TypeVar("T")
 #: A write's outcome: the writer thread's future, or the event loop's own where the loop
@@ -206,6 +209,20 @@ class Store(Protocol):
     def revoke_token(self, token_id: str, at: float) -> bool:
         """False if no valid token has that id."""
         ...
+
+    # Webhooks and their outbox (store/webhooks.py, which documents them).
+    def create_webhook(self, h: WebhookRecord) -> None: ...
+    def update_webhook(self, h: WebhookRecord) -> bool: ...
+    def delete_webhook(self, webhook_id: str, at: float) -> bool: ...
+    def webhook(self, webhook_id: str) -> WebhookRecord | None: ...
+    def webhooks(self) -> list[WebhookRecord]: ...
+    def queue_delivery(self, webhook_id: str, key: str, event: str,
+                       payload: dict[str, Any], at: float) -> bool: ...  # fmt: skip
+    def claim_deliveries(self, now: float, lease_s: float, limit: int) -> list[Delivery]: ...
+    def settle_delivery(self, d: Delivery, attempt: Attempt, delivered: bool,
+                        next_at: float | None) -> None: ...  # fmt: skip
+    def delivery_log(self, webhook_id: str, limit: int = 100) -> list[DeliveryRecord]: ...
+    def purge_deliveries(self, before: float) -> int: ...
 
     def history_buckets(
         self, drive_id: str, start: float, end: float, max_points: int

@@ -12,12 +12,13 @@ from typing import Any
 
 import psycopg
 
+from dcmonitor.service.store import webhooks
 from dcmonitor.service.store.base import StoreError
 from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 POSTGRES = Dialect("postgresql", (psycopg.Error,), begin="BEGIN", least="LEAST",
                    greatest="GREATEST", double="DOUBLE PRECISION")  # fmt: skip
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 _F = "DOUBLE PRECISION"
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
@@ -74,7 +75,7 @@ ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS temperature_var_n BIGINT NOT
 ALTER TABLE history ADD COLUMN IF NOT EXISTS implausible_fraction {_F};
 ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS implausible_sum {_F} NOT NULL DEFAULT 0;
 ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS implausible_n BIGINT NOT NULL DEFAULT 0;
-"""
+""" + webhooks.schema(_F, "BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY")  # 6: webhooks
 
 
 class _PgConn:

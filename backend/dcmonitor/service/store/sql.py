@@ -19,7 +19,7 @@ from concurrent.futures import Future, InvalidStateError
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
-from dcmonitor.service.store import codec
+from dcmonitor.service.store import codec, webhooks
 from dcmonitor.service.store.base import (
     AlarmRecord,
     AlarmUpdate,
@@ -126,7 +126,7 @@ class _Rows:
         return self._rows
 
 
-class SqlStore:
+class SqlStore(webhooks.WebhookStore):
     """The store's logic; a subclass opens the connections and owns the schema."""
 
     dialect: Dialect
@@ -561,11 +561,13 @@ def _token(row: tuple[Any, ...]) -> TokenRecord:
 
 
 def _apply_alarm(c: Conn, drive_id: str, a: AlarmUpdate) -> None:
-    """One active alarm per drive and kind: raised, escalated or eased, and cleared."""
+    """One active alarm per drive and kind: raised, escalated or eased, and cleared; with
+    the webhook deliveries each change owes, in the same transaction."""
     active = c.execute(
-        "SELECT id FROM alarms WHERE drive_id = ? AND kind = ? AND cleared_at IS NULL",
+        "SELECT id, level FROM alarms WHERE drive_id = ? AND kind = ? AND cleared_at IS NULL",
         (drive_id, a.kind),
     ).fetchone()
+    previous = "ok" if active is None else active[1]
     if a.level == "ok":
         if active is not None:
             c.execute("UPDATE alarms SET cleared_at = ? WHERE id = ?", (a.t, active[0]))
@@ -578,6 +580,8 @@ def _apply_alarm(c: Conn, drive_id: str, a: AlarmUpdate) -> None:
     else:
         c.execute("UPDATE alarms SET level = ?, value = ?, threshold = ? WHERE id = ?",
                   (a.level, a.value, a.threshold, active[0]))  # fmt: skip
+    if previous != a.level:
+        webhooks.enqueue_alarm(c, drive_id, a, previous)
 
 
 class _BatchWrite:

@@ -6,11 +6,12 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
+from dcmonitor.service.store import webhooks
 from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 SQLITE = Dialect("sqlite", (sqlite3.Error,), begin="BEGIN IMMEDIATE", least="MIN",
                  greatest="MAX", double="REAL")  # fmt: skip
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS drives (
     id TEXT PRIMARY KEY, config TEXT NOT NULL, created_at REAL NOT NULL, updated_at REAL NOT NULL
@@ -55,7 +56,7 @@ CREATE TABLE IF NOT EXISTS partitions (
     p INTEGER PRIMARY KEY, stream_seq INTEGER NOT NULL DEFAULT 0, owner TEXT NOT NULL DEFAULT '',
     epoch INTEGER NOT NULL DEFAULT 0
 );
-"""
+""" + webhooks.schema("REAL", "INTEGER PRIMARY KEY AUTOINCREMENT")  # 5: webhooks
 #: Columns added to tables of an older file, and the schema version that brought them:
 #: 2 the ingest counters, 3 the temperature's standard deviation (NULL in older rows) and
 #: its rollup (older blocks have no rows with one: 0 and 0), 4 the fraction of samples
