@@ -70,7 +70,7 @@ class WebhookDispatcher:
             try:
                 free = CONCURRENCY - len(self._inflight)
                 if free > 0:
-                    lease = self.timeout_s + 30.0  # the attempt, and its settling
+                    lease = self.timeout_s + 5.0  # the attempt, and its settling
                     claimed = await anyio.to_thread.run_sync(
                         self.store.claim_deliveries, time.time(), lease, free)  # fmt: skip
                     for d in claimed:
