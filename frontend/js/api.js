@@ -200,3 +200,16 @@ export async function getSchemas() {
   }
   return schemas;
 }
+
+/** How PLCs and SCADA connect: `{opcua: {url, security, certificate_sha1, ...} | null}`. */
+export const getPlant = () => request("GET", "/plant");
+
+/** Alarm webhooks (admin): the secret comes back once, from `createWebhook`. */
+export const listWebhooks = () => request("GET", "/webhooks");
+export const createWebhook = (body) => request("POST", "/webhooks", body);
+export const patchWebhook = (id, patch) => request("PATCH", `/webhooks/${enc(id)}`, patch);
+export const deleteWebhook = (id) => request("DELETE", `/webhooks/${enc(id)}`);
+export const testWebhook = (id) => request("POST", `/webhooks/${enc(id)}/test`);
+/** A webhook's deliveries, newest first, each with its attempts. */
+export const webhookDeliveries = (id, limit = 50) =>
+  request("GET", `/webhooks/${enc(id)}/deliveries?limit=${limit}`);

@@ -1,10 +1,12 @@
-// Entry point: checks the session's token, then routes "#/" to the fleet page and
-// "#/drive/<id>" to a drive's page; without a valid token it shows the sign-in form.
+// Entry point: checks the session's token, then routes "#/" to the fleet page,
+// "#/drive/<id>" to a drive's page and "#/settings" to the settings (OPC UA, webhooks);
+// without a valid token it shows the sign-in form.
 
 import { onUnauthorized, session, whoami } from "./api.js";
 import { DrivePage } from "./views/drive.js";
 import { FleetPage } from "./views/fleet.js";
 import { LoginPage } from "./views/login.js";
+import { SettingsPage } from "./views/settings.js";
 import { Shell } from "./views/shell.js";
 
 const shell = new Shell(document);
@@ -31,7 +33,9 @@ async function route() {
   if (mine !== generation) return;
   shell.setUser(me, () => { session.signOut(); route(); });
   const m = /^#\/drive\/(.+)$/.exec(location.hash);
-  page = m ? new DrivePage(shell, decodeURIComponent(m[1]), me) : new FleetPage(shell, me);
+  if (m) page = new DrivePage(shell, decodeURIComponent(m[1]), me);
+  else if (location.hash === "#/settings") page = new SettingsPage(shell, me);
+  else page = new FleetPage(shell, me);
 }
 
 onUnauthorized(() => route());

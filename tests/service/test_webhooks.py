@@ -9,10 +9,8 @@ clears it).
 from __future__ import annotations
 
 import json
-import threading
 import time
 from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -23,66 +21,13 @@ from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.service.webhooks.signing import verify
 from dcmonitor.simulation.ripple_plant import synthetic_run
 from serving import ServeProcess, authorized, free_port
+from webhook_receiver import Receiver
 
 RUN = synthetic_run(MotorParameters(), 120.0, noise_seed=7)
 LOW = {"warning_rise_k": 0.05, "trip_rise_k": 100.0}  # below the rise: a warning
 HIGH = {"warning_rise_k": 50.0, "trip_rise_k": 100.0}  # far above it: cleared
 FAST_RETRIES = {"DCMONITOR_WEBHOOK_TIMEOUT_S": "1", "DCMONITOR_WEBHOOK_RETRY_BASE_S": "0.2",
                 "DCMONITOR_WEBHOOK_RETRY_MAX_S": "0.5"}  # fmt: skip
-
-
-class Receiver:
-    """A webhook receiver on a free port: ``mode`` is fail (HTTP 500), ok (204) or hang
-    (no answer until :meth:`release`). Keeps every request it was sent."""
-
-    def __init__(self, port: int | None = None) -> None:
-        self.mode = "ok"
-        self.requests: list[tuple[dict[str, str], bytes, float]] = []
-        self.hanging = 0  # requests held now
-        self.hung = 0  # requests held so far
-        self._release = threading.Event()
-        receiver = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:  # noqa: N802 (the stdlib's name)
-                body = self.rfile.read(int(self.headers["content-length"]))
-                receiver.requests.append(({k.lower(): v for k, v in self.headers.items()}, body,
-                                          time.time()))  # fmt: skip
-                if receiver.mode == "hang":
-                    receiver.hanging += 1
-                    receiver.hung += 1
-                    receiver._release.wait(60)
-                    receiver.hanging -= 1
-                    return  # the connection closes without an answer
-                self.send_response(500 if receiver.mode == "fail" else 204)
-                self.end_headers()
-
-            def log_message(self, *args: Any) -> None:
-                pass
-
-        self.port = port or free_port()
-        self.server = ThreadingHTTPServer(("127.0.0.1", self.port), Handler)
-        self.server.daemon_threads = True
-        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-        self.thread.start()
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}/hooks/dcmonitor"
-
-    def release(self) -> None:
-        self._release.set()
-
-    def close(self) -> None:
-        self.release()
-        self.server.shutdown()
-        self.server.server_close()
-
-    def by_key(self) -> dict[str, list[bytes]]:
-        out: dict[str, list[bytes]] = {}
-        for headers, body, _ in self.requests:
-            out.setdefault(headers["idempotency-key"], []).append(body)
-        return out
 
 
 @pytest.fixture
@@ -188,6 +133,15 @@ def test_every_alarm_change_arrives_through_failure_recovery_and_a_hung_receiver
         assert payload["alarm"]["kind"] == "temperature" and payload["alarm"]["unit"] == "K"
         alarms = server.http.get("/api/v1/alarms", params={"drive_id": "mill1"}).json()
         assert len(alarms) == 3 and all(a["cleared_at"] is not None for a in alarms)
+        # The attempts, counted for Prometheus (and the Grafana dashboard) by outcome.
+        text = server.http.get("/metrics").text
+        metrics = dict(line.rsplit(" ", 1) for line in text.splitlines()
+                       if line.startswith("dcmonitor_webhook_attempts_total"))  # fmt: skip
+        attempts = sum(len(d["attempts"]) for d in deliveries)
+        assert float(metrics['dcmonitor_webhook_attempts_total{outcome="delivered"}']) == 6
+        assert (
+            float(metrics['dcmonitor_webhook_attempts_total{outcome="retrying"}']) == attempts - 6
+        )
     finally:
         server.close()
 

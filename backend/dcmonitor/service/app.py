@@ -36,6 +36,7 @@ from dcmonitor.service.routes import (
     ingest,
     live,
     operations,
+    plant,
     readings,
     session,
     stream,
@@ -196,23 +197,25 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
                                            settings.webhook_expire_s,
                                            settings.webhook_retry_base_s,
                                            settings.webhook_retry_max_s)  # fmt: skip
+            counter = fleet.metrics.webhooks
+            dispatcher.on_attempt = lambda outcome: counter.labels(outcome).inc()
             dispatcher.start()
             fleet.on_alarms = dispatcher.poke
         app.state.webhooks = dispatcher
-        plant = None
+        opcua = None
         if settings.opcua_url and first:  # one OPC UA server per node, whatever owns a drive
             from dcmonitor.service.opcua.server import OpcUaServer
 
             settings.check_opcua()
-            plant = OpcUaServer(settings.opcua_url, settings.opcua_cert_dir, fleet,
+            opcua = OpcUaServer(settings.opcua_url, settings.opcua_cert_dir, fleet,
                                 app.state.auth, insecure=settings.opcua_insecure,
                                 stale_s=settings.opcua_stale_s)  # fmt: skip
-            await plant.start()
+            await opcua.start()
         try:
             yield
         finally:
-            if plant is not None:
-                await plant.stop()
+            if opcua is not None:
+                await opcua.stop()
             if dispatcher is not None:
                 await dispatcher.stop()
             if mqtt_ingest is not None:
@@ -229,7 +232,7 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
                   dependencies=[Depends(refuse_unknown_query)], responses=ERROR_RESPONSES,
                   max_body_size=settings.max_body_bytes)  # fmt: skip
     routers = (session, drives, commissioning, ingest, readings, stream, alarms, live,
-               operations, webhooks)  # fmt: skip
+               operations, webhooks, plant)  # fmt: skip
     for module in routers:
         router = module.router
         app.include_router(router)

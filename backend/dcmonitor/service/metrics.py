@@ -18,6 +18,8 @@ from prometheus_client.registry import Collector
 
 #: Why a batch was refused, as the ``reason`` label.
 REASONS = ("invalid", "time_went_back", "unknown_drive", "forbidden", "storage", "too_large")
+#: A webhook delivery attempt's outcome, as the ``outcome`` label.
+WEBHOOK_OUTCOMES = ("delivered", "retrying", "expired")
 
 
 class Metrics:
@@ -39,8 +41,13 @@ class Metrics:
             buckets=(0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5),
             registry=self.registry,
         )
+        self.webhooks = Counter("dcmonitor_webhook_attempts",
+                                "webhook delivery attempts, by outcome (delivered, retrying, "
+                                "expired)", ["outcome"], registry=self.registry)  # fmt: skip
         for reason in REASONS:
             self.rejected.labels(reason)  # exported at 0 from the start
+        for outcome in WEBHOOK_OUTCOMES:
+            self.webhooks.labels(outcome)
         self.registry.register(_FleetCollector(fleet_view))
 
     def ingested(self, duplicate: bool, samples: int, transport: str, seconds: float) -> None:
@@ -57,7 +64,14 @@ class Metrics:
         """``[name, labels, value]`` of every counter and histogram sample (``_created``
         left out): what another process of a sharded service adds to its own."""
         out: list[list[Any]] = []
-        for metric in (self.samples, self.batches, self.duplicates, self.rejected, self.latency):
+        for metric in (
+            self.samples,
+            self.batches,
+            self.duplicates,
+            self.rejected,
+            self.latency,
+            self.webhooks,
+        ):
             for fam in metric.collect():
                 out.extend([x.name, x.labels, x.value] for x in fam.samples
                            if not x.name.endswith("_created"))  # fmt: skip

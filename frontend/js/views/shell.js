@@ -19,13 +19,14 @@ export class Shell {
     if (me.token_id) this.user.append(el("button", { type: "button", onclick: onSignOut }, "sign out"));
   }
 
-  /** "connecting" | "live" | "reconnecting" (with `info.inMs`) */
+  /** "connecting" | "live" | "reconnecting" (with `info.inMs`) | "none" (a page with nothing live) */
   setStatus(state, info = {}) {
     const text = {
       connecting: "connecting…",
       live: "live",
       reconnecting: `connection lost — reconnecting${info.inMs ? ` in ${(info.inMs / 1000).toFixed(1)} s` : "…"}`,
-    }[state] || state;
+      none: "",
+    }[state] ?? state;
     setText(this.status, text);
     setClass(this.status, `connection connection-${state}`);
     this.status.dataset.state = state;

@@ -37,7 +37,6 @@ from typing import Any
 
 from asyncua import ua
 from asyncua.common.node import Node
-from asyncua.crypto import uacrypto
 from asyncua.crypto.cert_gen import setup_self_signed_certificate
 from asyncua.crypto.permission_rules import USER_TYPES, SimpleRoleRuleset, User, UserRole
 from asyncua.server.server import Server
@@ -45,6 +44,7 @@ from asyncua.server.user_managers import UserManager
 from asyncua.ua.attribute_ids import AttributeIds
 from asyncua.ua.object_ids import ObjectIds
 from asyncua.ua.status_codes import StatusCodes
+from cryptography import x509
 from cryptography.hazmat.primitives import hashes
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
@@ -68,6 +68,23 @@ _INITIAL = {"double": 0.0, "int32": 0, "boolean": False}
 _GOOD = ua.StatusCode(StatusCodes.Good)
 _WAITING = ua.StatusCode(StatusCodes.BadWaitingForInitialData)
 _STALE = ua.StatusCode(StatusCodes.BadNoCommunication)
+
+
+def thumbprint(der: bytes) -> str:
+    """A certificate's SHA-1 thumbprint (hex, colons): what an OPC UA client shows when it
+    asks whether to trust the server."""
+    return x509.load_der_x509_certificate(der).fingerprint(hashes.SHA1()).hex(":")
+
+
+def describe(url: str, cert_dir: Path, insecure: bool, stale_s: float) -> dict[str, Any]:
+    """How a client connects (``GET /api/v1/plant``), from the settings and the kept
+    certificate: the same answer from every process of a sharded service."""
+    cert = cert_dir / "server-cert.der"
+    return {"url": url, "namespace_uri": NAMESPACE_URI,
+            "security": ["Basic256Sha256 SignAndEncrypt"] + (["None"] if insecure else []),
+            "certificate_sha1": thumbprint(cert.read_bytes()) if cert.is_file() else None,
+            "stale_s": stale_s, "browse_path": "Objects/Drives/<drive id>/<quantity>",
+            "user": "a viewer or admin token's id; password: the token"}  # fmt: skip
 
 
 class TokenUsers(UserManager):
@@ -187,9 +204,8 @@ class OpcUaServer:
         key.chmod(0o600)
         await self._server.load_certificate(str(cert))
         await self._server.load_private_key(str(key))
-        loaded = await uacrypto.load_certificate(str(cert))
         log.info("OPC UA application certificate %s, SHA-1 thumbprint %s", cert,
-                 loaded.fingerprint(hashes.SHA1()).hex(":"))  # fmt: skip
+                 thumbprint(cert.read_bytes()))  # fmt: skip
 
     # -- the drives ---------------------------------------------------------------------
 

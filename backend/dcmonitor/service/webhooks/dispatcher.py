@@ -16,6 +16,7 @@ import asyncio
 import contextlib
 import logging
 import time
+from collections.abc import Callable
 
 import anyio.to_thread
 import httpx2 as httpx
@@ -46,6 +47,8 @@ class WebhookDispatcher:
         self._task: asyncio.Task[None] | None = None
         self._http = httpx.AsyncClient(timeout=timeout_s, follow_redirects=False,
                                        headers={"user-agent": USER_AGENT})  # fmt: skip
+        #: Called with each attempt's outcome: delivered, retrying or expired (metrics).
+        self.on_attempt: Callable[[str], None] | None = None
 
     def start(self) -> None:
         self._task = asyncio.create_task(self._run())
@@ -116,6 +119,9 @@ class WebhookDispatcher:
             log.warning("webhook %s: delivery %s attempt %d failed (%s); %s", d.webhook_id,
                         d.key, d.attempt, error,
                         "retrying" if next_at is not None else "expired")  # fmt: skip
+        if self.on_attempt is not None:
+            self.on_attempt("delivered" if delivered else
+                            "retrying" if next_at is not None else "expired")  # fmt: skip
         attempt = Attempt(d.attempt, now, duration, status, error)
         try:
             await anyio.to_thread.run_sync(self.store.settle_delivery, d, attempt, delivered,
