@@ -11,10 +11,11 @@ import asyncio
 import os
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Coroutine, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx2 as httpx
 import numpy as np
@@ -34,6 +35,7 @@ STALE_S = 4.0
 BATCH_S = 0.2  # a gateway's batch: 200 interval means at 1 kHz
 RUN = synthetic_run(MotorParameters(), 30.0, noise_seed=3)
 CLIENT_URI = "urn:dcmonitor:test-client"
+T = TypeVar("T")
 
 
 class Plant:
@@ -47,7 +49,7 @@ class Plant:
                                    DCMONITOR_OPCUA_STALE_S=str(STALE_S))  # fmt: skip
         self.viewer = self.server.token("viewer")
         self.client_key, self.client_cert = tmp / "client-key.pem", tmp / "client-cert.der"
-        asyncio.run(setup_self_signed_certificate(
+        run_async(setup_self_signed_certificate(
             self.client_key, self.client_cert, CLIENT_URI, "localhost",
             [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "test client"}))  # fmt: skip
 
@@ -79,6 +81,13 @@ class Plant:
             c.set_user(token_id(token) if user is None else user)
             c.set_password(token)
         return c
+
+
+def run_async(coro: Coroutine[Any, Any, T]) -> T:
+    """``asyncio.run`` on a thread of its own: the browser tests' Playwright keeps an event
+    loop running on this one for the whole session."""
+    with ThreadPoolExecutor(1) as ex:
+        return ex.submit(asyncio.run, coro).result()
 
 
 def token_id(token: str) -> str:
@@ -155,7 +164,7 @@ def test_each_drive_is_an_object_with_its_quantities_units_and_name(plant: Plant
                 assert eu.NamespaceUri == "http://www.opcfoundation.org/UA/units/un/cefact"
             assert (await children["temperature_c"].read_data_type()).Identifier == 11  # Double
 
-    asyncio.run(browse())
+    run_async(browse())
 
 
 async def wait_for_node(c: Client, drive_id: str, timeout_s: float = 10.0) -> Any:
@@ -189,7 +198,7 @@ def test_values_are_the_rest_estimates_stamped_with_their_samples_time(plant: Pl
             assert all(dv.StatusCode.is_good() for dv in dvs)
             assert rest["observable"] and rest["temperature_c"] > 0  # a real, running drive
 
-    asyncio.run(read())
+    run_async(read())
 
 
 def test_a_subscription_follows_a_streaming_gateway_and_stale_data_turns_bad(plant: Plant) -> None:
@@ -222,7 +231,7 @@ def test_a_subscription_follows_a_streaming_gateway_and_stale_data_turns_bad(pla
             assert dv.Value.Value is None and abs(seconds(dv) - acks[-1]["t"]) < 1e-6
             return acks, len(acks)
 
-    acks, n = asyncio.run(run())
+    acks, n = run_async(run())
     by_t = {a["t"]: a["temperature_c"] for a in acks}
     seen = {round(t, 6): v for t, v, _ in got}
     # Every update is an estimate the gateway was acknowledged, and most of the batches
@@ -283,7 +292,7 @@ def test_sessions_need_a_viewer_or_admin_token_as_user_and_password(plant: Plant
             assert all(t.TokenType == ua.UserTokenType.UserName
                        for e in endpoints for t in e.UserIdentityTokens)  # fmt: skip
 
-    asyncio.run(run())
+    run_async(run())
 
 
 def test_writes_are_refused(plant: Plant) -> None:
@@ -299,7 +308,7 @@ def test_writes_are_refused(plant: Plant) -> None:
             after = await node.read_data_value(raise_on_bad_status=False)
             assert after.Value == before.Value
 
-    asyncio.run(run())
+    run_async(run())
 
 
 async def _ready(c: Client, drive_id: str) -> Client:
@@ -329,7 +338,7 @@ def test_objects_follow_drives_created_renamed_and_deleted(plant: Plant) -> None
                 assert time.monotonic() < deadline, "not removed"
                 await asyncio.sleep(0.2)
 
-    asyncio.run(run())
+    run_async(run())
 
 
 def test_the_certificate_is_made_once_and_kept_across_restarts(plant: Plant) -> None:
@@ -338,12 +347,12 @@ def test_the_certificate_is_made_once_and_kept_across_restarts(plant: Plant) -> 
             endpoints = await c.get_endpoints()
             return bytes(endpoints[0].ServerCertificate)
 
-    first = asyncio.run(server_cert())
+    first = run_async(server_cert())
     assert first == (plant.cert_dir / "server-cert.der").read_bytes()
     assert (plant.cert_dir / "server-key.pem").stat().st_mode & 0o077 == 0  # the key: private
     plant.server.stop()
     plant.start()
-    assert asyncio.run(server_cert()) == first
+    assert run_async(server_cert()) == first
 
 
 def test_a_sharded_service_serves_every_drive_from_its_first_process(tmp_path: Path) -> None:
@@ -378,7 +387,7 @@ def test_a_sharded_service_serves_every_drive_from_its_first_process(tmp_path: P
                         await asyncio.sleep(0.1)
                     assert [dv.Value.Value for dv in dvs] == values(rest[d]), d
 
-        asyncio.run(read())
+        run_async(read())
     finally:
         p.server.close()
 
