@@ -4,6 +4,8 @@
 # Settings: every DCMONITOR_* variable of the README can be added to backend.environment.
 # OPC UA for the plant's PLCs and SCADA: opc.tcp://localhost:4840/dcmonitor (README,
 # "Connecting the plant"); its certificate is kept in the opcua-certs volume.
+# Grafana over the Prometheus metrics, on http://localhost:3000 (dashboard "dcmonitor"):
+#   DCMONITOR_METRICS_TOKEN=<a viewer token> docker compose --profile monitoring up -d
 # Scale-out (docs/scale-out.md): docker compose --profile scale-out up -d adds NATS with
 # JetStream, an ingest and API node on port 8001 and two workers, on the same PostgreSQL.
 name: dcmonitor
@@ -108,7 +110,46 @@ services:
     stop_grace_period: 30s  # SIGTERM hands the partitions back
     restart: unless-stopped
 
+  prometheus:
+    image: prom/prometheus:v2.53.0
+    profiles: ["monitoring"]
+    command: ["--config.file=/etc/prometheus/prometheus.yml", "--storage.tsdb.retention.time=30d"]
+    volumes:
+      - ./deploy/prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - prometheus-data:/prometheus
+    secrets:
+      - metrics_token
+    depends_on:
+      backend:
+        condition: service_healthy
+    restart: unless-stopped
+
+  grafana:
+    image: grafana/grafana:11.1.0
+    profiles: ["monitoring"]
+    environment:
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
+      GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/dcmonitor.json
+    volumes:
+      - ./deploy/grafana/provisioning:/etc/grafana/provisioning:ro
+      - ./deploy/grafana/dashboards:/var/lib/grafana/dashboards:ro
+      - grafana-data:/var/lib/grafana
+    ports:
+      - "${GRAFANA_PUBLISH:-127.0.0.1:3000}:3000"
+    depends_on:
+      - prometheus
+    restart: unless-stopped
+
+secrets:
+  # A viewer token for Prometheus to scrape /metrics with:
+  #   export DCMONITOR_METRICS_TOKEN=$(docker compose exec backend dcmonitor token create \
+  #     --role viewer --label prometheus | tail -n 1)
+  metrics_token:
+    environment: DCMONITOR_METRICS_TOKEN
+
 volumes:
   db-data:
   nats-data:
   opcua-certs:
+  prometheus-data:
+  grafana-data:

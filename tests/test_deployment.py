@@ -8,7 +8,9 @@ profile's command streams to it.
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -32,7 +34,8 @@ def _compose() -> dict[str, Any]:
 def test_compose_has_the_backend_a_database_with_a_volume_and_a_simulator_profile() -> None:
     c = _compose()
     services = c["services"]
-    assert set(services) == {"db", "backend", "simulator", "nats", "ingest", "worker"}
+    assert set(services) == {"db", "backend", "simulator", "nats", "ingest", "worker",
+                             "prometheus", "grafana"}  # fmt: skip
     db, backend, sim = services["db"], services["backend"], services["simulator"]
     assert db["image"].startswith("postgres:")
     assert any(v.endswith(":/var/lib/postgresql/data") for v in db["volumes"])
@@ -74,6 +77,57 @@ def test_compose_scale_out_profile_runs_nats_an_ingest_node_and_workers() -> Non
             "DCMONITOR_DATABASE_URL"]  # fmt: skip
         assert s["depends_on"]["db"]["condition"] == "service_healthy"
     assert worker["deploy"]["replicas"] >= 2
+
+
+def _dashboard() -> dict[str, Any]:
+    data: dict[str, Any] = json.loads(
+        (ROOT / "deploy/grafana/dashboards/dcmonitor.json").read_text())  # fmt: skip
+    return data
+
+
+def _mounted(service: dict[str, Any], inside: str) -> Path:
+    """The repository folder or file a service mounts at ``inside``."""
+    for v in service["volumes"]:
+        parts = v.split(":")
+        if parts[1] == inside:
+            assert parts[0].startswith("./"), v
+            return ROOT / parts[0]
+    raise AssertionError(f"nothing mounted at {inside}")
+
+
+def test_compose_monitoring_profile_provisions_grafana_over_prometheus() -> None:
+    c = _compose()
+    prom, graf = c["services"]["prometheus"], c["services"]["grafana"]
+    assert prom["profiles"] == graf["profiles"] == ["monitoring"]
+    config = yaml.safe_load(_mounted(prom, "/etc/prometheus/prometheus.yml").read_text())
+    (job,) = config["scrape_configs"]
+    assert job["static_configs"][0]["targets"] == ["backend:8000"]
+    assert job["metrics_path"] == "/metrics"
+    # /metrics needs a viewer token: the compose secret, where Prometheus reads it.
+    assert job["authorization"]["credentials_file"] == "/run/secrets/metrics_token"
+    assert prom["secrets"] == ["metrics_token"] and "metrics_token" in c["secrets"]
+    provisioning = _mounted(graf, "/etc/grafana/provisioning")
+    (source,) = yaml.safe_load((provisioning / "datasources/prometheus.yml").read_text())[
+        "datasources"]  # fmt: skip
+    assert source["url"] == "http://prometheus:9090" and source["type"] == "prometheus"
+    (provider,) = yaml.safe_load((provisioning / "dashboards/dcmonitor.yml").read_text())[
+        "providers"]  # fmt: skip
+    dashboards = _mounted(graf, provider["options"]["path"])
+    assert (dashboards / "dcmonitor.json").is_file()
+    # Every panel (and the drive variable) reads the provisioned data source.
+    d = _dashboard()
+    uids = {p["datasource"]["uid"] for p in d["panels"]} | {
+        t["datasource"]["uid"] for p in d["panels"] for t in p["targets"]}  # fmt: skip
+    uids |= {v["datasource"]["uid"] for v in d["templating"]["list"]}
+    assert uids == {source["uid"]}
+    assert len({p["id"] for p in d["panels"]}) == len(d["panels"])
+
+
+def dashboard_metrics() -> set[str]:
+    """The metric names the Grafana dashboard's queries use."""
+    exprs = [t["expr"] for p in _dashboard()["panels"] for t in p["targets"]]
+    exprs += [v["definition"] for v in _dashboard()["templating"]["list"]]
+    return {m for e in exprs for m in re.findall(r"\b(dcmonitor_[a-z0-9_]+)", e)}
 
 
 def test_dockerfile_runs_as_a_user_with_a_healthcheck() -> None:
@@ -136,6 +190,12 @@ def test_what_compose_starts_runs_natively(tmp_path: Path) -> None:
             assert {d["id"] for d in drives} == {"mill-1", "extruder-2"}
             est = server.http.get("/api/v1/drives/mill-1/estimate").json()
             assert est["speed_rad_s"] > 5.0  # it ran, on PostgreSQL
+            # Every metric the Grafana dashboard queries is one the service exports.
+            exported = {line.split("{")[0].split(" ")[0] for line in
+                        server.http.get("/metrics").text.splitlines()
+                        if line and not line.startswith("#")}  # fmt: skip
+            used = dashboard_metrics()
+            assert len(used) >= 10 and used <= exported, used - exported
             # Its OPC UA server listens, with a certificate made where the volume is.
             ua_port = int(env["DCMONITOR_OPCUA_URL"].rsplit(":", 1)[1].split("/")[0])
             socket.create_connection(("127.0.0.1", ua_port), timeout=5).close()

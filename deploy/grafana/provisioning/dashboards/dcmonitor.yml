@@ -1,0 +1,10 @@
+# Loads the dashboards of deploy/grafana/dashboards (mounted at /var/lib/grafana/dashboards).
+apiVersion: 1
+providers:
+  - name: dcmonitor
+    folder: dcmonitor
+    type: file
+    disableDeletion: true
+    allowUiUpdates: false
+    options:
+      path: /var/lib/grafana/dashboards
