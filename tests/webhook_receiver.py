@@ -20,6 +20,8 @@ class Receiver:
         self.requests: list[tuple[dict[str, str], bytes, float]] = []
         self.hanging = 0  # requests held now
         self.hung = 0  # requests held so far
+        #: In "ok" mode, refuse (HTTP 500) this many first attempts of each delivery.
+        self.fail_attempts = 0
         self._release = threading.Event()
         receiver = self
 
@@ -34,7 +36,10 @@ class Receiver:
                     receiver._release.wait(60)
                     receiver.hanging -= 1
                     return  # the connection closes without an answer
-                self.send_response(500 if receiver.mode == "fail" else 204)
+                key = self.headers.get("idempotency-key")
+                tries = sum(h.get("idempotency-key") == key for h, _, _ in receiver.requests)
+                failing = receiver.mode == "fail" or tries <= receiver.fail_attempts
+                self.send_response(500 if failing else 204)
                 self.end_headers()
 
             def log_message(self, *args: Any) -> None:

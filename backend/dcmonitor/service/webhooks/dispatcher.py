@@ -128,3 +128,6 @@ class WebhookDispatcher:
                                            next_at)  # fmt: skip
         except Exception:  # noqa: BLE001 (the claim runs out; the delivery is tried again)
             log.exception("webhooks: recording delivery %s failed", d.key)
+            return
+        if next_at is not None:  # on time, not at the next poll after it
+            asyncio.get_running_loop().call_later(max(0.0, next_at - time.time()), self.poke)
