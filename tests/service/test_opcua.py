@@ -8,6 +8,7 @@ gateway does: an estimate's age decides its OPC UA status.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import socket
 import time
@@ -293,6 +294,42 @@ def test_sessions_need_a_viewer_or_admin_token_as_user_and_password(plant: Plant
                        for e in endpoints for t in e.UserIdentityTokens)  # fmt: skip
 
     run_async(run())
+
+
+def test_a_revoked_token_loses_its_open_session(plant: Plant) -> None:
+    create(plant, "mill6")
+    token = plant.server.token("viewer")
+
+    async def run() -> None:
+        async with await plant.client(token=token) as c:
+            node = await drive_node(await _ready(c, "mill6"), "mill6", "temperature_c")
+            await node.read_data_value(raise_on_bad_status=False)  # it reads
+            revoke(plant, token_id(token))
+            deadline = time.monotonic() + 10
+            while True:
+                try:
+                    await node.read_data_value(raise_on_bad_status=False)
+                except (UaError, ConnectionError, TimeoutError):
+                    break  # the session is gone
+                assert time.monotonic() < deadline, "still reading with a revoked token"
+                await asyncio.sleep(0.2)
+        # ... and it cannot come back.
+        c = await plant.client(token=token)
+        with pytest.raises(UaError):
+            await c.connect()
+        with contextlib.suppress(Exception):
+            await c.disconnect()
+
+    run_async(run())
+
+
+def revoke(plant: Plant, tid: str) -> None:
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).parent / "dcmonitor"
+    subprocess.run([str(exe), "token", "revoke", tid], env=plant.server.env, check=True,
+                   capture_output=True)  # fmt: skip
 
 
 def test_writes_are_refused(plant: Plant) -> None:

@@ -35,6 +35,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import anyio.to_thread
 from asyncua import ua
 from asyncua.common.node import Node
 from asyncua.crypto.cert_gen import setup_self_signed_certificate
@@ -147,6 +148,7 @@ class OpcUaServer:
                  insecure: bool = False, stale_s: float = 10.0) -> None:  # fmt: skip
         self.url, self.cert_dir, self.fleet = url, cert_dir, fleet
         self.insecure, self.stale_s = insecure, stale_s
+        self._auth = auth
         self._server = Server(user_manager=TokenUsers(auth, secure_only=not insecure))
         self._drives: dict[str, _Drive] = {}
         self._ns = 0
@@ -343,13 +345,29 @@ class OpcUaServer:
                     if est["drive_id"] in self._drives:
                         await self._write(est["drive_id"], est)
 
+    async def _close_revoked(self) -> None:
+        """A session whose token was revoked is closed (within a sweep), as the REST API
+        and the WebSockets refuse it within a second."""
+        sessions = [x for x in getattr(self._server.iserver, "_external_sessions", {}).values()
+                    if x.user is not None and x.user.name]  # fmt: skip
+        if not sessions:
+            return
+        tokens = await anyio.to_thread.run_sync(self._auth.store.list_tokens)
+        revoked = {t.id for t in tokens if t.revoked_at is not None}
+        for x in sessions:
+            if x.user.name in revoked:
+                log.warning("OPC UA session of token %s closed: the token was revoked",
+                            x.user.name)  # fmt: skip
+                await x.close_session()
+
     async def _sweep(self) -> None:
         """Every ``SWEEP_S``: the drives follow the fleet, and a drive whose newest data is
-        older than ``stale_s`` turns BadNoCommunication."""
+        older than ``stale_s`` turns BadNoCommunication; sessions of revoked tokens close."""
         while True:
             await asyncio.sleep(SWEEP_S)
             try:
                 await self.sync_drives()
+                await self._close_revoked()
                 now = time.time()
                 for drive_id, d in list(self._drives.items()):
                     if d.t is not None and not d.stale and now - d.t > self.stale_s:
