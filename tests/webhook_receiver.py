@@ -22,6 +22,8 @@ class Receiver:
         self.hung = 0  # requests held so far
         #: In "ok" mode, refuse (HTTP 500) this many first attempts of each delivery.
         self.fail_attempts = 0
+        #: Answer this late, s (a slow receiver).
+        self.delay_s = 0.0
         self._release = threading.Event()
         receiver = self
 
@@ -39,6 +41,7 @@ class Receiver:
                 key = self.headers.get("idempotency-key")
                 tries = sum(h.get("idempotency-key") == key for h, _, _ in receiver.requests)
                 failing = receiver.mode == "fail" or tries <= receiver.fail_attempts
+                time.sleep(receiver.delay_s)
                 self.send_response(500 if failing else 204)
                 self.end_headers()
 

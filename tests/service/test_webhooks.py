@@ -84,7 +84,7 @@ def log(server: ServeProcess, hook_id: str) -> list[dict[str, Any]]:
     return list(reversed(r.json()))  # oldest first
 
 
-def test_every_alarm_change_arrives_through_failure_recovery_and_a_hung_receiver(
+def test_every_alarm_change_arrives_through_failure_a_hung_receiver_recovery_and_slowness(
     tmp_path: Path, receiver: Receiver
 ) -> None:
     server = ServeProcess(tmp_path / "hooks.db", **FAST_RETRIES).start()
@@ -111,8 +111,17 @@ def test_every_alarm_change_arrives_through_failure_recovery_and_a_hung_receiver
         receiver.release()
         wait_for("all delivered", lambda: [d["status"] for d in log(server, hook["id"])]
                  == ["delivered"] * 6)  # fmt: skip
+        # Recovered, then slow, but within the 1 s timeout: delivered at the first attempt.
+        receiver.delay_s = 0.6
+        drive.toggle(LOW)
+        drive.toggle(HIGH)
+        wait_for("the slow ones", lambda: [d["status"] for d in log(server, hook["id"])]
+                 == ["delivered"] * 8)  # fmt: skip
         deliveries = log(server, hook["id"])
-        assert [d["event"] for d in deliveries] == ["alarm.raised", "alarm.cleared"] * 3
+        for d in deliveries[6:]:
+            (a,) = d["attempts"]
+            assert a["status"] == 204 and a["duration_s"] >= 0.6
+        assert [d["event"] for d in deliveries] == ["alarm.raised", "alarm.cleared"] * 4
         first = deliveries[0]
         statuses = [a["status"] for a in first["attempts"]]
         assert statuses[:3] == [500, 500, 500] and statuses[-1] == 204
@@ -132,7 +141,7 @@ def test_every_alarm_change_arrives_through_failure_recovery_and_a_hung_receiver
         assert payload["type"] == "alarm.cleared" and payload["drive_id"] == "mill1"
         assert payload["alarm"]["kind"] == "temperature" and payload["alarm"]["unit"] == "K"
         alarms = server.http.get("/api/v1/alarms", params={"drive_id": "mill1"}).json()
-        assert len(alarms) == 3 and all(a["cleared_at"] is not None for a in alarms)
+        assert len(alarms) == 4 and all(a["cleared_at"] is not None for a in alarms)
         # The attempts, counted for Prometheus (and the Grafana dashboard) by outcome.
         text = server.http.get("/metrics").text
         metrics = dict(line.rsplit(" ", 1) for line in text.splitlines()
