@@ -347,6 +347,12 @@ class DriveEstimator:
         return math.sqrt(max(float(self._P[2, 2]), 0.0) + extra)
 
     # -- thermal limits ----------------------------------------------------------
+    @property
+    def thermal_motor(self) -> MotorParameters:
+        """The motor the thermal limits are computed with (at the drive's ambient, with the
+        thermal parameters refined in operation once applied)."""
+        return self._motor.at_ambient(self._ambient_c)
+
     def thermal_limits(self, theta_max_k: float) -> thermal.ThermalLimits:
         """Thermal current limits from the present estimate (model.md §7).
 

@@ -267,6 +267,7 @@ def forecast(p: MotorParameters, duty: DutyProfile, theta0_k: float, warning_ris
     if t.size > max_points:  # evenly thinned, the highest point of each stretch kept
         groups = np.array_split(np.arange(t.size), max_points)
         idx = np.array([g[np.argmax(rise[g])] for g in groups])
+        idx[0] = 0  # the projection starts at the present rise
         t, rise = t[idx], rise[idx]
     return DutyForecast(duty.period_s, peak, low, to_warning, to_trip,
                         duty_scale_limit(p, duty, trip_rise_k), t, rise)  # fmt: skip

@@ -11,6 +11,7 @@ import anyio.to_thread
 from fastapi import APIRouter, HTTPException, Query, Response
 
 from dcmonitor.service.deps import FleetDep, ReadableDriveDep, StoreDep
+from dcmonitor.service.forecast import duty_forecast
 from dcmonitor.service.history import to_csv, with_limits
 from dcmonitor.service.schemas import Estimate
 
@@ -23,6 +24,34 @@ async def get_estimate(drive: ReadableDriveDep, fleet: FleetDep) -> Estimate:
     if est is None:
         raise HTTPException(404, f"drive '{drive.drive_id}' has no samples yet")
     return est
+
+
+@router.get("/forecast")
+async def get_forecast(
+    drive: ReadableDriveDep,
+    fleet: FleetDep,
+    store: StoreDep,
+    window_s: Annotated[
+        float, Query(ge=60, le=3600, description="the recent duty to repeat, s (10 to 60 min)")
+    ] = 600.0,  # fmt: skip
+) -> dict[str, Any]:
+    """If the duty of the last ``window_s`` repeats: the temperature the motor settles at
+    (the cyclic steady state's peak and low, °C and K), the time to warning and to trip
+    (s; null: never; 0: there already), how far the duty's currents may be scaled and stay
+    under trip (``duty_scale_limit``, 1.12: +12 %; ``duty_margin_pct``), and the projected
+    temperature (``trajectory``: epoch s, °C) from the present estimate."""
+    est = await fleet.latest_estimate(drive.drive_id)
+    if est is None:
+        raise HTTPException(404, f"drive '{drive.drive_id}' has no samples yet")
+    rows = await anyio.to_thread.run_sync(store.history, drive.drive_id, est.t - window_s,
+                                          est.t)  # fmt: skip
+    cfg = drive.config
+    motor = drive.estimator.thermal_motor
+    try:
+        return await anyio.to_thread.run_sync(duty_forecast, motor, cfg.ambient_c, cfg.limits,
+                                              est, rows, window_s)  # fmt: skip
+    except ValueError as e:
+        raise HTTPException(404, f"drive '{drive.drive_id}': {e}") from None
 
 
 @router.get("/waveform")

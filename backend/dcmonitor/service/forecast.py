@@ -1,0 +1,56 @@
+"""The duty-cycle forecast of a drive: its recent duty (history rows) repeated from its
+present estimate (``physics/duty.py`` does the thermal model; this gathers the inputs)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from dcmonitor.physics.duty import DutyProfile, forecast
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.service.schemas import Estimate, ThermalLimitsConfig
+from dcmonitor.service.store import HistoryRow
+
+#: Segments the duty is averaged into, s (the thermal time constants are ~1 h).
+SEGMENT_S = 10.0
+
+
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def duty_forecast(motor: MotorParameters, ambient_c: float, limits: ThermalLimitsConfig,
+                  est: Estimate, rows: list[HistoryRow],
+                  window_s: float) -> dict[str, Any]:  # fmt: skip
+    """The forecast's JSON (``DutyForecast``'s fields, temperatures in °C too, ``null``
+    for never and for a runaway's steady state); ``ValueError`` with fewer than 2 rows."""
+    if len(rows) < 2:
+        raise ValueError(f"window_s: fewer than 2 history rows in the last {window_s:g} s")
+    t, i, w = (np.array(x, dtype=np.float64) for x in zip(
+        *((r.t, r.current_rms_a, r.speed_rad_s) for r in rows), strict=True))  # fmt: skip
+    duty = DutyProfile.from_samples(t, i, w, SEGMENT_S)
+    f = forecast(motor, duty, est.temperature_rise_k, limits.warning_rise_k, limits.trip_rise_k)
+    scale = f.duty_scale_limit
+    return {
+        "drive_id": est.drive_id, "t": est.t, "window_s": window_s,
+        "duty_start": rows[0].t, "duty_end": rows[-1].t, "period_s": f.period_s,
+        "rows": len(rows), "temperature_c": est.temperature_c,
+        "rise_k": est.temperature_rise_k, "warning_rise_k": limits.warning_rise_k,
+        "trip_rise_k": limits.trip_rise_k,
+        "cycle_peak_c": _maybe(f.cycle_peak_rise_k, ambient_c),
+        "cycle_min_c": _maybe(f.cycle_min_rise_k, ambient_c),
+        "cycle_peak_rise_k": _finite(f.cycle_peak_rise_k),
+        "cycle_min_rise_k": _finite(f.cycle_min_rise_k),
+        "time_to_warning_s": _finite(f.time_to_warning_s),
+        "time_to_trip_s": _finite(f.time_to_trip_s),
+        "duty_scale_limit": scale,
+        "duty_margin_pct": 100.0 * (scale - 1.0),
+        "trajectory": {"t": (est.t + f.t_s).tolist(),
+                       "temperature_c": (ambient_c + f.rise_k).tolist()},
+    }  # fmt: skip
+
+
+def _maybe(rise_k: float, ambient_c: float) -> float | None:
+    return ambient_c + rise_k if math.isfinite(rise_k) else None
