@@ -213,3 +213,8 @@ export const testWebhook = (id) => request("POST", `/webhooks/${enc(id)}/test`);
 /** A webhook's deliveries, newest first, each with its attempts. */
 export const webhookDeliveries = (id, limit = 50) =>
   request("GET", `/webhooks/${enc(id)}/deliveries?limit=${limit}`);
+
+/** If the duty of the last `windowS` s repeats: cyclic peak, times to warning and trip (s,
+ * null: never), the duty's margin and the projected temperature (epoch s, °C). */
+export const getForecast = (id, windowS) =>
+  request("GET", `/drives/${enc(id)}/forecast?window_s=${windowS}`);

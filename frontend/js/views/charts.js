@@ -38,7 +38,9 @@ export const BAND_NAME = `±${BAND_SIGMAS}σ of the estimate (°C)`;
 /** Legend name of the temperature held while the samples are implausible (tests use it). */
 export const HELD_NAME = "prediction, implausible data (°C)";
 // Temperature chart traces: the band's two edges first, drawn under the estimate.
-const T_BAND_LO = 0, T_BAND_HI = 1, T_OBSERVED = 2, T_MODEL = 3, T_HELD = 4;
+const T_BAND_LO = 0, T_BAND_HI = 1, T_OBSERVED = 2, T_MODEL = 3, T_HELD = 4, T_FORECAST = 5;
+/** Legend name of the duty forecast's projection (tests look the trace up by it). */
+export const FORECAST_NAME = "forecast at the recent duty (°C)";
 
 /** Whether an estimate (or history bucket) is held as a prediction for data quality. */
 const heldFor = (e) => Boolean(e.data_quality && (e.data_quality.held || !e.data_quality.plausible));
@@ -61,6 +63,7 @@ export class LiveCharts {
            { line: { color: "#888", dash: "dot" }, connectgaps: false }),
       line(HELD_NAME, "#d35400",
            { line: { color: "#d35400", dash: "dot", width: 2.5 }, connectgaps: false }),
+      line(FORECAST_NAME, "#8e44ad", { line: { color: "#8e44ad", dash: "dot", width: 2 } }),
     ], baseLayout("Armature temperature", "°C"), CONFIG);
     Plotly.newPlot(speedEl, [
       line("speed (rad/s)", "#2a7d2a"),
@@ -131,6 +134,11 @@ export class LiveCharts {
           lim("short_time_current_60s_a"), q.map((e) => e.current_rms_a)],
     }, [0, 1, 2, 3], n);
     return q.length;
+  }
+
+  /** The duty forecast's projection (epoch s, °C), replacing the last one. */
+  setForecast(t, temperatureC) {
+    Plotly.restyle(this.els[0], { x: [t.map(localIso)], y: [temperatureC] }, [T_FORECAST]);
   }
 
   /** Points drawn on the temperature chart (tests read this). */

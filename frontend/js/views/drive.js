@@ -11,6 +11,7 @@ import {
   HISTORY_QUANTITIES, LiveCharts, drawHistory, drawWaveform, onXRange, purge,
 } from "./charts.js";
 import { ConfigView } from "./config.js";
+import { ForecastView } from "./forecast.js";
 import { clear, el, setClass, setText } from "./dom.js";
 
 /** Live charts start with this much history, s. */
@@ -73,6 +74,8 @@ export class DrivePage {
     this.timers.push(setInterval(() => this._summary(this.est), 5000)); // staleness
     this.timers.push(setInterval(() => this.alarms.refresh(), 15000)); // others' acks
     this.timers.push(setInterval(() => this.calibration.refresh(), 15000));
+    this.timers.push(setInterval(() => this.forecast.refresh(), 30000)); // the duty moves on
+    this.forecast.refresh();
     this._waveform();
     this.alarms.refresh();
     this.calibration.refresh();
@@ -138,12 +141,14 @@ export class DrivePage {
     const commissioningBox = el("div", {});
     const refinementBox = el("div", {});
     const configBox = el("div", {});
+    const forecastBox = el("div", {});
     const admin = this.me.role === "admin";
     this.shell.root.append(
       el("header", { class: "drive-head" }, this.title, el("span", { class: "id" }, d.id), this.state,
          this.alarmBadge, this.qualityBadge),
       el("section", { class: "cards" }, ...Object.values(this.cards).map((c) => c.node)),
       el("section", { class: "charts" }, this.tempChart, this.speedChart, this.currentChart, this.waveChart),
+      el("section", { id: "forecast" }, el("h2", {}, "At this duty: will it trip, and when?"), forecastBox),
       el("section", { class: "history" }, el("h2", {}, "History"),
          el("div", { class: "toolbar" }, ...rangeButtons, el("label", {}, "from ", this.from),
             el("label", {}, "to ", this.to), custom, this.quantity, this.historyInfo),
@@ -164,6 +169,8 @@ export class DrivePage {
     };
     this.config = new ConfigView(configBox, d, admin, saved);
     this.refinement = new RefinementView(refinementBox);
+    this.forecast = new ForecastView(forecastBox, d.id,
+                                     (t, c) => this.charts && this.charts.setForecast(t, c));
     if (admin) {
       this.commissioning = new CommissioningView(commissioningBox, d.id, (drive) => {
         saved(drive);
