@@ -13,9 +13,9 @@ if TYPE_CHECKING:
 
 def compose(rt: DriveRuntime) -> dict[str, Any]:
     """The estimator's snapshot (its state vectors as numpy copies) with the cooling
-    detector's (``"cooling"``), the cold calibrator's (``"cold"``) and the Ra0 in use
+    detector's (``"cooling"``), the cold calibrator's (``"cold"``), the Ra0 in use
     (``"ra0"``: a calibration is committed with the batch that made it, even if the
-    drive's record is not updated yet)."""
+    drive's record is not updated yet) and the estimate's mean current."""
     snap = rt.estimator.snapshot(arrays=True)
     if rt.cooling is not None:
         snap["cooling"] = rt.cooling.snapshot()
@@ -25,6 +25,7 @@ def compose(rt: DriveRuntime) -> dict[str, Any]:
     snap["ra0"] = {"Ra0": rt.config.motor.Ra0,
                    "ra0_relative_sd": rt.config.estimator.ra0_relative_sd,
                    "replaced": rt.ra0_replaced}  # fmt: skip
+    snap["mean_current_a"] = rt.mean_current_a  # the estimate's, A
     return snap
 
 
@@ -51,6 +52,8 @@ def resume(rt: DriveRuntime, snap: dict[str, Any]) -> None:
         rt.apply_refinement()
     if isinstance(snap.get("cold"), dict):
         rt.cold.restore(snap["cold"])
+    mean = snap.get("mean_current_a")  # absent from older checkpoints
+    rt.mean_current_a = float(mean) if isinstance(mean, int | float) else None
 
 
 def adopt_ra0(rt: DriveRuntime, snap: dict[str, Any]) -> bool:

@@ -343,7 +343,7 @@ class Fleet:
                           time.time())  # fmt: skip
         new = self._build(drive_id, config)
         new.alarm_state = rt.alarm_state
-        new.recent = rt.recent
+        new.recent, new.mean_current_a = rt.recent, rt.mean_current_a
         new.applied = rt.applied
         new.start, new.resumed = rt.start, rt.resumed
         snap = checkpoint.for_estimator(rt.estimator.snapshot(), new.estimator)

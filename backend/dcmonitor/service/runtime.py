@@ -20,6 +20,7 @@ from dcmonitor.estimation.calibration import CALIBRATED_RA0_RELATIVE_SD
 from dcmonitor.estimation.cooling import CoolingMonitor
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.estimation.thermal_refinement import ThermalRefiner
+from dcmonitor.physics import thermal
 from dcmonitor.service import alarms as alarm_logic
 from dcmonitor.service import checkpoint
 from dcmonitor.service.batch import Batch
@@ -73,6 +74,8 @@ class DriveRuntime:
     raw: RawBuffer = field(default_factory=lambda: RawBuffer(0.0))
     #: Set by a batch whose cold calibration was applied: the store's record must follow.
     config_changed: bool = False
+    #: Mean armature current over the last ~1 s of samples, A (None until a batch).
+    mean_current_a: float | None = None
     #: The Ra0 (ohm) the last applied calibration replaced: a checkpoint whose record still
     #: holds it missed the record update; any other record Ra0 is an admin's choice.
     ra0_replaced: float | None = None
@@ -182,7 +185,11 @@ class DriveRuntime:
             return None
         x = est.state
         rise = float(x[2])
-        lim = est.thermal_limits(self.config.limits.trip_rise_k)
+        trip = self.config.limits.trip_rise_k
+        lim = est.thermal_limits(trip)
+        above = rise - trip if rise > trip else None
+        cooling = (thermal.cooling_time_s(est.thermal_motor, rise, trip, 0.0)
+                   if above is not None else None)  # fmt: skip
         current_rms, _ = est.operating_point
         dq = est.data_quality
         held = est.held
@@ -201,6 +208,7 @@ class DriveRuntime:
             temperature_sd_k=est.temperature_sd_k,
             current_a=float(x[0]),
             current_rms_a=current_rms,
+            current_mean_a=self.mean_current_a,
             # Over the last ~1 s, not at the last sample: in discontinuous conduction the
             # current is zero between pulses while the drive is loaded.
             observable=not self.resumed
@@ -211,6 +219,8 @@ class DriveRuntime:
                 short_time_current_60s_a=lim.short_time_current_60s_a,
                 short_time_current_600s_a=lim.short_time_current_600s_a,
                 time_to_limit_s=finite_or_none(lim.time_to_limit_s),
+                above_trip_k=above,
+                cooling_time_s=None if cooling is None else finite_or_none(cooling),
             ),
             alarm=alarm_logic.worst(self.alarm_state),
             start=self.start,
@@ -253,6 +263,8 @@ class DriveRuntime:
         if current >= self.config.estimator.observable_current_a:
             self.resumed = False  # current flows again: observed, no longer a prediction
         self._keep_recent(before, t, va, ia)
+        last_s = ia[-max(1, round(1.0 / batch.dt)) :]  # the last ~1 s of interval means
+        self.mean_current_a = float(np.mean(last_s))
         # Observed: the interval's RMS current reached the threshold, as for the estimate
         # (in discontinuous conduction most samples of a loaded drive have no current).
         # Held for data quality, the temperature is a prediction too.

@@ -127,6 +127,16 @@ class Limits(BaseModel):
     short_time_current_60s_a: float
     short_time_current_600s_a: float
     time_to_limit_s: float | None = Field(description="s at the present current; null: never")
+    above_trip_k: float | None = Field(
+        None,
+        description="how far the rise is above the trip rise, K; null while below it "
+        "(the short-time limits then mean nothing: it must cool first)",
+    )
+    cooling_time_s: float | None = Field(
+        None,
+        description="above trip only: time to cool back to the trip rise at zero current "
+        "and standstill (no fan), s; null while below trip",
+    )
 
 
 #: What ``implausible_fraction`` means, wherever it appears (history, replay).
@@ -208,6 +218,11 @@ class Estimate(BaseModel):
     )
     current_a: float = Field(description="filtered armature current, A")
     current_rms_a: float = Field(description="RMS current over the last ~1 s, A")
+    current_mean_a: float | None = Field(
+        None,
+        description="mean armature current over the last ~1 s of samples, A (null until "
+        "a batch after a restart)",
+    )
     observable: bool = Field(
         description="false: the temperature is a model prediction only (no current, or the "
         "samples are held as implausible)"
