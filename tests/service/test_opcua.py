@@ -282,6 +282,11 @@ def test_sessions_need_a_viewer_or_admin_token_as_user_and_password(plant: Plant
             with pytest.raises(UaStatusCodeError) as e:
                 await c.activate_session(username=token_id(plant.viewer), password=plant.viewer)
             assert e.value.code == ua.StatusCodes.BadUserAccessDenied
+            # Nor may anyone register a server with it (asyncua would, on any channel).
+            with pytest.raises(UaStatusCodeError) as e:
+                await c.uaclient.register_server(ua.RegisteredServer(
+                    ServerUri="urn:dcmonitor:server", ProductUri="x", IsOnline=True))  # fmt: skip
+            assert e.value.code == ua.StatusCodes.BadServiceUnsupported
         finally:
             c.disconnect_socket()
         async with await plant.client(token=admin) as c:  # an admin reads, as a viewer

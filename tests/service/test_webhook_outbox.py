@@ -72,7 +72,7 @@ def test_each_alarm_change_queues_one_delivery_per_matching_webhook(url: str) ->
     assert first["drive_id"] == "a" and first["drive_name"] == "drive a"
     assert first["alarm"] == {"kind": "temperature", "level": "warning", "previous_level": "ok",
                               "value": 42.0, "threshold": 40.0, "unit": "K"}  # fmt: skip
-    assert first["id"] == log1[-1].key == idempotency_key("wh_000000000001", "a", changes[0])
+    assert first["id"] == log1[-1].key == idempotency_key("wh_000000000001", "a", changes[0], 1.0)
     assert store.delivery_log("wh_000000000002") == []
     assert [d.payload["alarm"]["kind"] for d in store.delivery_log("wh_000000000003")] == [
         "current"]  # fmt: skip
@@ -169,3 +169,56 @@ def test_signature_and_retry_delays() -> None:
     assert event_name("warning", "trip") == "alarm.escalated"
     assert event_name("trip", "warning") == "alarm.eased"
     assert event_name("trip", "ok") == "alarm.cleared"
+
+
+def test_nothing_stays_pending_for_ever_and_a_lapsed_claim_cannot_settle(url: str) -> None:
+    store = open_store(url)
+    t = setup(store)
+    for h in ("wh_0000000000d1", "wh_0000000000d2", "wh_0000000000d3"):
+        store.create_webhook(hook(h))
+    store.commit_batch("a", 0, [], {}, alarms=[alarm("current", "trip", t)])
+    now = time.time()
+    # A webhook disabled: its deliveries wait (and are not sent) ...
+    h2 = store.webhook("wh_0000000000d2")
+    assert h2 is not None
+    store.update_webhook(WebhookRecord(**{**h2.__dict__, "enabled": False}))
+    # ... one deleted while its delivery was being queued: cancelled, not left behind.
+    store.delete_webhook("wh_0000000000d3", now)
+    assert not store.queue_delivery("wh_0000000000d3", "k", "test", {}, now)  # gone: refused
+    got = store.claim_deliveries(now, 30.0, 10)
+    assert [d.webhook_id for d in got] == ["wh_0000000000d1"]
+    # The claim lapses; another dispatcher claims it: the first one's settling is void.
+    (late,) = got
+    (again,) = store.claim_deliveries(now + 31.0, 30.0, 10)
+    assert again.key == late.key and again.attempt == 2
+    store.settle_delivery(late, Attempt(1, now, 31.0, 204, None), True, None)
+    assert store.delivery_log("wh_0000000000d1")[0].status == "pending"  # not by the late one
+    store.settle_delivery(again, Attempt(2, now + 31, 0.01, 204, None), True, None)
+    assert store.delivery_log("wh_0000000000d1")[0].status == "delivered"
+    # Past their expiry, the waiting ones (the disabled webhook's) expire at the next claim.
+    assert store.claim_deliveries(now + 100.0, 30.0, 10, expire_s=50.0) == []
+    assert [d.status for d in store.delivery_log("wh_0000000000d2")] == ["expired"]
+    store.close()
+
+
+def test_a_long_backlog_behind_a_failing_webhook_is_claimed_by_its_head(url: str) -> None:
+    """Thousands of deliveries queued behind one that keeps failing: each claim finds that
+    head (and only it), among thousands delivered before."""
+    store = open_store(url)
+    t = setup(store)
+    store.create_webhook(hook("wh_0000000000e1"))
+    for k in range(3000):
+        store.commit_batch("a", k, [], {}, alarms=[alarm("current", ("trip", "ok")[k % 2], t + k)])
+    now = time.time()
+    for _ in range(2000):  # the first 2000 delivered
+        (d,) = store.claim_deliveries(now, 30.0, 10)
+        store.settle_delivery(d, Attempt(d.attempt, now, 0.0, 204, None), True, None)
+    (head,) = store.claim_deliveries(now, 30.0, 10)
+    store.settle_delivery(head, Attempt(1, now, 0.0, 500, "HTTP 500"), False, now + 1.0)
+    t0 = time.perf_counter()
+    assert store.claim_deliveries(now, 30.0, 10) == []  # the head waits; nothing else goes
+    (again,) = store.claim_deliveries(now + 1.0, 30.0, 10)
+    ms = (time.perf_counter() - t0) / 2 * 1e3
+    print(f"claim with 1000 pending behind 2000 delivered: {ms:.1f} ms")
+    assert again.key == head.key
+    store.close()

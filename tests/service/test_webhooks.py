@@ -147,9 +147,9 @@ def test_every_alarm_change_arrives_through_failure_a_hung_receiver_recovery_and
         metrics = dict(line.rsplit(" ", 1) for line in text.splitlines()
                        if line.startswith("dcmonitor_webhook_attempts_total"))  # fmt: skip
         attempts = sum(len(d["attempts"]) for d in deliveries)
-        assert float(metrics['dcmonitor_webhook_attempts_total{outcome="delivered"}']) == 6
+        assert float(metrics['dcmonitor_webhook_attempts_total{outcome="delivered"}']) == 8
         assert (
-            float(metrics['dcmonitor_webhook_attempts_total{outcome="retrying"}']) == attempts - 6
+            float(metrics['dcmonitor_webhook_attempts_total{outcome="retrying"}']) == attempts - 8
         )
     finally:
         server.close()

@@ -182,6 +182,16 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
         app.state.auth = Authenticator(store, anonymous_read=settings.anonymous_read)
         app.state.limiter = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
         first = place is None or place.index == 0  # what the service does once: the first
+        # OPC UA first: a port it cannot have stops the start before anything else runs.
+        opcua = None
+        if settings.opcua_url and first:  # one OPC UA server per node, whatever owns a drive
+            from dcmonitor.service.opcua.server import OpcUaServer
+
+            settings.check_opcua()
+            opcua = OpcUaServer(settings.opcua_url, settings.opcua_cert_dir, fleet,
+                                app.state.auth, insecure=settings.opcua_insecure,
+                                stale_s=settings.opcua_stale_s)  # fmt: skip
+            await opcua.start()
         purger = asyncio.create_task(_purge_periodically(store, settings)) if first else None
         mqtt_ingest = None
         if settings.mqtt_url and first:
@@ -202,15 +212,6 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
             dispatcher.start()
             fleet.on_alarms = dispatcher.poke
         app.state.webhooks = dispatcher
-        opcua = None
-        if settings.opcua_url and first:  # one OPC UA server per node, whatever owns a drive
-            from dcmonitor.service.opcua.server import OpcUaServer
-
-            settings.check_opcua()
-            opcua = OpcUaServer(settings.opcua_url, settings.opcua_cert_dir, fleet,
-                                app.state.auth, insecure=settings.opcua_insecure,
-                                stale_s=settings.opcua_stale_s)  # fmt: skip
-            await opcua.start()
         try:
             yield
         finally:

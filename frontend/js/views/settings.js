@@ -99,6 +99,11 @@ export class SettingsPage {
     const body = { url: this.url.value.trim(), label: this.label.value.trim(),
                    kinds: picked("kinds"), levels: picked("levels"),
                    drive_id: this.drive.value || null };
+    if (!body.kinds.length || !body.levels.length) { // the API reads an empty list as "all"
+      this.message.className = "message error";
+      setText(this.message, `not added: pick at least one ${body.kinds.length ? "level" : "kind"}`);
+      return;
+    }
     try {
       const made = await createWebhook(body);
       clear(this.message);

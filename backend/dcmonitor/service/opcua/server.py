@@ -7,8 +7,8 @@ the :data:`~dcmonitor.service.opcua.variables.QUANTITIES` as variables. Each
 analog variable is an AnalogUnitType with its EngineeringUnits. Every value
 carries the source timestamp of the samples its estimate came from (the batch's
 last sample, epoch s) and a status: Good, BadWaitingForInitialData before a
-drive's first estimate, BadNoCommunication once its newest estimate is older than
-``stale_s`` (no current data; OPC UA sends no value with a bad status, so a PLC
+drive's first estimate, BadNoCommunication once its newest estimate came more than
+``stale_s`` ago (no current data; OPC UA sends no value with a bad status, so a PLC
 cannot act on a temperature the service no longer knows).
 
 Values follow the live bus as a browser does (a subscriber to every drive,
@@ -28,16 +28,20 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import socket
 import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import anyio.to_thread
 from asyncua import ua
 from asyncua.common.node import Node
+from asyncua.common.utils import ServiceError
+from asyncua.crypto import cert_gen
 from asyncua.crypto.cert_gen import setup_self_signed_certificate
 from asyncua.crypto.permission_rules import USER_TYPES, SimpleRoleRuleset, User, UserRole
 from asyncua.server.server import Server
@@ -81,11 +85,18 @@ def describe(url: str, cert_dir: Path, insecure: bool, stale_s: float) -> dict[s
     """How a client connects (``GET /api/v1/plant``), from the settings and the kept
     certificate: the same answer from every process of a sharded service."""
     cert = cert_dir / "server-cert.der"
+    u = urlsplit(url)
+    if u.hostname in ("0.0.0.0", "::"):  # every interface: the name the certificate has
+        url = u._replace(netloc=f"{socket.gethostname()}:{u.port}").geturl()
     return {"url": url, "namespace_uri": NAMESPACE_URI,
             "security": ["Basic256Sha256 SignAndEncrypt"] + (["None"] if insecure else []),
             "certificate_sha1": thumbprint(cert.read_bytes()) if cert.is_file() else None,
             "stale_s": stale_s, "browse_path": "Objects/Drives/<drive id>/<quantity>",
             "user": "a viewer or admin token's id; password: the token"}  # fmt: skip
+
+
+def _refuse_registration(*_: Any, **__: Any) -> None:
+    raise ServiceError(StatusCodes.BadServiceUnsupported)  # a service fault to the client
 
 
 class TokenUsers(UserManager):
@@ -136,6 +147,7 @@ class ReadOnly(SimpleRoleRuleset):
 class _Drive:
     name: str
     t: float | None = None  # the newest estimate's time, epoch s
+    received: float = 0.0  # when it came, by this server's clock (epoch s)
     stale: bool = False
     values: list[Any] | None = None
 
@@ -168,6 +180,10 @@ class OpcUaServer:
             policies.append(ua.SecurityPolicyType.NoSecurity)
         s.set_security_policy(policies, permission_ruleset=ReadOnly())
         s.set_identity_tokens([ua.UserNameIdentityToken])
+        # RegisterServer(2) is answered by asyncua on any channel, before any session or
+        # rule: nobody registers servers here.
+        s.iserver.register_server = _refuse_registration  # type: ignore[method-assign]
+        s.iserver.register_server2 = _refuse_registration  # type: ignore[method-assign]
         self._ns = await s.register_namespace(NAMESPACE_URI)
         folder = ua.NodeId("drives", self._ns)
         self._folder = await s.nodes.objects.add_folder(
@@ -199,6 +215,11 @@ class OpcUaServer:
         it is no longer valid (expired, or another host name)."""
         self.cert_dir.mkdir(parents=True, exist_ok=True)
         key, cert = self.cert_dir / "server-key.pem", self.cert_dir / "server-cert.der"
+        if not key.is_file():  # made here, private from its first byte
+            pem = cert_gen.dump_private_key_as_pem(cert_gen.generate_private_key())
+            fd = os.open(key, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "wb") as f:
+                f.write(pem)
         await setup_self_signed_certificate(key, cert, APPLICATION_URI, socket.gethostname(),
                                             [ExtendedKeyUsageOID.SERVER_AUTH],
                                             {"commonName": "dcmonitor",
@@ -261,7 +282,7 @@ class OpcUaServer:
         except LookupError:
             est = None
         if est is not None:
-            await self._write(drive_id, est.model_dump())
+            await self._write(drive_id, est.model_dump(), received=est.t)
             return
         for q in QUANTITIES:  # no data yet: a placeholder, marked as such
             await self._server.write_attribute_value(self._id(drive_id, q.name), ua.DataValue(
@@ -307,13 +328,16 @@ class OpcUaServer:
 
     # -- the values ---------------------------------------------------------------------
 
-    async def _write(self, drive_id: str, est: dict[str, Any], stale: bool | None = None) -> None:
-        """The drive's variables from ``est``, stamped with its time; Good unless its data
-        is older than ``stale_s``."""
+    async def _write(self, drive_id: str, est: dict[str, Any],
+                     received: float | None = None) -> None:  # fmt: skip
+        """The drive's variables from ``est``, stamped with its time; Good unless it came
+        (``received``, epoch s; None: now) more than ``stale_s`` ago."""
         d = self._drives[drive_id]
-        t = float(est["t"])
-        d.t, d.values = t, [q.read(est) for q in QUANTITIES]
-        d.stale = (time.time() - t > self.stale_s) if stale is None else stale
+        d.t, d.values = float(est["t"]), [q.read(est) for q in QUANTITIES]
+        # Current data is data that came lately, whatever the gateway's clock says; an
+        # estimate restored at the start (no arrival) counts from its own time.
+        d.received = time.time() if received is None else received
+        d.stale = time.time() - d.received > self.stale_s
         await self._write_values(drive_id, d)
 
     async def _write_values(self, drive_id: str, d: _Drive) -> None:
@@ -332,18 +356,24 @@ class OpcUaServer:
         while True:
             await sub.ready.wait()
             await asyncio.sleep(COALESCE_S)
-            pending = sub.take()["estimates"]
-            unknown = False
+            try:
+                await self._apply(sub.take()["estimates"])
+            except Exception:  # noqa: BLE001 (logged; the next estimates are written)
+                log.exception("OPC UA: writing estimates failed")
+
+    async def _apply(self, pending: list[dict[str, Any]]) -> None:
+        """Estimates from the live bus become the drives' values."""
+        unknown = False
+        for est in pending:
+            if est["drive_id"] in self._drives:
+                await self._write(est["drive_id"], est)
+            else:
+                unknown = True
+        if unknown:  # a drive created a moment ago: its object first, then its values
+            await self.sync_drives()
             for est in pending:
                 if est["drive_id"] in self._drives:
                     await self._write(est["drive_id"], est)
-                else:
-                    unknown = True
-            if unknown:  # a drive created a moment ago: its object first, then its values
-                await self.sync_drives()
-                for est in pending:
-                    if est["drive_id"] in self._drives:
-                        await self._write(est["drive_id"], est)
 
     async def _close_revoked(self) -> None:
         """A session whose token was revoked is closed (within a sweep), as the REST API
@@ -370,7 +400,7 @@ class OpcUaServer:
                 await self._close_revoked()
                 now = time.time()
                 for drive_id, d in list(self._drives.items()):
-                    if d.t is not None and not d.stale and now - d.t > self.stale_s:
+                    if d.t is not None and not d.stale and now - d.received > self.stale_s:
                         d.stale = True
                         await self._write_values(drive_id, d)
             except Exception:  # noqa: BLE001 (logged; the next sweep tries again)

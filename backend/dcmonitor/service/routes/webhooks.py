@@ -14,6 +14,7 @@ from typing import Annotated, Any, Literal
 from urllib.parse import urlsplit
 
 import anyio.to_thread
+import httpx2 as httpx
 from fastapi import APIRouter, HTTPException, Path, Query, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -31,7 +32,13 @@ WebhookId = Annotated[str, Path(pattern=r"^wh_[0-9a-f]{12}$", description="webho
 
 
 def _check_url(url: str) -> str:
-    u = urlsplit(url)
+    """An http(s) URL with a host that the HTTP client takes as it is."""
+    try:
+        u = urlsplit(url)
+        u.port  # noqa: B018 (raises on a port out of range)
+        httpx.URL(url)
+    except Exception:  # noqa: BLE001 (whatever the parsers refuse)
+        raise ValueError("not a URL the service can send to") from None
     if u.scheme not in ("http", "https") or not u.hostname:
         raise ValueError("expected an http:// or https:// URL with a host")
     return url

@@ -218,7 +218,8 @@ class Store(Protocol):
     def webhooks(self) -> list[WebhookRecord]: ...
     def queue_delivery(self, webhook_id: str, key: str, event: str,
                        payload: dict[str, Any], at: float) -> bool: ...  # fmt: skip
-    def claim_deliveries(self, now: float, lease_s: float, limit: int) -> list[Delivery]: ...
+    def claim_deliveries(self, now: float | None, lease_s: float, limit: int,
+                         expire_s: float = ...) -> list[Delivery]: ...  # fmt: skip
     def settle_delivery(self, d: Delivery, attempt: Attempt, delivered: bool,
                         next_at: float | None) -> None: ...  # fmt: skip
     def delivery_log(self, webhook_id: str, limit: int = 100) -> list[DeliveryRecord]: ...

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -50,6 +51,8 @@ CREATE TABLE IF NOT EXISTS webhook_deliveries (
 );
 CREATE INDEX IF NOT EXISTS webhook_due ON webhook_deliveries (status, next_at);
 CREATE INDEX IF NOT EXISTS webhook_log ON webhook_deliveries (webhook_id, id);
+CREATE INDEX IF NOT EXISTS webhook_pending ON webhook_deliveries (webhook_id, id)
+    WHERE status = 'pending';
 CREATE TABLE IF NOT EXISTS webhook_attempts (
     delivery_id BIGINT NOT NULL, n INTEGER NOT NULL, at {double} NOT NULL,
     duration_s {double} NOT NULL, status INTEGER, error TEXT, PRIMARY KEY (delivery_id, n)
@@ -91,6 +94,7 @@ class Delivery:
     created_at: float
     url: str
     secret: str
+    claimed_until: float = 0.0  # the claim's end, epoch s: settling is fenced by it
 
 
 @dataclass(frozen=True)
@@ -135,9 +139,11 @@ def event_name(previous: str, level: str) -> str:
     return "alarm.escalated" if _ORDER.index(level) > _ORDER.index(previous) else "alarm.eased"
 
 
-def idempotency_key(webhook_id: str, drive_id: str, a: AlarmUpdate) -> str:
-    """The same for the same webhook and alarm change, whoever queues it and how often."""
-    text = f"{webhook_id}|{drive_id}|{a.kind}|{a.level}|{a.t!r}"
+def idempotency_key(webhook_id: str, drive_id: str, a: AlarmUpdate,
+                    drive_created_at: float = 0.0) -> str:  # fmt: skip
+    """The same for the same webhook and alarm change, whoever queues it and how often; a
+    drive deleted and made again under its id (``drive_created_at``, epoch s) is another."""
+    text = f"{webhook_id}|{drive_id}|{drive_created_at!r}|{a.kind}|{a.level}|{a.t!r}"
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
@@ -149,12 +155,13 @@ def enqueue_alarm(c: Conn, drive_id: str, a: AlarmUpdate, previous: str) -> None
     hooks = [h for h in hooks if h.wants(drive_id, a.kind, a.level)]
     if not hooks:
         return
-    row = c.execute("SELECT config FROM drives WHERE id = ?", (drive_id,)).fetchone()
+    row = c.execute("SELECT config, created_at FROM drives WHERE id = ?", (drive_id,)).fetchone()
     name = json.loads(row[0]).get("name", "") if row is not None else ""
+    created = float(row[1]) if row is not None else 0.0
     now = time.time()
     event = event_name(previous, a.level)
     for h in hooks:
-        key = idempotency_key(h.id, drive_id, a)
+        key = idempotency_key(h.id, drive_id, a, created)
         payload = {"type": event, "id": key, "webhook_id": h.id, "drive_id": drive_id,
                    "drive_name": name, "t": a.t, "queued_at": now,
                    "alarm": {"kind": a.kind, "level": a.level, "previous_level": previous,
@@ -222,35 +229,51 @@ class WebhookStore:
 
         def fn(c: Conn) -> bool:
             cur = c.execute("INSERT INTO webhook_deliveries (webhook_id, key, event, payload,"
-                            " created_at, status, next_at) VALUES (?, ?, ?, ?, ?, 'pending', ?)"
-                            " ON CONFLICT (webhook_id, key) DO NOTHING",
-                            (webhook_id, key, event, json.dumps(payload), at, at))  # fmt: skip
+                            " created_at, status, next_at) SELECT id, ?, ?, ?, ?, 'pending', ?"
+                            " FROM webhooks WHERE id = ? ON CONFLICT (webhook_id, key) DO NOTHING",
+                            (key, event, json.dumps(payload), at, at, webhook_id))  # fmt: skip
             return bool(cur.rowcount == 1)
 
         return bool(self._write(fn))
 
-    def claim_deliveries(self, now: float, lease_s: float, limit: int) -> list[Delivery]:
-        """Up to ``limit`` due deliveries, oldest first, claimed until ``now + lease_s`` (a
-        delivery claimed by another dispatcher whose lease runs is left to it). Only the
-        oldest pending delivery of each webhook is ever due: a webhook's deliveries go one
-        at a time and in order, and a receiver that fails or hangs holds up only its own."""
-        lock = " FOR UPDATE SKIP LOCKED" if self.dialect.name == "postgresql" else ""
+    def claim_deliveries(self, now: float | None, lease_s: float, limit: int,
+                         expire_s: float = math.inf) -> list[Delivery]:  # fmt: skip
+        """Up to ``limit`` due deliveries, oldest first, claimed for ``lease_s`` from ``now``
+        (None: the writer's clock when it runs, so a wait for the writer does not eat into
+        the lease). A delivery claimed by another dispatcher whose lease runs is left to it.
+        Only the oldest pending delivery of each enabled webhook is ever due: a webhook's
+        deliveries go one at a time and in order, and a receiver that fails or hangs holds
+        up only its own. First, deliveries older than ``expire_s`` expire, and those of a
+        webhook deleted meanwhile are cancelled: nothing stays pending for ever."""
+        lock = " FOR UPDATE OF d SKIP LOCKED" if self.dialect.name == "postgresql" else ""
 
         def fn(c: Conn) -> list[Delivery]:
+            t = time.time() if now is None else now
+            if math.isfinite(expire_s):
+                c.execute("UPDATE webhook_deliveries SET status = 'expired', settled_at = ?"
+                          " WHERE status = 'pending' AND created_at < ?"
+                          " AND (claimed_until IS NULL OR claimed_until < ?)",
+                          (t, t - expire_s, t))  # fmt: skip
+            c.execute("UPDATE webhook_deliveries SET status = 'cancelled', settled_at = ?"
+                      " WHERE status = 'pending' AND webhook_id NOT IN (SELECT id FROM webhooks)",
+                      (t,))  # fmt: skip
+            until = t + lease_s
             rows = c.execute(
                 "UPDATE webhook_deliveries SET claimed_until = ?, attempts = attempts + 1"
-                " WHERE id IN (SELECT d.id FROM webhook_deliveries d WHERE d.status = 'pending'"
-                " AND d.next_at <= ? AND (d.claimed_until IS NULL OR d.claimed_until < ?)"
-                " AND d.id = (SELECT MIN(x.id) FROM webhook_deliveries x WHERE x.webhook_id ="
-                f" d.webhook_id AND x.status = 'pending') ORDER BY d.id LIMIT ?{lock})"
+                " WHERE id IN (SELECT d.id FROM webhook_deliveries d"
+                " JOIN (SELECT MIN(id) AS id FROM webhook_deliveries WHERE status = 'pending'"
+                " GROUP BY webhook_id) h ON h.id = d.id"
+                " JOIN webhooks w ON w.id = d.webhook_id AND w.enabled = 1"
+                " WHERE d.next_at <= ? AND (d.claimed_until IS NULL OR d.claimed_until < ?)"
+                f" ORDER BY d.id LIMIT ?{lock})"
                 " RETURNING id, webhook_id, key, payload, attempts, created_at",
-                (now + lease_s, now, now, limit)).fetchall()  # fmt: skip
+                (until, t, t, limit)).fetchall()  # fmt: skip
             out = []
             for r in sorted(rows):
                 hook = c.execute("SELECT url, secret FROM webhooks WHERE id = ?",
                                  (r[1],)).fetchone()  # fmt: skip
-                if hook is not None:
-                    out.append(Delivery(r[0], r[1], r[2], r[3], r[4], r[5], hook[0], hook[1]))
+                out.append(Delivery(r[0], r[1], r[2], r[3], r[4], r[5], hook[0], hook[1],
+                                    until))  # fmt: skip
             return out
 
         result: list[Delivery] = self._write(fn)
@@ -267,12 +290,15 @@ class WebhookStore:
                       " ON CONFLICT (delivery_id, n) DO NOTHING",
                       (d.id, attempt.n, attempt.at, attempt.duration_s, attempt.status,
                        attempt.error))  # fmt: skip
+            # Fenced: only the claim that made this attempt settles it (a claim that ran
+            # out was taken by another, whose attempt counts instead).
             c.execute("UPDATE webhook_deliveries SET status = ?, next_at = ?, claimed_until ="
                       " NULL, settled_at = ?, last_status = ?, last_error = ? WHERE id = ?"
-                      " AND status = 'pending'",
+                      " AND status = 'pending' AND attempts = ? AND claimed_until = ?",
                       (status, next_at if next_at is not None else attempt.at,
                        None if status == "pending" else attempt.at + attempt.duration_s,
-                       attempt.status, attempt.error, d.id))  # fmt: skip
+                       attempt.status, attempt.error, d.id, d.attempt,
+                       d.claimed_until))  # fmt: skip
 
         self._write(fn)
 

@@ -45,7 +45,9 @@ class WebhookDispatcher:
         self._wake = asyncio.Event()
         self._inflight: set[asyncio.Task[None]] = set()
         self._task: asyncio.Task[None] | None = None
+        # No proxies from the environment: a receiver is reached as configured.
         self._http = httpx.AsyncClient(timeout=timeout_s, follow_redirects=False,
+                                       trust_env=False,
                                        headers={"user-agent": USER_AGENT})  # fmt: skip
         #: Called with each attempt's outcome: delivered, retrying or expired (metrics).
         self.on_attempt: Callable[[str], None] | None = None
@@ -75,7 +77,7 @@ class WebhookDispatcher:
                 if free > 0:
                     lease = self.timeout_s + 5.0  # the attempt, and its settling
                     claimed = await anyio.to_thread.run_sync(
-                        self.store.claim_deliveries, time.time(), lease, free)  # fmt: skip
+                        self.store.claim_deliveries, None, lease, free, self.expire_s)  # fmt: skip
                     for d in claimed:
                         task = asyncio.create_task(self._deliver(d))
                         self._inflight.add(task)
@@ -85,6 +87,11 @@ class WebhookDispatcher:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), POLL_S)
             self._wake.clear()
+
+    async def _post(self, url: str, body: bytes, headers: dict[str, str]) -> int:
+        """The receiver's status; its body is not read (a receiver's answer is its status)."""
+        async with self._http.stream("POST", url, content=body, headers=headers) as r:
+            return int(r.status_code)
 
     def _done(self, task: asyncio.Task[None]) -> None:
         self._inflight.discard(task)
@@ -100,15 +107,14 @@ class WebhookDispatcher:
         status: int | None = None
         error: str | None = None
         try:
-            r = await asyncio.wait_for(self._http.post(d.url, content=body, headers=headers),
-                                       self.timeout_s)  # fmt: skip
-            status = r.status_code
+            status = await asyncio.wait_for(self._post(d.url, body, headers), self.timeout_s)
             if not 200 <= status < 300:
                 error = f"HTTP {status}"
         except TimeoutError:
             error = f"no answer within {self.timeout_s:g} s"
-        except httpx.HTTPError as e:
-            error = f"{type(e).__name__}: {e}"[:500] or type(e).__name__
+        except Exception as e:  # noqa: BLE001 (any failure is an attempt that failed: it is
+            # recorded, retried and in the end expires, rather than killing the delivery)
+            error = f"{type(e).__name__}: {e}"[:500]
         duration = time.monotonic() - t0
         delivered = error is None
         next_at = None
