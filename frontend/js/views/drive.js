@@ -114,6 +114,20 @@ export class DrivePage {
       short: card("short-time limits", "card-short"),
       ttl: card("time to trip at this current", "card-ttl"),
     };
+    // What each figure is, on hover.
+    const defs = {
+      temp: "the armature winding's temperature estimated from voltage and current, °C; " +
+            "below it the rise above ambient, K",
+      speed: "the shaft speed estimated from voltage and current, rad/s (and rpm)",
+      current: "the RMS armature current over the last ~1 s, A (what heats the winding); " +
+               "below it the mean current over the same second, A",
+      cont: "the current the armature carries for ever at this speed, from the thermal " +
+            "model, A",
+      short: "the current it carries for 60 s (and 600 s) from its present temperature " +
+             "before reaching trip, A",
+      ttl: "the time until the trip temperature if the present RMS current and speed stay, s",
+    };
+    for (const [k, text] of Object.entries(defs)) this.cards[k].node.title = text;
     // One standard deviation of the estimate, under the temperature (the chart's band is ±2σ).
     this.cards.temp.sd = el("div", { class: "spread", id: "card-temperature-sd",
       title: "one standard deviation (σ) of the temperature estimate, from the filter's " +
@@ -224,11 +238,22 @@ export class DrivePage {
     setText(c.speed.value, fmt.radS(est.speed_rad_s));
     setText(c.speed.sub, fmt.rpm(est.speed_rad_s * RPM_PER_RAD_S));
     setText(c.current.value, fmt.amps(est.current_rms_a));
-    setText(c.current.sub, `filtered ${fmt.amps(est.current_a)}`);
+    setText(c.current.sub, Number.isFinite(est.current_mean_a)
+      ? `mean ${fmt.amps(est.current_mean_a)}` : "mean — (no samples since the restart)");
     setText(c.cont.value, fmt.amps(est.limits.continuous_current_a));
-    setText(c.short.value, `${fmt.amps(est.limits.short_time_current_60s_a)} for 60 s`);
-    setText(c.short.sub, `${fmt.amps(est.limits.short_time_current_600s_a)} for 600 s`);
-    setText(c.ttl.value, fmt.duration(est.limits.time_to_limit_s));
+    const above = est.limits.above_trip_k;
+    if (above !== null && above !== undefined) {
+      // Above trip, a short-time current means nothing: the motor must cool first.
+      setText(c.short.value, `above trip by ${fmt.kelvin(above)}`);
+      setText(c.short.sub, est.limits.cooling_time_s === null ? "it does not cool below trip at zero current"
+        : `cool for ≥ ${fmt.duration(est.limits.cooling_time_s)} at zero current`);
+      setText(c.ttl.value, "above trip");
+    } else {
+      setText(c.short.value, `${fmt.amps(est.limits.short_time_current_60s_a)} for 60 s`);
+      setText(c.short.sub, `${fmt.amps(est.limits.short_time_current_600s_a)} for 600 s`);
+      setText(c.ttl.value, fmt.duration(est.limits.time_to_limit_s));
+    }
+    setClass(c.short.node, `card${above !== null && above !== undefined ? " level-trip" : ""}`);
     setText(c.ttl.sub, `estimate at ${fmt.localTime(est.t)}`);
   }
 

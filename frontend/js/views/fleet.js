@@ -205,7 +205,9 @@ class FleetRow {
     const over = est && est.current_rms_a > cont;
     this.currentFill.style.width = `${100 * fraction(est ? est.current_rms_a : 0, cont)}%`;
     setClass(this.currentFill, `fill${over ? " level-warning" : ""}`);
-    setText(this.ttl, est ? fmt.duration(est.limits.time_to_limit_s) : "—");
+    const above = est ? est.limits.above_trip_k : null;
+    setText(this.ttl, !est ? "—" : above !== null && above !== undefined
+      ? `above trip by ${fmt.kelvin(above)}` : fmt.duration(est.limits.time_to_limit_s));
     const dq = dataQuality(est);
     this.tr.dataset.quality = dq.state;
     this.quality.hidden = dq.state === "ok";
