@@ -54,7 +54,7 @@ export class ForecastView {
     };
     this.info = el("p", { class: "sub", id: "forecast-info" });
     root.append(el("div", { class: "toolbar" }, el("label", {}, "repeat the duty of the last ", this.window)),
-      el("div", { class: "cards" }, ...Object.values(this.figs).map((f) => f.node)), this.info);
+      el("div", { class: "cards-forecast" }, ...Object.values(this.figs).map((f) => f.node)), this.info);
   }
 
   async refresh() {
