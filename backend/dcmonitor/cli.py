@@ -491,7 +491,7 @@ def build_parser() -> argparse.ArgumentParser:
         "interval means in real time, half over HTTP batches, half over WebSocket.",
     )
     _bind_args(dm)
-    dm.add_argument("--drives", type=int, default=6, help="simulated drives (default 6)")
+    dm.add_argument("--drives", type=int, default=7, help="simulated drives (default 7)")
     dm.set_defaults(func=cmd_demo)
 
     from dcmonitor import commissioning_cli  # it imports CliError from here

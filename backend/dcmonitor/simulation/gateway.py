@@ -23,7 +23,11 @@ from websockets.sync.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.plant import Converter, PlantParameters
-from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S, erratic_schedule
+from dcmonitor.simulation.scenarios import (
+    PAPER_LOAD_NM_S,
+    erratic_schedule,
+    growing_press_schedule,
+)
 from dcmonitor.simulation.schedule import Segment
 from dcmonitor.simulation.simulator import PlantStream, measure
 
@@ -38,23 +42,35 @@ class DemoDrive:
     segments: list[Segment]
     choke_h: float
     transport: str  # "http" or "ws"
+    #: The drive's motor (the demo's fast-heating one unless a drive needs a real one).
+    motor: MotorParameters = DEMO_MOTOR
 
 
-def demo_fleet(n: int = 6) -> list[DemoDrive]:
-    """``n`` drives (6 kinds, repeated): steady, erratic, overheating, stopped, light, torque."""
+def demo_fleet(n: int = 7) -> list[DemoDrive]:
+    """``n`` drives (7 kinds, repeated): steady, erratic (a new setpoint and load every
+    20-90 s from the start), overheating, stopped, light, torque, and a press whose duty
+    grows after 3 min (its forecast turns from safe to trip)."""
     kinds = [
         ("mill", [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)], 0.15),
-        ("extruder", erratic_schedule(7, 24 * 3600.0), 0.0),
+        (
+            "extruder",
+            erratic_schedule(7, 24 * 3600.0, hold_s=(20.0, 90.0), stop_s=(20.0, 60.0)),
+            0.0,
+        ),
         ("hoist", [Segment(0.0, speed_ref_rad_s=15.0, load_nm=11.0)], 0.0),  # overheats
         ("pump", [Segment(0.0, enabled=False)], 0.0),  # stopped
         ("fan", [Segment(0.0, speed_ref_rad_s=100.0, load_nm_s_per_rad=0.01)], 0.0),
         ("conveyor", [Segment(0.0, speed_ref_rad_s=50.0, load_nm=6.0)], 0.15),
+        ("press", growing_press_schedule(24 * 3600.0), 0.15),
     ]
     out = []
     for k in range(n):
         kind, segs, choke = kinds[k % len(kinds)]
+        # The press has the paper's motor (an hour's thermal time constant): its forecast
+        # says "trip" minutes after its duty grows, hours before its temperature would.
+        motor = MotorParameters() if kind == "press" else DEMO_MOTOR
         out.append(DemoDrive(f"{kind}-{k + 1}", f"{kind} {k + 1}", segs, choke,
-                             "ws" if k % 2 else "http"))  # fmt: skip
+                             "ws" if k % 2 else "http", motor))  # fmt: skip
     return out
 
 
@@ -101,7 +117,7 @@ class GatewayEmulator:
         self.drive = drive
         self.stop = stop
         self.n = int(batch_s * FS_HZ)
-        plant = PlantParameters(motor=DEMO_MOTOR, converter=Converter(choke_h=drive.choke_h))
+        plant = PlantParameters(motor=drive.motor, converter=Converter(choke_h=drive.choke_h))
         self.gateway = plant.gateway
         self.plant = PlantStream(plant, drive.segments, FS_HZ)
         self.rng = np.random.default_rng(seed)
@@ -113,7 +129,7 @@ class GatewayEmulator:
                              token=self.admin_token)  # fmt: skip
         if status == 404:
             body = {"id": self.drive.id, "name": self.drive.name,
-                    "motor": DEMO_MOTOR.model_dump(),
+                    "motor": self.drive.motor.model_dump(),
                     "estimator": {"current_clip_a": 24.9}}  # fmt: skip
             _request("POST", f"{self.base}/api/v1/drives", body, token=self.admin_token)
 

@@ -40,21 +40,37 @@ class Scenario:
     cold_start: bool = False
 
 
-def erratic_schedule(seed: int, duration_s: float) -> list[Segment]:
-    """Random speed and load steps with stops: a crane, a mixer, a test bench."""
+def erratic_schedule(seed: int, duration_s: float, hold_s: tuple[float, float] = (20.0, 240.0),
+                     stop_s: tuple[float, float] = (30.0, 300.0)) -> list[Segment]:  # fmt: skip
+    """Random speed and load steps with stops: a crane, a mixer, a test bench. Each
+    setpoint holds ``hold_s`` (s, uniform between the two), each stop ``stop_s``."""
     rng = np.random.default_rng(seed)
     segs: list[Segment] = []
     t = 0.0
     while t < duration_s:
         if segs and rng.random() < 0.2:
             segs.append(Segment(t, enabled=False, load_nm=1.0))
-            t += float(rng.uniform(30.0, 300.0))
+            t += float(rng.uniform(*stop_s))
             continue
         speed = float(rng.uniform(20.0, 100.0))
         visc = float(rng.uniform(0.0, 0.08))
         const = float(rng.uniform(0.0, 6.0))
         segs.append(Segment(t, speed_ref_rad_s=speed, load_nm_s_per_rad=visc, load_nm=const))
-        t += float(rng.uniform(20.0, 240.0))
+        t += float(rng.uniform(*hold_s))
+    return segs
+
+
+def growing_press_schedule(duration_s: float, light_s: float = 120.0) -> list[Segment]:
+    """A press at 60 rad/s, one stroke a minute: for ``light_s`` 20 s under 7 N·m, then
+    45 s under 16 N·m (a heavier die, a longer stroke), each followed by 1 N·m. A duty
+    that was safe and, repeated, now trips the motor."""
+    segs: list[Segment] = []
+    t = 0.0
+    while t < duration_s:
+        on, load = (20.0, 7.0) if t < light_s else (45.0, 16.0)
+        segs.append(Segment(t, speed_ref_rad_s=60.0, load_nm=load))
+        segs.append(Segment(t + on, speed_ref_rad_s=60.0, load_nm=1.0))
+        t += 60.0
     return segs
 
 
