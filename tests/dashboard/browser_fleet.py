@@ -7,7 +7,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from playwright.sync_api import Page
+from playwright.sync_api import Browser, Page
 
 from dcmonitor.simulation.gateway import DEMO_MOTOR, DemoDrive, GatewayEmulator, demo_fleet
 from serving import ServeProcess
@@ -51,3 +51,15 @@ def start_fleet(db: Path, n: int) -> Fleet:
 def screenshot(page: Page, name: str) -> None:
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def signed_in(browser: Browser, token: str) -> Page:
+    """A fresh page signed in with ``token`` (as the login form leaves it); the page's
+    script errors are collected in ``page.errors``."""
+    context = browser.new_context(viewport={"width": 1400, "height": 900})
+    context.add_init_script(f"sessionStorage.setItem('dcmonitor.token', {token!r})")
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.errors = errors  # type: ignore[attr-defined]
+    return page

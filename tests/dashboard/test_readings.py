@@ -10,7 +10,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from playwright.sync_api import Browser, Page, expect
+from browser_fleet import signed_in
+from playwright.sync_api import Browser, expect
 
 from dcmonitor.simulation.gateway import DEMO_MOTOR
 from dcmonitor.simulation.ripple_plant import synthetic_run
@@ -34,12 +35,6 @@ def hot(tmp_path: Path) -> Iterator[ServeProcess]:
         yield s
     finally:
         s.close()
-
-
-def signed_in(browser: Browser, token: str) -> Page:
-    context = browser.new_context(viewport={"width": 1400, "height": 900})
-    context.add_init_script(f"sessionStorage.setItem('dcmonitor.token', {token!r})")
-    return context.new_page()
 
 
 def test_above_trip_reads_as_such_and_the_current_as_rms_and_mean(
@@ -70,5 +65,6 @@ def test_above_trip_reads_as_such_and_the_current_as_rms_and_mean(
         page.goto(f"{hot.url}/#/")
         expect(page.locator("#fleet")).to_contain_text(f"above trip by {above:.1f} K",
                                                        timeout=TIMEOUT_MS)  # fmt: skip
+        assert page.errors == []  # type: ignore[attr-defined]
     finally:
         page.context.close()

@@ -9,7 +9,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from playwright.sync_api import Browser, Page, expect
+from browser_fleet import signed_in
+from playwright.sync_api import Browser, expect
 
 from serving import ServeProcess, free_port
 from webhook_receiver import Receiver
@@ -32,16 +33,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
         yield s
     finally:
         s.close()
-
-
-def signed_in(browser: Browser, token: str) -> Page:
-    context = browser.new_context(viewport={"width": 1400, "height": 900})
-    context.add_init_script(f"sessionStorage.setItem('dcmonitor.token', {token!r})")
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.errors = errors  # type: ignore[attr-defined]
-    return page
 
 
 def test_an_admin_adds_a_webhook_tests_it_and_follows_its_deliveries(

@@ -8,7 +8,18 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from serving import ServeProcess, api_client, authorized
+from serving import ServeProcess, api_client, authorized, pg_schema
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def store_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
+    """A database URL of each kind: an SQLite file, and a fresh schema of the local
+    PostgreSQL server."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'db.sqlite'}"
+        return
+    with pg_schema() as url:
+        yield url
 
 
 @pytest.fixture

@@ -5,27 +5,15 @@ from __future__ import annotations
 
 import asyncio
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 
 from dcmonitor.service.commit import GroupCommitter
 from dcmonitor.service.store import DriveRecord, HistoryRow, Store, open_store
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S
-from serving import pg_schema
 
 T0 = float(int(RECENT_EPOCH_S) // 3600 * 3600)
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def store_url(request: pytest.FixtureRequest, tmp_path: Path) -> Any:
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'db.sqlite'}"
-        return
-    with pg_schema() as url:
-        yield url
 
 
 def _write(store: Store, drive: str, seq: int) -> Any:

@@ -6,10 +6,6 @@ from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
-from typing import Any
-
-import pytest
 
 from dcmonitor.service.store import (
     AlarmUpdate,
@@ -21,16 +17,6 @@ from dcmonitor.service.store import (
 )
 from dcmonitor.service.store.webhooks import event_name, idempotency_key
 from dcmonitor.service.webhooks.signing import new_secret, retry_delay_s, signature, verify
-from serving import pg_schema
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def url(request: pytest.FixtureRequest, tmp_path: Path) -> Any:
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'db.sqlite'}"
-        return
-    with pg_schema() as u:
-        yield u
 
 
 def hook(id_: str, drive_id: str | None = None, kinds: tuple[str, ...] = (),
@@ -50,8 +36,8 @@ def setup(store: Store) -> float:
     return time.time() - 100.0
 
 
-def test_each_alarm_change_queues_one_delivery_per_matching_webhook(url: str) -> None:
-    store = open_store(url)
+def test_each_alarm_change_queues_one_delivery_per_matching_webhook(store_url: str) -> None:
+    store = open_store(store_url)
     t = setup(store)
     store.create_webhook(hook("wh_000000000001"))  # every drive, every change
     store.create_webhook(hook("wh_000000000002", drive_id="b"))  # drive b only
@@ -81,8 +67,10 @@ def test_each_alarm_change_queues_one_delivery_per_matching_webhook(url: str) ->
     store.close()
 
 
-def test_claims_go_one_at_a_time_per_webhook_in_order_and_retries_keep_the_key(url: str) -> None:
-    store = open_store(url)
+def test_claims_go_one_at_a_time_per_webhook_in_order_and_retries_keep_the_key(
+    store_url: str,
+) -> None:
+    store = open_store(store_url)
     t = setup(store)
     store.create_webhook(hook("wh_00000000000a"))
     store.create_webhook(hook("wh_00000000000b"))
@@ -110,8 +98,8 @@ def test_claims_go_one_at_a_time_per_webhook_in_order_and_retries_keep_the_key(u
     store.close()
 
 
-def test_an_expired_delivery_lets_the_next_go_and_a_deleted_webhook_cancels(url: str) -> None:
-    store = open_store(url)
+def test_an_expired_delivery_lets_the_next_go_and_a_deleted_webhook_cancels(store_url: str) -> None:
+    store = open_store(store_url)
     t = setup(store)
     store.create_webhook(hook("wh_0000000000c1"))
     store.commit_batch("a", 0, [], {}, alarms=[alarm("temperature", "warning", t)])
@@ -130,8 +118,8 @@ def test_an_expired_delivery_lets_the_next_go_and_a_deleted_webhook_cancels(url:
     store.close()
 
 
-def test_two_dispatchers_never_claim_the_same_delivery(url: str) -> None:
-    stores = [open_store(url) for _ in range(2)]
+def test_two_dispatchers_never_claim_the_same_delivery(store_url: str) -> None:
+    stores = [open_store(store_url) for _ in range(2)]
     t = setup(stores[0])
     for k in range(20):
         stores[0].create_webhook(hook(f"wh_{k:012x}"))
@@ -171,8 +159,8 @@ def test_signature_and_retry_delays() -> None:
     assert event_name("trip", "ok") == "alarm.cleared"
 
 
-def test_nothing_stays_pending_for_ever_and_a_lapsed_claim_cannot_settle(url: str) -> None:
-    store = open_store(url)
+def test_nothing_stays_pending_for_ever_and_a_lapsed_claim_cannot_settle(store_url: str) -> None:
+    store = open_store(store_url)
     t = setup(store)
     for h in ("wh_0000000000d1", "wh_0000000000d2", "wh_0000000000d3"):
         store.create_webhook(hook(h))
@@ -201,10 +189,10 @@ def test_nothing_stays_pending_for_ever_and_a_lapsed_claim_cannot_settle(url: st
     store.close()
 
 
-def test_a_long_backlog_behind_a_failing_webhook_is_claimed_by_its_head(url: str) -> None:
+def test_a_long_backlog_behind_a_failing_webhook_is_claimed_by_its_head(store_url: str) -> None:
     """Thousands of deliveries queued behind one that keeps failing: each claim finds that
     head (and only it), among thousands delivered before."""
-    store = open_store(url)
+    store = open_store(store_url)
     t = setup(store)
     store.create_webhook(hook("wh_0000000000e1"))
     for k in range(3000):
