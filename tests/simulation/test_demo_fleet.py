@@ -40,6 +40,7 @@ def test_the_press_forecast_turns_from_safe_to_trip_within_minutes() -> None:
         return forecast(press.motor, duty, float(rise[k]), WARNING_K, TRIP_K).time_to_trip_s
 
     assert at(1.5) == float("inf")  # safe at first
-    assert at(5.0) < 4 * 3600.0  # minutes after its duty grew, it trips at that duty ...
-    assert float(rise[int(np.searchsorted(t, 5 * 60.0))]) < 20.0  # long before it would
+    assert at(6.0) < 4 * 3600.0  # minutes after its duty grew, it trips at that duty ...
+    assert float(rise[int(np.searchsorted(t, 6 * 60.0))]) < 20.0  # long before it would
+    assert float(w[60:].min()) > 45.0  # (a press that keeps its speed: it does not stall)
     assert press.motor.H > 10 * DEMO_MOTOR.H  # (an hour's thermal time constant)

@@ -62,12 +62,12 @@ def erratic_schedule(seed: int, duration_s: float, hold_s: tuple[float, float] =
 
 def growing_press_schedule(duration_s: float, light_s: float = 120.0) -> list[Segment]:
     """A press at 60 rad/s, one stroke a minute: for ``light_s`` 20 s under 7 N·m, then
-    45 s under 16 N·m (a heavier die, a longer stroke), each followed by 1 N·m. A duty
+    45 s under 13 N·m (a heavier die, a longer stroke), each followed by 1 N·m. A duty
     that was safe and, repeated, now trips the motor."""
     segs: list[Segment] = []
     t = 0.0
     while t < duration_s:
-        on, load = (20.0, 7.0) if t < light_s else (45.0, 16.0)
+        on, load = (20.0, 7.0) if t < light_s else (45.0, 13.0)
         segs.append(Segment(t, speed_ref_rad_s=60.0, load_nm=load))
         segs.append(Segment(t + on, speed_ref_rad_s=60.0, load_nm=1.0))
         t += 60.0
