@@ -218,3 +218,6 @@ export const webhookDeliveries = (id, limit = 50) =>
  * null: never), the duty's margin and the projected temperature (epoch s, °C). */
 export const getForecast = (id, windowS) =>
   request("GET", `/drives/${enc(id)}/forecast?window_s=${windowS}`);
+
+/** Every readable drive's forecast summary (time to warning and trip, margin), ≤ 30 s old. */
+export const listForecasts = (windowS = 600) => request("GET", `/forecasts?window_s=${windowS}`);

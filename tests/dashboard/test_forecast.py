@@ -69,3 +69,21 @@ def test_the_forecast_shows_the_apis_numbers_and_draws_its_projection(
     assert ys[0] == pytest.approx(f["temperature_c"])
     # The hoist overheats: its duty, repeated, goes past trip, and it is drawn past it.
     assert f["cycle_peak_rise_k"] is None or f["cycle_peak_rise_k"] > f["warning_rise_k"]
+
+
+def test_the_fleet_page_has_each_drives_forecast_at_its_recent_duty(
+    page: Page, fleet: Fleet
+) -> None:
+    with page.expect_response(re.compile(r"/api/v1/forecasts\?window_s=600$"),
+                              timeout=TIMEOUT_MS) as got:  # fmt: skip
+        page.goto(f"{fleet.url}/#/")
+    answer = {f["drive_id"]: f for f in got.value.json()}
+    assert answer, "no forecast for any drive"
+    for drive_id, f in answer.items():
+        cell = page.locator(f"#fleet tr[data-drive-id='{drive_id}'] td.duty")
+        ttt = f["time_to_trip_s"]
+        want = "safe" if ttt is None else "above trip" if ttt == 0 else "trip in"
+        expect(cell).to_contain_text(want, timeout=TIMEOUT_MS)
+        pct = 100 * (f["duty_scale_limit"] - 1)
+        if f["duty_scale_limit"] < 1000:
+            expect(cell).to_contain_text(f"{abs(pct):.0f} %")

@@ -13,6 +13,7 @@ from dcmonitor.physics.duty import DutyProfile, forecast
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.physics.thermal import steady_state_rise_k
 from dcmonitor.simulation.ripple_plant import synthetic_run
+from serving import authorized
 
 RUN = synthetic_run(MotorParameters(), 130.0, noise_seed=2)
 
@@ -69,3 +70,23 @@ def test_forecast_refusals_name_what_is_wrong(client: TestClient) -> None:
         r = client.get("/api/v1/drives/m2/forecast", params=bad)
         assert r.status_code == 422 and next(iter(bad)) in r.text, (bad, r.text)
     assert client.get("/api/v1/drives/nope/forecast").status_code == 404
+
+
+def test_the_fleets_forecasts_are_the_drives_own_summarised(client: TestClient) -> None:
+    for d in ("f1", "f2", "f3"):
+        assert client.post("/api/v1/drives", json={"id": d}).status_code == 201
+    for seq in range(30):
+        for d in ("f1", "f2"):  # f3 has no samples: no forecast
+            assert (
+                client.post(f"/api/v1/drives/{d}/samples", json=RUN.batch(seq)).status_code == 200
+            )
+    r = client.get("/api/v1/forecasts", params={"window_s": 120})
+    assert r.status_code == 200, r.text
+    got = {f["drive_id"]: f for f in r.json()}
+    assert set(got) == {"f1", "f2"}
+    own = client.get("/api/v1/drives/f1/forecast", params={"window_s": 120}).json()
+    for key in ("t", "time_to_trip_s", "time_to_warning_s", "cycle_peak_c", "duty_scale_limit"):
+        assert got["f1"][key] == own[key], key
+    assert client.get("/api/v1/forecasts", params={"window_s": 30}).status_code == 422
+    gateway = authorized(client, "gateway", "f2")
+    assert [f["drive_id"] for f in gateway.get("/api/v1/forecasts").json()] == ["f2"]

@@ -33,6 +33,7 @@ from dcmonitor.service.routes import (
     commissioning,
     dashboard,
     drives,
+    forecasts,
     ingest,
     live,
     operations,
@@ -233,7 +234,7 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
                   dependencies=[Depends(refuse_unknown_query)], responses=ERROR_RESPONSES,
                   max_body_size=settings.max_body_bytes)  # fmt: skip
     routers = (session, drives, commissioning, ingest, readings, stream, alarms, live,
-               operations, webhooks, plant)  # fmt: skip
+               operations, webhooks, plant, forecasts)  # fmt: skip
     for module in routers:
         router = module.router
         app.include_router(router)

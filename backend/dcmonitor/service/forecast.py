@@ -4,6 +4,7 @@ present estimate (``physics/duty.py`` does the thermal model; this gathers the i
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -54,3 +55,30 @@ def duty_forecast(motor: MotorParameters, ambient_c: float, limits: ThermalLimit
 
 def _maybe(rise_k: float, ambient_c: float) -> float | None:
     return ambient_c + rise_k if math.isfinite(rise_k) else None
+
+
+#: A fleet's forecasts are computed again after this long, s (the duty moves slowly).
+FLEET_CACHE_S = 30.0
+#: The summary fields of :func:`duty_forecast` a fleet listing carries.
+SUMMARY = ("t", "window_s", "time_to_warning_s", "time_to_trip_s", "cycle_peak_c",
+           "duty_scale_limit", "duty_margin_pct")  # fmt: skip
+
+
+class ForecastCache:
+    """Each drive's forecast summary for one window, kept ``FLEET_CACHE_S``: the fleet
+    page asks for all drives at once, and a forecast costs milliseconds."""
+
+    def __init__(self) -> None:
+        self._kept: dict[tuple[str, float], tuple[float, dict[str, Any] | None]] = {}
+
+    def get(self, drive_id: str, window_s: float, now: float,
+            compute: Callable[[], dict[str, Any] | None]) -> dict[str, Any] | None:  # fmt: skip
+        hit = self._kept.get((drive_id, window_s))
+        if hit is not None and now - hit[0] < FLEET_CACHE_S:
+            return hit[1]
+        got = compute()
+        summary = None if got is None else {k: got[k] for k in SUMMARY} | {"drive_id": drive_id}
+        if len(self._kept) > 100_000:
+            self._kept.clear()
+        self._kept[(drive_id, window_s)] = (now, summary)
+        return summary

@@ -1,14 +1,15 @@
 // The fleet page: one row per drive, updated live, sorted by thermal headroom.
 
-import { LiveConnection, listAlarms, listDrives } from "../api.js";
+import { LiveConnection, listAlarms, listDrives, listForecasts } from "../api.js";
 import * as fmt from "../format.js";
 import {
   EstimateAge, RPM_PER_RAD_S, dataQuality, driveState, fleetRows, fraction, thresholdsC,
 } from "../model.js";
 import { clear, el, setClass, setText, setTitle } from "./dom.js";
+import { marginText } from "./forecast.js";
 
 const COLUMNS = ["drive", "state", "armature temperature", "speed", "current / continuous limit",
-                 "time to trip", "observability", "alarms"];
+                 "time to trip", "at the last 10 min's duty", "observability", "alarms"];
 
 export class FleetPage {
   constructor(shell, me) {
@@ -18,6 +19,7 @@ export class FleetPage {
     this.estimates = new Map(); // drive id -> estimate
     this.ages = new Map(); // drive id -> EstimateAge
     this.alarms = [];
+    this.forecasts = new Map(); // drive id -> forecast summary (the last 10 min's duty)
     this.rows = new Map(); // drive id -> row view
     this.options = { sort: "headroom", filter: "all" };
     this.renderPending = false;
@@ -45,6 +47,7 @@ export class FleetPage {
 
     this._refreshDrives();
     this._refreshAlarms();
+    this._refreshForecasts();
     this.live = new LiveConnection({
       onEstimates: (list, serverTime) => this._estimates(list, serverTime),
       onAlarmsChanged: () => this._refreshAlarms(),
@@ -54,7 +57,8 @@ export class FleetPage {
     // Staleness ("no data") needs a render even when nothing arrives; new drives appear.
     this.timers = [setInterval(() => this._scheduleRender(), 5000),
                    setInterval(() => this._refreshDrives(), 30000),
-                   setInterval(() => this._refreshAlarms(), 15000)];
+                   setInterval(() => this._refreshAlarms(), 15000),
+                   setInterval(() => this._refreshForecasts(), 30000)];
   }
 
   destroy() {
@@ -82,6 +86,15 @@ export class FleetPage {
       this._scheduleRender();
     } catch (e) {
       setText(this.summary, `alarms could not be loaded: ${e.message}`);
+    }
+  }
+
+  async _refreshForecasts() {
+    try {
+      this.forecasts = new Map((await listForecasts(600)).map((f) => [f.drive_id, f]));
+      this._scheduleRender();
+    } catch (e) {
+      // the column keeps its last values; the next refresh tries again
     }
   }
 
@@ -121,7 +134,7 @@ export class FleetPage {
         this.rows.set(r.drive.id, view);
       }
       const age = this.ages.get(r.drive.id);
-      view.update(r, age ? age.now() : Infinity);
+      view.update(r, age ? age.now() : Infinity, this.forecasts.get(r.drive.id));
       // Keep the DOM order equal to the sorted order, moving only what is out of place.
       const expected = previous ? previous.nextSibling : this.body.firstChild;
       if (expected !== view.tr) this.body.insertBefore(view.tr, expected);
@@ -160,6 +173,8 @@ class FleetRow {
     this.current = el("span", { class: "value" });
     this.currentFill = el("div", { class: "fill" });
     this.ttl = el("span", { class: "value" });
+    this.duty = el("span", { class: "value" });
+    this.dutySub = el("span", { class: "sub" });
     this.obs = el("span", {});
     this.alarmCell = el("td", { class: "alarms" });
     this.alarmKey = "";
@@ -172,11 +187,14 @@ class FleetRow {
       el("td", {}, this.speed, this.rpm),
       el("td", {}, this.current, el("div", { class: "bar" }, this.currentFill)),
       el("td", {}, this.ttl),
+      el("td", { class: "duty", title: "if the duty of the last 10 min repeats: the time to " +
+                 "trip, and how much the duty's currents may grow (or must shrink)" },
+         this.duty, this.dutySub),
       el("td", {}, this.obs),
       this.alarmCell);
   }
 
-  update({ drive, est, alarms }, nowS) {
+  update({ drive, est, alarms }, nowS, forecast) {
     this.tr.dataset.driveId = drive.id;
     this.link.href = `#/drive/${encodeURIComponent(drive.id)}`;
     setText(this.link, drive.name || drive.id);
@@ -208,6 +226,14 @@ class FleetRow {
     const above = est ? est.limits.above_trip_k : null;
     setText(this.ttl, !est ? "—" : above !== null && above !== undefined
       ? `above trip by ${fmt.kelvin(above)}` : fmt.duration(est.limits.time_to_limit_s));
+    if (!forecast) {
+      setText(this.duty, "—");
+      setText(this.dutySub, "");
+    } else {
+      const ttt = forecast.time_to_trip_s;
+      setText(this.duty, ttt === null ? "safe" : ttt === 0 ? "above trip" : `trip in ${fmt.duration(ttt)}`);
+      setText(this.dutySub, marginText(forecast.duty_scale_limit));
+    }
     const dq = dataQuality(est);
     this.tr.dataset.quality = dq.state;
     this.quality.hidden = dq.state === "ok";

@@ -1,0 +1,63 @@
+"""The whole fleet's duty forecasts at once (the fleet page's column): each drive's time to
+warning and trip if its recent duty repeats, and its margin; cached for 30 s."""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated, Any
+
+import anyio.to_thread
+from fastapi import APIRouter, Query, Request
+
+from dcmonitor.service.deps import FleetDep, PrincipalDep, StoreDep
+from dcmonitor.service.forecast import ForecastCache, duty_forecast
+
+router = APIRouter(prefix="/api/v1", tags=["readings"])
+
+
+@router.get("/forecasts")
+async def fleet_forecasts(
+    p: PrincipalDep,
+    fleet: FleetDep,
+    store: StoreDep,
+    request: Request,
+    window_s: Annotated[
+        float, Query(ge=60, le=3600, description="the recent duty to repeat, s")
+    ] = 600.0,  # fmt: skip
+) -> list[dict[str, Any]]:
+    """Per readable drive with a forecast (two history rows in the window at least):
+    ``drive_id``, ``t`` (epoch s), ``window_s``, ``time_to_warning_s`` and
+    ``time_to_trip_s`` (s; 0: there already; null: never), ``cycle_peak_c`` (°C; null:
+    runaway), ``duty_scale_limit`` and ``duty_margin_pct``, as ``…/forecast`` has them,
+    at most 30 s old."""
+    state = request.app.state
+    cache: ForecastCache = getattr(state, "forecasts", None) or ForecastCache()
+    state.forecasts = cache
+    drives = [d for d in fleet.ids() if p.can_read(d)]
+
+    def compute_all() -> list[dict[str, Any]]:
+        now = time.time()
+        out = []
+        for drive_id in drives:
+
+            def one(drive_id: str = drive_id) -> dict[str, Any] | None:
+                try:
+                    rt = fleet.runtime(drive_id)
+                    est = fleet.estimate(drive_id)
+                except LookupError:
+                    return None
+                if est is None:
+                    return None
+                rows = store.history(drive_id, est.t - window_s, est.t)
+                try:
+                    return duty_forecast(rt.estimator.thermal_motor, rt.config.ambient_c,
+                                         rt.config.limits, est, rows, window_s)  # fmt: skip
+                except ValueError:
+                    return None
+
+            got = cache.get(drive_id, window_s, now, one)
+            if got is not None:
+                out.append(got)
+        return out
+
+    return await anyio.to_thread.run_sync(compute_all)
