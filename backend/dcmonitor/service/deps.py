@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Annotated
 from urllib.parse import urlsplit
 
-from fastapi import Depends, Request, WebSocket
+from fastapi import Depends, Query, Request, WebSocket
 from fastapi.dependencies.models import Dependant
 from fastapi.exceptions import RequestValidationError
 from fastapi.routing import APIRoute
@@ -44,6 +44,9 @@ async def get_settings(request: Request) -> Settings:
 
 
 FleetDep = Annotated[Fleet, Depends(get_fleet)]
+#: The recent duty a forecast repeats, s (10 to 60 min; at least 1 min).
+ForecastWindowS = Annotated[float, Query(ge=60, le=3600, description="the recent duty to "
+                                         "repeat, s (10 to 60 min)")]  # fmt: skip
 StoreDep = Annotated[Store, Depends(get_store)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 

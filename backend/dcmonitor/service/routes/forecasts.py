@@ -4,12 +4,12 @@ warning and trip if its recent duty repeats, and its margin; cached for 30 s."""
 from __future__ import annotations
 
 import time
-from typing import Annotated, Any
+from typing import Any
 
 import anyio.to_thread
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Request
 
-from dcmonitor.service.deps import FleetDep, PrincipalDep, StoreDep
+from dcmonitor.service.deps import FleetDep, ForecastWindowS, PrincipalDep, StoreDep
 from dcmonitor.service.forecast import ForecastCache, duty_forecast
 
 router = APIRouter(prefix="/api/v1", tags=["readings"])
@@ -21,9 +21,7 @@ async def fleet_forecasts(
     fleet: FleetDep,
     store: StoreDep,
     request: Request,
-    window_s: Annotated[
-        float, Query(ge=60, le=3600, description="the recent duty to repeat, s")
-    ] = 600.0,  # fmt: skip
+    window_s: ForecastWindowS = 600.0,
 ) -> list[dict[str, Any]]:
     """Per readable drive with a forecast (two history rows in the window at least):
     ``drive_id``, ``t`` (epoch s), ``window_s``, ``time_to_warning_s`` and

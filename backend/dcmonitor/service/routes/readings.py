@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 import anyio.to_thread
 from fastapi import APIRouter, HTTPException, Query, Response
 
-from dcmonitor.service.deps import FleetDep, ReadableDriveDep, StoreDep
+from dcmonitor.service.deps import FleetDep, ForecastWindowS, ReadableDriveDep, StoreDep
 from dcmonitor.service.forecast import duty_forecast
 from dcmonitor.service.history import to_csv, with_limits
 from dcmonitor.service.schemas import Estimate
@@ -31,9 +31,7 @@ async def get_forecast(
     drive: ReadableDriveDep,
     fleet: FleetDep,
     store: StoreDep,
-    window_s: Annotated[
-        float, Query(ge=60, le=3600, description="the recent duty to repeat, s (10 to 60 min)")
-    ] = 600.0,  # fmt: skip
+    window_s: ForecastWindowS = 600.0,
 ) -> dict[str, Any]:
     """If the duty of the last ``window_s`` repeats: the temperature the motor settles at
     (the cyclic steady state's peak and low, °C and K), the time to warning and to trip
