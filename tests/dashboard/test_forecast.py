@@ -55,7 +55,8 @@ def test_the_forecast_shows_the_apis_numbers_and_draws_its_projection(
             assert shown == pytest.approx(want, rel=0.05, abs=30.0 if want >= 90 else 0.51)
     margin = page.locator("#forecast-margin").text_content() or ""
     pct = 100 * (f["duty_scale_limit"] - 1)
-    assert str(round(abs(pct))) in margin and ("grow" in margin) == (pct >= 0)
+    assert ("grow" in margin) == (pct >= 0)
+    assert str(round(abs(pct))) in margin if pct < 900 else "tenfold or more" in margin
     # The projection: the forecast trace holds the trajectory's first stretch, point by point.
     drawn = page.evaluate(
         "(() => { const d = document.getElementById('chart-temperature').data;"
@@ -85,5 +86,7 @@ def test_the_fleet_page_has_each_drives_forecast_at_its_recent_duty(
         want = "safe" if ttt is None else "above trip" if ttt == 0 else "trip in"
         expect(cell).to_contain_text(want, timeout=TIMEOUT_MS)
         pct = 100 * (f["duty_scale_limit"] - 1)
-        if f["duty_scale_limit"] < 1000:
+        if f["duty_scale_limit"] < 10:
             expect(cell).to_contain_text(f"{abs(pct):.0f} %")
+        else:  # a drive nearly at rest
+            expect(cell).to_contain_text("tenfold or more")

@@ -24,7 +24,8 @@ export function shownTrajectory(f) {
 
 /** "may grow by 12 %" / "must shrink by 8 %" from a scale limit. */
 export function marginText(scale) {
-  if (scale >= 1000) return "the duty may grow without a thermal limit";
+  // A drive nearly at rest: scaling its tiny current says nothing useful.
+  if (scale >= 10) return "the duty may grow tenfold or more";
   const pct = (scale - 1) * 100;
   return pct >= 0 ? `the duty may grow by ${pct.toFixed(0)} %`
     : `the duty must shrink by ${(-pct).toFixed(0)} % to stay under trip`;
