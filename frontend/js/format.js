@@ -1,4 +1,5 @@
-// Numbers with units, and times in the browser's time zone. Pure: no DOM.
+// Numbers with units, and times in the browser's time zone (chart axes: timeaxis.js).
+// Pure: no DOM.
 
 const dash = "—";
 
@@ -28,7 +29,7 @@ export function duration(s) {
 
 const pad = (n, w = 2) => String(n).padStart(w, "0");
 
-/** Epoch s as a local "YYYY-MM-DD HH:MM:SS.mmm" (what plotly's date axes take as local). */
+/** Epoch s as a local "YYYY-MM-DD HH:MM:SS.mmm" (the form datetime-local inputs take). */
 export function localIso(epochS) {
   const d = new Date(epochS * 1000);
   return `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())} ` +
@@ -40,18 +41,16 @@ export function localTime(epochS) {
   return epochS === null || epochS === undefined ? dash : new Date(epochS * 1000).toLocaleString();
 }
 
-/** A plotly axis value (local "YYYY-MM-DD HH:MM:SS(.sss)" string, or ms) back to epoch s. */
-export function axisToEpoch(v) {
-  if (typeof v === "number") return v / 1000;
+/** The value of an <input type="datetime-local"> ("YYYY-MM-DDTHH:MM(:SS(.sss))", local
+ * time) as epoch s; a repeated local time is its earlier instant, as the input cannot
+ * say which. */
+export function datetimeLocalToEpoch(v) {
   const m = /^(\d{4})-(\d{2})-(\d{2})(?:[ T](\d{2}):(\d{2})(?::(\d{2})(?:\.(\d+))?)?)?/.exec(v);
   if (!m) return NaN;
   const ms = m[7] ? Number((m[7] + "00").slice(0, 3)) : 0;
   return new Date(+m[1], +m[2] - 1, +m[3], +(m[4] || 0), +(m[5] || 0), +(m[6] || 0), ms)
     .getTime() / 1000;
 }
-
-/** The value of an <input type="datetime-local"> (local time) as epoch s. */
-export const datetimeLocalToEpoch = (v) => axisToEpoch(v);
 
 /** Epoch s as the value an <input type="datetime-local"> takes (local, minutes). */
 export function epochToDatetimeLocal(epochS) {

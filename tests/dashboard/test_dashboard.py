@@ -84,10 +84,9 @@ def test_temperature_is_drawn_in_its_two_sigma_band_with_its_spread_shown(
                            timeout=TIMEOUT_MS)  # fmt: skip
     api = "/api/v1/drives/mill-1/estimate"
     before = fleet.server.http.get(api).json()
-    # Until the chart has drawn a live point at least as new (x: local time, as plotly's).
+    # Until the chart has drawn a live point at least as new (x: epoch s).
     page.wait_for_function(
-        f"(() => {{ const x = {traces}[2].x; const last = x[x.length - 1];"
-        f" return new Date(last.replace(' ', 'T')).getTime() / 1000 >= {before['t']} - 1e-3; }})()",
+        f"(() => {{ const x = {traces}[2].x; return x[x.length - 1] >= {before['t']} - 1e-3; }})()",
         timeout=TIMEOUT_MS,
     )
     names, lo, hi, obs, model = page.evaluate(
@@ -178,11 +177,9 @@ def test_history_picker_loads_downsampled_data_and_zoom_requeries(page: Page, fl
     assert all(a <= m <= b for a, m, b in zip(lo, mean, hi, strict=True))
     # Zooming into the last 20 s asks the server again, for that span only.
     with page.expect_response(lambda r: "/history?" in r.url) as zoom:
-        page.evaluate("""async () => {
-          const f = await import('/js/format.js');
-          const now = Date.now() / 1000;
-          const range = [f.localIso(now - 20), f.localIso(now)];
-          Plotly.relayout('chart-history', {'xaxis.range': range});
+        page.evaluate("""() => {
+          const now = Date.now() / 1000;  // the axis is in epoch s
+          Plotly.relayout('chart-history', {'xaxis.range': [now - 20, now]});
         }""")
     zq = httpx.URL(zoom.value.url).params
     assert float(zq["end"]) - float(zq["start"]) == pytest.approx(20.0, abs=2.0)
@@ -214,7 +211,7 @@ def test_browser_modules_derive_state_headroom_and_units(page: Page, fleet: Flee
                  m.driveState(drives[1], ests.get('b'), 1005),
                  m.driveState(drives[0], ests.get('a'), 1100),
                  m.driveState(drives[0], null, 1000)],
-        roundTrip: f.axisToEpoch(f.localIso(t)) - t,
+        roundTrip: f.datetimeLocalToEpoch(f.localIso(t)) - t,
         units: [f.degC(61.04), f.duration(75), f.duration(600), f.duration(null), f.amps(NaN)] };
     }""")
     assert got["order"] == ["c", "b", "a"]  # headroom 35 K, 40 K, 75 K

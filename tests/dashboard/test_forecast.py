@@ -67,6 +67,7 @@ def test_the_forecast_shows_the_apis_numbers_and_draws_its_projection(
     xs, ys = drawn
     assert len(xs) >= 2
     assert ys == f["trajectory"]["temperature_c"][: len(ys)]
+    assert xs == f["trajectory"]["t"][: len(xs)]  # epoch s, as the API gives them
     assert ys[0] == pytest.approx(f["temperature_c"])
     # The hoist overheats: its duty, repeated, goes past trip, and it is drawn past it.
     assert f["cycle_peak_rise_k"] is None or f["cycle_peak_rise_k"] > f["warning_rise_k"]

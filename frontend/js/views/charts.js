@@ -2,7 +2,7 @@
 // Live charts grow with Plotly.extendTraces in batches, in a bounded window.
 
 import { RPM_PER_RAD_S } from "../model.js";
-import { localIso } from "../format.js";
+import { hoverTime, timeTicks } from "../timeaxis.js";
 
 const Plotly = window.Plotly;
 const CONFIG = { responsive: true, displaylogo: false };
@@ -10,12 +10,48 @@ const MARGIN = { l: 60, r: 60, t: 30, b: 40 };
 /** Live points kept per trace: 30 min at 2 updates/s. */
 export const LIVE_WINDOW_POINTS = 3600;
 
+/** An x axis of epoch s whose ticks read the browser's local time (see timeaxis.js). */
+function timeAxis(range) {
+  const ticks = range ? timeTicks(range[0], range[1]) : { tickvals: [], ticktext: [] };
+  return { type: "linear", tickmode: "array", zeroline: false, ...ticks,
+           ...(range ? { range } : {}) };
+}
+
+/** A point's hover label: its local time (the trace's `text`) and value. */
+const HOVER = "%{text}<br>%{y:.2f}";
+
+/** Elements whose time ticks follow their x range (zoom, pan, a live window moving). */
+const ticking = new WeakSet();
+
+/** Keep `el`'s time ticks at round local times of whatever x range it shows. */
+function followTicks(el) {
+  if (ticking.has(el)) return;
+  ticking.add(el);
+  let pending = false;
+  el.on("plotly_afterplot", () => {
+    if (pending) return;
+    pending = true;
+    // Not from within plotly's own drawing: on the next turn of the event loop.
+    setTimeout(() => {
+      pending = false;
+      const ax = el.layout && el.layout.xaxis;
+      const hasData = (el.data || []).some((d) => d.x && d.x.length);
+      if (!ax || !Array.isArray(ax.range) || !hasData) return;
+      const { tickvals, ticktext } = timeTicks(Number(ax.range[0]), Number(ax.range[1]));
+      const same = (a, b) => Array.isArray(a) && a.length === b.length && a.every((v, i) => v === b[i]);
+      if (!same(ax.tickvals, tickvals) || !same(ax.ticktext, ticktext)) {
+        Plotly.relayout(el, { "xaxis.tickvals": tickvals, "xaxis.ticktext": ticktext });
+      }
+    }, 0);
+  });
+}
+
 function baseLayout(title, yTitle, extra = {}) {
   return {
     title: { text: title, font: { size: 14 } },
     margin: MARGIN,
     height: 260,
-    xaxis: { type: "date" },
+    xaxis: timeAxis(null),
     yaxis: { title: { text: yTitle } },
     legend: { orientation: "h", y: -0.25 },
     ...extra,
@@ -51,8 +87,9 @@ export class LiveCharts {
   constructor(tempEl, speedEl, currentEl) {
     this.els = [tempEl, speedEl, currentEl];
     this.queue = [];
-    const line = (name, color, extra = {}) => ({ x: [], y: [], name, type: "scatter",
-                                                  mode: "lines", line: { color }, ...extra });
+    const line = (name, color, extra = {}) => ({ x: [], y: [], text: [], name, type: "scatter",
+                                                  mode: "lines", line: { color },
+                                                  hovertemplate: HOVER, ...extra });
     const band = { line: { width: 0 }, connectgaps: false, hoverinfo: "skip" };
     Plotly.newPlot(tempEl, [
       line(`−${BAND_SIGMAS}σ (°C)`, "rgba(0,0,0,0)", { ...band, showlegend: false }),
@@ -78,6 +115,7 @@ export class LiveCharts {
       line("60 s limit (A)", "#c0392b", { fill: "tonexty", fillcolor: "rgba(192,57,43,0.12)" }),
       line("RMS current (A)", "#222"),
     ], baseLayout("Armature current and thermal current limits", "A"), CONFIG);
+    this.els.forEach(followTicks);
   }
 
   setThresholds(warningC, tripC) {
@@ -113,7 +151,8 @@ export class LiveCharts {
     if (!this.queue.length) return 0;
     const q = this.queue.sort((a, b) => a.t - b.t);
     this.queue = [];
-    const x = q.map((e) => localIso(e.t));
+    const x = q.map((e) => e.t);
+    const text = q.map((e) => hoverTime(e.t));
     const held = q.map((e) => (heldFor(e) ? e.temperature_c : null));
     const obs = q.map((e) => (e.observable && !heldFor(e) ? e.temperature_c : null));
     const model = q.map((e) => (e.observable || heldFor(e) ? null : e.temperature_c));
@@ -121,15 +160,16 @@ export class LiveCharts {
     const edge = (sign) => q.map((e) => (Number.isFinite(e.temperature_sd_k)
       ? e.temperature_c + sign * BAND_SIGMAS * e.temperature_sd_k : null));
     const n = LIVE_WINDOW_POINTS;
-    Plotly.extendTraces(this.els[0], { x: [x, x, x, x, x],
+    Plotly.extendTraces(this.els[0], { x: [x, x, x, x, x], text: [text, text, text, text, text],
                                        y: [edge(-1), edge(1), obs, model, held] },
                         [T_BAND_LO, T_BAND_HI, T_OBSERVED, T_MODEL, T_HELD], n);
     const w = q.map((e) => e.speed_rad_s);
-    Plotly.extendTraces(this.els[1], { x: [x, x], y: [w, w.map((v) => v * RPM_PER_RAD_S)] },
+    Plotly.extendTraces(this.els[1], { x: [x, x], text: [text, text],
+                                       y: [w, w.map((v) => v * RPM_PER_RAD_S)] },
                         [0, 1], n);
     const lim = (key) => q.map((e) => (e.limits ? e.limits[key] : null));
     Plotly.extendTraces(this.els[2], {
-      x: [x, x, x, x],
+      x: [x, x, x, x], text: [text, text, text, text],
       y: [lim("continuous_current_a"), lim("short_time_current_600s_a"),
           lim("short_time_current_60s_a"), q.map((e) => e.current_rms_a)],
     }, [0, 1, 2, 3], n);
@@ -138,7 +178,8 @@ export class LiveCharts {
 
   /** The duty forecast's projection (epoch s, °C), replacing the last one. */
   setForecast(t, temperatureC) {
-    Plotly.restyle(this.els[0], { x: [t.map(localIso)], y: [temperatureC] }, [T_FORECAST]);
+    Plotly.restyle(this.els[0], { x: [t], y: [temperatureC], text: [t.map(hoverTime)] },
+                   [T_FORECAST]);
   }
 
   /** Points drawn on the temperature chart (tests read this). */
@@ -147,7 +188,7 @@ export class LiveCharts {
   }
 
   destroy() {
-    this.els.forEach((e) => Plotly.purge(e));
+    this.els.forEach(purge);
   }
 }
 
@@ -183,21 +224,23 @@ export const HISTORY_QUANTITIES = {
  */
 export function drawHistory(el, h, quantity, range) {
   const q = HISTORY_QUANTITIES[quantity];
-  const x = h.t.map(localIso);
+  const x = h.t;
+  const text = h.t.map(hoverTime);
   const traces = [
     { x, y: h[`${quantity}_min`], name: "min", type: "scatter", mode: "lines",
       line: { width: 0 }, showlegend: false, hoverinfo: "skip" },
-    { x, y: h[`${quantity}_max`], name: `min–max (${q.unit})`, type: "scatter", mode: "lines",
-      line: { width: 0 }, fill: "tonexty", fillcolor: "rgba(31,95,168,0.2)" },
-    { x, y: h[`${quantity}_mean`], name: `mean (${q.unit})`, type: "scatter", mode: "lines",
-      line: { color: "#1f5fa8" } },
+    { x, text, y: h[`${quantity}_max`], name: `min–max (${q.unit})`, type: "scatter",
+      mode: "lines", line: { width: 0 }, fill: "tonexty", fillcolor: "rgba(31,95,168,0.2)",
+      hovertemplate: HOVER },
+    { x, text, y: h[`${quantity}_mean`], name: `mean (${q.unit})`, type: "scatter",
+      mode: "lines", line: { color: "#1f5fa8" }, hovertemplate: HOVER },
   ];
   if (quantity === "temperature_c" && h.implausible_fraction) {
     // Buckets where the samples were implausible: the temperature there was held.
     const held = h.temperature_c_mean.map((m, k) => (h.implausible_fraction[k] > 0 ? m : null));
     if (held.some((v) => v !== null)) {
-      traces.push({ x, y: held, name: HELD_NAME, type: "scatter", mode: "markers",
-                    marker: { color: "#d35400", size: 5 } });
+      traces.push({ x, text, y: held, name: HELD_NAME, type: "scatter", mode: "markers",
+                    marker: { color: "#d35400", size: 5 }, hovertemplate: HOVER });
     }
   }
   if (quantity === "temperature_c" && h.temperature_sd_k) {
@@ -205,34 +248,39 @@ export function drawHistory(el, h, quantity, range) {
       const sd = h.temperature_sd_k[k];
       return Number.isFinite(sd) ? m + sign * BAND_SIGMAS * sd : null;
     });
-    const dotted = { type: "scatter", mode: "lines", connectgaps: false,
-                     line: { color: "#1f5fa8", width: 1, dash: "dot" } };
+    const dotted = { type: "scatter", mode: "lines", connectgaps: false, text,
+                     hovertemplate: HOVER, line: { color: "#1f5fa8", width: 1, dash: "dot" } };
     traces.push({ x, y: edge(-1), name: `−${BAND_SIGMAS}σ`, showlegend: false, ...dotted },
                 { x, y: edge(1), name: `mean ±${BAND_SIGMAS}σ of the estimate (°C)`, ...dotted });
   }
   Plotly.react(el, traces, {
     title: { text: `History: ${q.label} (${h.t.length} buckets)`, font: { size: 14 } },
     margin: MARGIN, height: 300, legend: { orientation: "h", y: -0.25 },
-    xaxis: { type: "date", range: range.map(localIso) },
+    xaxis: timeAxis(range),
     yaxis: { title: { text: q.unit } },
   }, CONFIG);
+  followTicks(el);
 }
 
-/** Call `fn(startS, endS)` when the user zooms or pans the x axis, `fn(null)` on autoscale. */
-export function onXRange(el, fn, axisToEpoch) {
-  if (typeof el.on !== "function") Plotly.newPlot(el, [], { margin: MARGIN, height: 300 }, CONFIG);
+/** Call `fn(startS, endS)` (epoch s) when the user zooms or pans a time axis, `fn(null)`
+ * on autoscale. */
+export function onXRange(el, fn) {
+  if (typeof el.on !== "function") {
+    Plotly.newPlot(el, [], { margin: MARGIN, height: 300, xaxis: timeAxis(null) }, CONFIG);
+  }
   el.on("plotly_relayout", (ev) => {
     if (ev["xaxis.autorange"]) fn(null, null);
     else if (ev["xaxis.range[0]"] !== undefined) {
-      fn(axisToEpoch(ev["xaxis.range[0]"]), axisToEpoch(ev["xaxis.range[1]"]));
+      fn(Number(ev["xaxis.range[0]"]), Number(ev["xaxis.range[1]"]));
     } else if (Array.isArray(ev["xaxis.range"])) {
-      fn(axisToEpoch(ev["xaxis.range"][0]), axisToEpoch(ev["xaxis.range"][1]));
+      fn(Number(ev["xaxis.range"][0]), Number(ev["xaxis.range"][1]));
     }
   });
 }
 
-/** Release a chart (its resize listener and data); harmless on a never-drawn element. */
+/** Release a chart (its listeners and data); harmless on a never-drawn element. */
 export function purge(el) {
+  ticking.delete(el);
   Plotly.purge(el);
 }
 

@@ -194,7 +194,7 @@ export class DrivePage {
     onXRange(this.historyChart, (a, b) => {
       if (a === null) this._history(this.range);
       else this._historyBetween(a, b, false);
-    }, fmt.axisToEpoch);
+    });
   }
 
   _thresholds() {
