@@ -181,7 +181,6 @@ def _tick_x(page: Page, label: str) -> float:
     raise AssertionError(f"no tick {label!r}")
 
 
-
 def last_spring_change(now: dt.datetime) -> float:
     """The latest past start of summer time in the EU (last Sunday of March, 01:00 UTC:
     Berlin's 02:00 CET becomes 03:00 CEST), epoch s."""

@@ -25,6 +25,7 @@ from dcmonitor.service.auth import Authenticator, AuthError, RateLimited, RateLi
 from dcmonitor.service.batch import parse_many, parse_one
 from dcmonitor.service.deps import refuse_unknown_query
 from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.forecast import ForecastCache
 from dcmonitor.service.ingest_asgi import IngestFastPath
 from dcmonitor.service.metrics import Metrics
 from dcmonitor.service.refusals import DriveExists, DriveNotFound, TimeWentBack, refusal
@@ -170,6 +171,7 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
         # must not wait seconds for it, nor a gateway time out meanwhile.
         await anyio.to_thread.run_sync(_warm_up_kernel)
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
+        app.state.forecasts = ForecastCache()
         fleet.metrics = Metrics(fleet.metrics_view)
         app.state.ingestor = fleet
         app.state.gather_counters = _no_others

@@ -3,7 +3,6 @@ present estimate (``physics/duty.py`` does the thermal model; this gathers the i
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -11,15 +10,11 @@ import numpy as np
 
 from dcmonitor.physics.duty import DutyProfile, forecast
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.service.schemas import Estimate, ThermalLimitsConfig
+from dcmonitor.service.schemas import Estimate, ThermalLimitsConfig, finite_or_none
 from dcmonitor.service.store import HistoryRow
 
 #: Segments the duty is averaged into, s (the thermal time constants are ~1 h).
 SEGMENT_S = 10.0
-
-
-def _finite(v: float) -> float | None:
-    return v if math.isfinite(v) else None
 
 
 def duty_forecast(motor: MotorParameters, ambient_c: float, limits: ThermalLimitsConfig,
@@ -40,21 +35,17 @@ def duty_forecast(motor: MotorParameters, ambient_c: float, limits: ThermalLimit
         "rows": len(rows), "temperature_c": est.temperature_c,
         "rise_k": est.temperature_rise_k, "warning_rise_k": limits.warning_rise_k,
         "trip_rise_k": limits.trip_rise_k,
-        "cycle_peak_c": _maybe(f.cycle_peak_rise_k, ambient_c),
-        "cycle_min_c": _maybe(f.cycle_min_rise_k, ambient_c),
-        "cycle_peak_rise_k": _finite(f.cycle_peak_rise_k),
-        "cycle_min_rise_k": _finite(f.cycle_min_rise_k),
-        "time_to_warning_s": _finite(f.time_to_warning_s),
-        "time_to_trip_s": _finite(f.time_to_trip_s),
+        "cycle_peak_c": finite_or_none(ambient_c + f.cycle_peak_rise_k),
+        "cycle_min_c": finite_or_none(ambient_c + f.cycle_min_rise_k),
+        "cycle_peak_rise_k": finite_or_none(f.cycle_peak_rise_k),
+        "cycle_min_rise_k": finite_or_none(f.cycle_min_rise_k),
+        "time_to_warning_s": finite_or_none(f.time_to_warning_s),
+        "time_to_trip_s": finite_or_none(f.time_to_trip_s),
         "duty_scale_limit": scale,
         "duty_margin_pct": 100.0 * (scale - 1.0),
         "trajectory": {"t": (est.t + f.t_s).tolist(),
                        "temperature_c": (ambient_c + f.rise_k).tolist()},
     }  # fmt: skip
-
-
-def _maybe(rise_k: float, ambient_c: float) -> float | None:
-    return ambient_c + rise_k if math.isfinite(rise_k) else None
 
 
 #: A fleet's forecasts are computed again after this long, s (the duty moves slowly).

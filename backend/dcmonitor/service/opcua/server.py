@@ -55,7 +55,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID
 
 from dcmonitor.service.auth import Authenticator, AuthError
 from dcmonitor.service.fleet import Fleet
-from dcmonitor.service.opcua.variables import NAMESPACE_URI, QUANTITIES, UNECE_URI, Quantity
+from dcmonitor.service.opcua.variables import NAMESPACE_URI, QUANTITIES, UNECE_URI, Quantity, values
 
 log = logging.getLogger("dcmonitor.opcua")
 
@@ -333,7 +333,7 @@ class OpcUaServer:
         """The drive's variables from ``est``, stamped with its time; Good unless it came
         (``received``, epoch s; None: now) more than ``stale_s`` ago."""
         d = self._drives[drive_id]
-        d.t, d.values = float(est["t"]), [q.read(est) for q in QUANTITIES]
+        d.t, d.values = float(est["t"]), values(est)
         # Current data is data that came lately, whatever the gateway's clock says; an
         # estimate restored at the start (no arrival) counts from its own time.
         d.received = time.time() if received is None else received

@@ -28,9 +28,7 @@ async def fleet_forecasts(
     ``time_to_trip_s`` (s; 0: there already; null: never), ``cycle_peak_c`` (°C; null:
     runaway), ``duty_scale_limit`` and ``duty_margin_pct``, as ``…/forecast`` has them,
     at most 30 s old."""
-    state = request.app.state
-    cache: ForecastCache = getattr(state, "forecasts", None) or ForecastCache()
-    state.forecasts = cache
+    cache: ForecastCache = request.app.state.forecasts
     drives = [d for d in fleet.ids() if p.can_read(d)]
 
     def compute_all() -> list[dict[str, Any]]:

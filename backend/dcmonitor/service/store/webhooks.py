@@ -268,13 +268,14 @@ class WebhookStore:
                 f" ORDER BY d.id LIMIT ?{lock})"
                 " RETURNING id, webhook_id, key, payload, attempts, created_at",
                 (until, t, t, limit)).fetchall()  # fmt: skip
-            out = []
-            for r in sorted(rows):
-                hook = c.execute("SELECT url, secret FROM webhooks WHERE id = ?",
-                                 (r[1],)).fetchone()  # fmt: skip
-                out.append(Delivery(r[0], r[1], r[2], r[3], r[4], r[5], hook[0], hook[1],
-                                    until))  # fmt: skip
-            return out
+            if not rows:
+                return []
+            ids = sorted({r[1] for r in rows})
+            hooks = {h[0]: (h[1], h[2]) for h in c.execute(
+                f"SELECT id, url, secret FROM webhooks WHERE id IN ({', '.join('?' * len(ids))})",
+                ids).fetchall()}  # fmt: skip
+            return [Delivery(r[0], r[1], r[2], r[3], r[4], r[5], *hooks[r[1]], until)
+                    for r in sorted(rows)]  # fmt: skip
 
         result: list[Delivery] = self._write(fn)
         return result
