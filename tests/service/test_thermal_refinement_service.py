@@ -10,6 +10,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from dcmonitor.estimation.thermal_refinement import RefinementSettings, ThermalRefiner
+from dcmonitor.service.forecast import forecast_motor
+from dcmonitor.service.schemas import Estimate
 from dcmonitor.simulation.plant import Converter, PlantParameters
 from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S
 from dcmonitor.simulation.schedule import Segment
@@ -76,6 +78,10 @@ def test_refined_values_reach_the_filter_and_the_limits_only_when_switched_on(
     assert est["refinement"]["k0_drift_pct"] > 5.0 and est["refinement"]["h_drift_pct"] < -5.0
     assert est["refinement"]["applied"] is False
     assert fleet.runtime("m1").estimator.motor.k0 == COMMISSIONED.k0
+    # What any process (a sharded service's non-owner too) forecasts with, from the
+    # estimate alone, is the motor the owner's limits use.
+    rt = fleet.runtime("m1")
+    assert forecast_motor(rt.config, Estimate.model_validate(est)) == rt.estimator.thermal_motor
     off_limit = est["limits"]["continuous_current_a"]
     r = client.patch("/api/v1/drives/m1", json={"refine_thermal": True})
     assert r.status_code == 200, r.text
@@ -84,5 +90,10 @@ def test_refined_values_reach_the_filter_and_the_limits_only_when_switched_on(
     used = fleet.runtime("m1").estimator.motor
     assert used.k0 == pytest.approx(est["refinement"]["k0_w_per_k"])
     assert used.H == pytest.approx(est["refinement"]["h_j_per_k"])
+    assert (est["refinement"]["k0_in_use_w_per_k"], est["refinement"]["h_in_use_j_per_k"]) == (
+        used.k0, used.H)  # fmt: skip
+    rt = fleet.runtime("m1")
+    assert forecast_motor(rt.config, Estimate.model_validate(est)) == rt.estimator.thermal_motor
+    assert rt.estimator.thermal_motor.k0 != COMMISSIONED.k0
     assert client.get("/api/v1/drives/m1").json()["motor"]["k0"] == COMMISSIONED.k0  # kept
     assert est["limits"]["continuous_current_a"] > off_limit  # more heat transfer: a higher limit

@@ -10,11 +10,22 @@ import numpy as np
 
 from dcmonitor.physics.duty import DutyProfile, forecast
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.service.schemas import Estimate, ThermalLimitsConfig, finite_or_none
+from dcmonitor.service.schemas import DriveConfig, Estimate, ThermalLimitsConfig, finite_or_none
 from dcmonitor.service.store import HistoryRow
 
 #: Segments the duty is averaged into, s (the thermal time constants are ~1 h).
 SEGMENT_S = 10.0
+
+
+def forecast_motor(config: DriveConfig, est: Estimate) -> MotorParameters:
+    """The motor the estimate's limits were computed with, from the estimate alone (any
+    process of a sharded service has it): the configured one at the drive's ambient, with
+    the thermal parameters in use once refinement is applied."""
+    ref = est.refinement
+    motor = config.motor
+    if ref is not None and ref.applied and ref.k0_in_use_w_per_k and ref.h_in_use_j_per_k:
+        motor = motor.model_copy(update={"k0": ref.k0_in_use_w_per_k, "H": ref.h_in_use_j_per_k})
+    return motor.at_ambient(config.ambient_c)
 
 
 def duty_forecast(motor: MotorParameters, ambient_c: float, limits: ThermalLimitsConfig,

@@ -163,7 +163,8 @@ class DriveRuntime:
         )
         return RefinementState(k0_w_per_k=r.k0, h_j_per_k=r.H, k0_drift_pct=r.k0_drift_pct,
                                h_drift_pct=r.H_drift_pct, evidence_blocks=r.evidence_blocks,
-                               applied=applied)  # fmt: skip
+                               applied=applied, k0_in_use_w_per_k=used.k0,
+                               h_in_use_j_per_k=used.H)  # fmt: skip
 
     @classmethod
     def build(cls, drive_id: str, config: DriveConfig, hot_rise_k: float | None = None

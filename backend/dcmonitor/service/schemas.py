@@ -203,6 +203,12 @@ class RefinementState(BaseModel):
     evidence_blocks: float = Field(description="60 s blocks of observed running in the fit "
                                    "(older ones count less)")  # fmt: skip
     applied: bool = Field(description="the filter and the limits use the refined values")
+    k0_in_use_w_per_k: float | None = Field(
+        None, description="heat transfer at rest the filter and the limits use now, W/K (the "
+        "configured k0, or once applied the refined one of the last step)")  # fmt: skip
+    h_in_use_j_per_k: float | None = Field(
+        None, description="thermal capacity the filter and the limits use now, J/K"
+    )
 
 
 class Estimate(BaseModel):

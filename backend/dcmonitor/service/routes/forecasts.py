@@ -10,7 +10,7 @@ import anyio.to_thread
 from fastapi import APIRouter, Request
 
 from dcmonitor.service.deps import FleetDep, ForecastWindowS, PrincipalDep, StoreDep
-from dcmonitor.service.forecast import ForecastCache, duty_forecast
+from dcmonitor.service.forecast import ForecastCache, duty_forecast, forecast_motor
 
 router = APIRouter(prefix="/api/v1", tags=["readings"])
 
@@ -46,7 +46,7 @@ async def fleet_forecasts(
                     return None
                 rows = store.history(drive_id, est.t - window_s, est.t)
                 try:
-                    return duty_forecast(rt.estimator.thermal_motor, rt.config.ambient_c,
+                    return duty_forecast(forecast_motor(rt.config, est), rt.config.ambient_c,
                                          rt.config.limits, est, rows, window_s)  # fmt: skip
                 except ValueError:
                     return None

@@ -11,7 +11,7 @@ import anyio.to_thread
 from fastapi import APIRouter, HTTPException, Query, Response
 
 from dcmonitor.service.deps import FleetDep, ForecastWindowS, ReadableDriveDep, StoreDep
-from dcmonitor.service.forecast import duty_forecast
+from dcmonitor.service.forecast import duty_forecast, forecast_motor
 from dcmonitor.service.history import to_csv, with_limits
 from dcmonitor.service.schemas import Estimate
 
@@ -44,10 +44,10 @@ async def get_forecast(
     rows = await anyio.to_thread.run_sync(store.history, drive.drive_id, est.t - window_s,
                                           est.t)  # fmt: skip
     cfg = drive.config
-    motor = drive.estimator.thermal_motor
     try:
-        return await anyio.to_thread.run_sync(duty_forecast, motor, cfg.ambient_c, cfg.limits,
-                                              est, rows, window_s)  # fmt: skip
+        return await anyio.to_thread.run_sync(duty_forecast, forecast_motor(cfg, est),
+                                              cfg.ambient_c, cfg.limits, est, rows,
+                                              window_s)  # fmt: skip
     except ValueError as e:
         raise HTTPException(404, f"drive '{drive.drive_id}': {e}") from None
 
