@@ -1,12 +1,12 @@
 """`make bench`: kernel throughput vs filterpy, replay end to end, the service embedded and
-scaled out, the dashboard, and OPC UA and webhook latency, in one run."""
+scaled out, the dashboard and its fleet forecasts, and OPC UA and webhook latency, in one run."""
 
 from __future__ import annotations
 
 import os
 import platform
 
-from benchmarks import dashboard, ingest, kernel, plant, replay, scale_out
+from benchmarks import dashboard, forecast, ingest, kernel, plant, replay, scale_out
 
 
 def main() -> None:
@@ -22,6 +22,7 @@ def main() -> None:
     scale_out.main()
     print("\n== dashboard ==")
     dashboard.main()
+    forecast.main()
     print("\n== reaching the plant: OPC UA and webhooks ==")
     plant.main()
 

@@ -103,6 +103,17 @@ def test_the_time_to_trip_of_an_erratic_duty_agrees_with_integrating_its_cycles(
             _, integ = integrate(duty, theta0, t, math.inf)
             assert rise == pytest.approx(integ, rel=1e-7, abs=1e-7)
 
+    # Without the projection (the fleet's listing): the same figures, no points.
+    bare = forecast(P, duty, theta0, 80.0, 105.0, max_points=0)
+    assert bare.t_s.size == bare.rise_k.size == 0
+    assert (bare.time_to_trip_s, bare.time_to_warning_s, bare.cycle_peak_rise_k,
+            bare.duty_scale_limit) == (f.time_to_trip_s, f.time_to_warning_s,
+                                       f.cycle_peak_rise_k, f.duty_scale_limit)  # fmt: skip
+    # Thinned to at most max_points: the first point is the present, the highest kept.
+    few = forecast(P, duty, theta0, 80.0, 105.0, max_points=7)
+    assert 0 < few.t_s.size <= 7 and few.rise_k[0] == theta0
+    assert few.rise_k.max() == f.rise_k.max() or few.t_s.size == f.t_s.size
+
 
 def test_a_safe_duty_never_trips_and_reports_its_margin() -> None:
     duty = levels((120.0, 9.0, W), (60.0, 4.0, 40.0), (30.0, 0.0, 0.0))

@@ -3,6 +3,7 @@ are applied exactly once, whatever happens to the workers and the NATS server.""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import threading
@@ -11,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from websockets.sync.client import connect
 
 from cluster import Cluster
 from dcmonitor.physics.parameters import MotorParameters
@@ -113,6 +115,35 @@ def test_a_batch_retried_on_another_node_is_applied_once(
         (s := cluster.store.ingest_stats("s0")) is not None and s.batches == 2))  # fmt: skip
     stats = cluster.store.ingest_stats("s0")
     assert stats is not None and (stats.last_seq, stats.samples) == (1, 2 * N)
+
+
+def test_a_node_started_after_the_data_stopped_shows_every_drives_estimate(
+    cluster: Cluster, run: SyntheticRun
+) -> None:
+    """A node that starts when no more batches come (a plant at rest, a node replaced)
+    knows each drive's estimate from the checkpoints its worker committed."""
+    node = cluster.node()
+    cluster.worker()
+    _create(node)
+    _send(node, run, range(0, 12))  # 3 s: history rows for a forecast
+    cluster.wait_for("the batches applied", lambda: _applied(cluster, 12))
+    want = {d: node.http.get(f"/api/v1/drives/{d}/estimate").json() for d in DRIVES}
+    late = cluster.node()
+    with connect(f"{late.ws_url}/api/v1/live", additional_headers=late.headers) as ws:
+        first = json.loads(ws.recv())
+    got = {e["drive_id"]: e for e in first["estimates"]}
+    assert sorted(got) == DRIVES
+    # The checkpoint's estimate: the filter's state and limits of the last batch, marked as
+    # restored from a checkpoint (no samples since it, so not observable).
+    origin = {"start", "resumed", "observable"}
+    for d in DRIVES:
+        assert {k: v for k, v in got[d].items() if k not in origin} == {
+            k: v for k, v in want[d].items() if k not in origin
+        }
+        assert (got[d]["start"], got[d]["resumed"], got[d]["observable"]) == (
+            "checkpoint", True, False)  # fmt: skip
+    forecasts = late.http.get("/api/v1/forecasts", params={"window_s": 60}).json()
+    assert sorted(f["drive_id"] for f in forecasts) == DRIVES
 
 
 def test_a_batch_the_worker_refuses_is_recorded_not_dropped(

@@ -241,4 +241,14 @@ def test_killed_the_service_stops_whole_and_resumes(sharded: ServeProcess,
     for d in DRIVES:  # every acknowledged batch is there, and the drives go on
         for _ in range(3):
             assert call(sharded, "GET", f"/api/v1/drives/{d}/estimate").json()["t"] == last[d]["t"]
+    # With no batch since the restart, each process knows every drive's restored estimate:
+    # the live snapshot a browser gets, and the fleet's forecasts, from either process.
+    for _ in range(TRIES):
+        with connect(f"{sharded.ws_url}/api/v1/live", additional_headers=sharded.headers) as ws:
+            first = json.loads(ws.recv())
+        assert {e["drive_id"]: e["t"] for e in first["estimates"]} == {
+            d: last[d]["t"] for d in DRIVES
+        }
+        forecasts = call(sharded, "GET", "/api/v1/forecasts", params={"window_s": 60}).json()
+        assert sorted(f["drive_id"] for f in forecasts) == DRIVES
     ingest_every_way(sharded, range(3, 4))

@@ -282,6 +282,13 @@ def test_a_bucket_reports_the_rms_of_its_rows_standard_deviations(backend: Backe
     assert store.history_buckets("a", 2000.0, 2039.0, 1)["temperature_sd_k"] == [None]
     assert store.history_buckets("a", 2000.0, 2079.9, 1)["temperature_sd_k"] == [None]
     assert [r.temperature_sd_k for r in store.history("a", 1000.0, 1006.0)] == sd[:7]
+    # A duty forecast's columns: the rows' own, in time order, as arrays.
+    t, i, w = store.duty("a", 1000.0, 2010.0)
+    rows_in = store.history("a", 1000.0, 2010.0)
+    assert t.tolist() == [r.t for r in rows_in] and t.size == 91
+    assert i.tolist() == [r.current_rms_a for r in rows_in]
+    assert w.tolist() == [r.speed_rad_s for r in rows_in]
+    assert all(x.size == 0 for x in store.duty("a", 5000.0, 6000.0))
     store.close()
 
 

@@ -216,8 +216,8 @@ def forecast(p: MotorParameters, duty: DutyProfile, theta0_k: float, warning_ris
              max_points: int = 600) -> DutyForecast:  # fmt: skip
     """Repeat ``duty`` from the present rise ``theta0_k`` (K): its cyclic steady state, the
     time to the warning and trip rises, the duty's margin, and the projected rise over
-    ``horizon_s`` (at most ``max_points`` points; longer if the trip comes later, up to
-    twice the horizon)."""
+    ``horizon_s`` (at most ``max_points`` points, none for 0; longer if the trip comes
+    later, up to twice the horizon)."""
     if duty.dt_s.size == 0 or duty.period_s <= 0:
         raise ValueError("duty: no segments")
     if not math.isfinite(theta0_k):
@@ -244,6 +244,10 @@ def forecast(p: MotorParameters, duty: DutyProfile, theta0_k: float, warning_ris
         return _first_crossing(p, a, c, big_e, star, delta, amp, cum_t, threshold)
 
     to_warning, to_trip = time_to(warning_rise_k), time_to(trip_rise_k)
+    scale = duty_scale_limit(p, duty, trip_rise_k)
+    if max_points <= 0:  # the figures only, no projection
+        none = np.empty(0)
+        return DutyForecast(duty.period_s, peak, low, to_warning, to_trip, scale, none, none)
     horizon = horizon_s if not math.isfinite(to_trip) else min(max(horizon_s, 1.2 * to_trip),
                                                                2 * horizon_s)  # fmt: skip
     cycles = max(1, math.ceil(horizon / duty.period_s))
@@ -265,9 +269,10 @@ def forecast(p: MotorParameters, duty: DutyProfile, theta0_k: float, warning_ris
     keep = t <= horizon
     t, rise = t[keep], rise[keep]
     if t.size > max_points:  # evenly thinned, the highest point of each stretch kept
-        groups = np.array_split(np.arange(t.size), max_points)
-        idx = np.array([g[np.argmax(rise[g])] for g in groups])
+        g = -(-t.size // max_points)  # points per stretch
+        padded = np.full(-(-t.size // g) * g, -np.inf)
+        padded[: rise.size] = rise
+        idx = padded.reshape(-1, g).argmax(axis=1) + np.arange(0, padded.size, g)
         idx[0] = 0  # the projection starts at the present rise
         t, rise = t[idx], rise[idx]
-    return DutyForecast(duty.period_s, peak, low, to_warning, to_trip,
-                        duty_scale_limit(p, duty, trip_rise_k), t, rise)  # fmt: skip
+    return DutyForecast(duty.period_s, peak, low, to_warning, to_trip, scale, t, rise)

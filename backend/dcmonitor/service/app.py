@@ -92,6 +92,13 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
     ingestor.metrics = fleet.metrics
 
     fleet.remote, fleet.owns = {}, lambda _: False  # the workers own every drive
+    # Until a worker publishes anew, each drive's estimate is that of the checkpoint its
+    # worker committed last, which this node loaded: a drive with no batch since this node
+    # started is shown all the same (live snapshot, OPC UA, the fleet's forecasts).
+    for drive_id in fleet.ids():
+        est = fleet.runtime(drive_id).estimate()
+        if est is not None:
+            fleet.remote[drive_id] = est
 
     async def live(msg: Any) -> None:
         drive_id = msg.subject[len(bus.LIVE) + 1 :]
@@ -179,6 +186,7 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
             app.state.ingestor, app.state.gather_counters = router, router.gather_counters
             await mesh.start()
             await mesh.wait_for_peers()  # the port opens once every process has loaded
+            router.announce_loaded()
         nats_conn = None
         if settings.nats_url:  # scale-out: an ingest and API node
             nats_conn, app.state.ingestor = await _scale_out(settings, store, fleet)

@@ -7,11 +7,13 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from dcmonitor.physics.duty import DutyProfile, forecast
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.service.schemas import DriveConfig, Estimate, ThermalLimitsConfig, finite_or_none
-from dcmonitor.service.store import HistoryRow
+
+FloatArray = NDArray[np.float64]
 
 #: Segments the duty is averaged into, s (the thermal time constants are ~1 h).
 SEGMENT_S = 10.0
@@ -29,21 +31,23 @@ def forecast_motor(config: DriveConfig, est: Estimate) -> MotorParameters:
 
 
 def duty_forecast(motor: MotorParameters, ambient_c: float, limits: ThermalLimitsConfig,
-                  est: Estimate, rows: list[HistoryRow],
-                  window_s: float) -> dict[str, Any]:  # fmt: skip
+                  est: Estimate, rows: tuple[FloatArray, FloatArray, FloatArray],
+                  window_s: float, trajectory: bool = True) -> dict[str, Any]:  # fmt: skip
     """The forecast's JSON (``DutyForecast``'s fields, temperatures in °C too, ``null``
-    for never and for a runaway's steady state); ``ValueError`` with fewer than 2 rows."""
-    if len(rows) < 2:
+    for never and for a runaway's steady state) from the history ``rows`` of the window
+    (``Store.duty``: t epoch s, RMS current A, speed rad/s); without the projected
+    ``trajectory`` if not asked for. ``ValueError`` with fewer than 2 rows."""
+    t, i, w = rows
+    if t.size < 2:
         raise ValueError(f"window_s: fewer than 2 history rows in the last {window_s:g} s")
-    t, i, w = (np.array(x, dtype=np.float64) for x in zip(
-        *((r.t, r.current_rms_a, r.speed_rad_s) for r in rows), strict=True))  # fmt: skip
     duty = DutyProfile.from_samples(t, i, w, SEGMENT_S)
-    f = forecast(motor, duty, est.temperature_rise_k, limits.warning_rise_k, limits.trip_rise_k)
+    f = forecast(motor, duty, est.temperature_rise_k, limits.warning_rise_k, limits.trip_rise_k,
+                 max_points=600 if trajectory else 0)  # fmt: skip
     scale = f.duty_scale_limit
     return {
         "drive_id": est.drive_id, "t": est.t, "window_s": window_s,
-        "duty_start": rows[0].t, "duty_end": rows[-1].t, "period_s": f.period_s,
-        "rows": len(rows), "temperature_c": est.temperature_c,
+        "duty_start": float(t[0]), "duty_end": float(t[-1]), "period_s": f.period_s,
+        "rows": int(t.size), "temperature_c": est.temperature_c,
         "rise_k": est.temperature_rise_k, "warning_rise_k": limits.warning_rise_k,
         "trip_rise_k": limits.trip_rise_k,
         "cycle_peak_c": finite_or_none(ambient_c + f.cycle_peak_rise_k),
@@ -54,9 +58,9 @@ def duty_forecast(motor: MotorParameters, ambient_c: float, limits: ThermalLimit
         "time_to_trip_s": finite_or_none(f.time_to_trip_s),
         "duty_scale_limit": scale,
         "duty_margin_pct": 100.0 * (scale - 1.0),
-        "trajectory": {"t": (est.t + f.t_s).tolist(),
-                       "temperature_c": (ambient_c + f.rise_k).tolist()},
-    }  # fmt: skip
+    } | ({"trajectory": {"t": (est.t + f.t_s).tolist(),
+                         "temperature_c": (ambient_c + f.rise_k).tolist()}}
+         if trajectory else {})  # fmt: skip
 
 
 #: A fleet's forecasts are computed again after this long, s (the duty moves slowly).

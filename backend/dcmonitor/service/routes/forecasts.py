@@ -44,10 +44,11 @@ async def fleet_forecasts(
                     return None
                 if est is None:
                     return None
-                rows = store.history(drive_id, est.t - window_s, est.t)
+                rows = store.duty(drive_id, est.t - window_s, est.t)
                 try:
                     return duty_forecast(forecast_motor(rt.config, est), rt.config.ambient_c,
-                                         rt.config.limits, est, rows, window_s)  # fmt: skip
+                                         rt.config.limits, est, rows, window_s,
+                                         trajectory=False)  # fmt: skip
                 except ValueError:
                     return None
 

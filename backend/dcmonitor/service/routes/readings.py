@@ -41,7 +41,7 @@ async def get_forecast(
     est = await fleet.latest_estimate(drive.drive_id)
     if est is None:
         raise HTTPException(404, f"drive '{drive.drive_id}' has no samples yet")
-    rows = await anyio.to_thread.run_sync(store.history, drive.drive_id, est.t - window_s,
+    rows = await anyio.to_thread.run_sync(store.duty, drive.drive_id, est.t - window_s,
                                           est.t)  # fmt: skip
     cfg = drive.config
     try:

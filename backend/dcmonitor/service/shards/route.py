@@ -151,6 +151,20 @@ class ShardRouter:
             except PeerUnavailable as e:  # it reads the store when it starts again
                 log.warning("process %d not told of drive %s: %s", peer, drive_id, e)
 
+    def announce_loaded(self) -> int:
+        """Tell the other processes the estimates this one restored from its drives'
+        checkpoints, once all serve: a drive that gets no batch after a restart is
+        otherwise unknown to them (the fleet page, OPC UA and the fleet's forecasts on
+        another process would show it without data). The number of estimates told."""
+        f, n = self.fleet, 0
+        for drive_id in f.ids():
+            if f.owns is not None and f.owns(drive_id):
+                est = f.runtime(drive_id).estimate()
+                if est is not None:
+                    self._estimated(drive_id, est, False)
+                    n += 1
+        return n
+
     def _estimated(self, drive_id: str, est: Estimate, alarms_changed: bool) -> None:
         """Queue the estimate for the other processes: sent every ``LIVE_NOTICE_S``, the
         newest of each drive, together (a notice per batch would wake the other process

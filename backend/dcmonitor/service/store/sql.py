@@ -19,6 +19,8 @@ from concurrent.futures import Future, InvalidStateError
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
+import numpy as np
+
 from dcmonitor.service.store import codec, webhooks
 from dcmonitor.service.store.base import (
     AlarmRecord,
@@ -551,6 +553,19 @@ class SqlStore(webhooks.WebhookStore):
             .fetchall()
         )
         return [HistoryRow(r[0], r[1], r[2], r[3], r[4], bool(r[5]), r[6], r[7]) for r in rows]
+
+    def duty(self, drive_id: str, start: float, end: float) -> tuple[Any, Any, Any]:
+        rows = (
+            self._reader()
+            .execute(
+                "SELECT t, current_rms_a, speed_rad_s FROM history"
+                " WHERE drive_id = ? AND t >= ? AND t <= ? ORDER BY t",
+                (drive_id, start, end),
+            )
+            .fetchall()
+        )
+        a = np.array(rows, dtype=np.float64).reshape(-1, 3)
+        return a[:, 0].copy(), a[:, 1].copy(), a[:, 2].copy()
 
 
 _TOKEN_COLS = "id, digest, role, drives, label, created_at, revoked_at"
