@@ -6,6 +6,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from playwright.sync_api import Browser, Page
 
@@ -53,10 +54,11 @@ def screenshot(page: Page, name: str) -> None:
     page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
 
 
-def signed_in(browser: Browser, token: str) -> Page:
-    """A fresh page signed in with ``token`` (as the login form leaves it); the page's
-    script errors are collected in ``page.errors``."""
-    context = browser.new_context(viewport={"width": 1400, "height": 900})
+def signed_in(browser: Browser, token: str, **context: Any) -> Page:
+    """A fresh page signed in with ``token`` (as the login form leaves it), in a context
+    with ``context``'s options (a time zone, a locale); the page's script errors are
+    collected in ``page.errors``."""
+    context = browser.new_context(**{"viewport": {"width": 1400, "height": 900}, **context})
     context.add_init_script(f"sessionStorage.setItem('dcmonitor.token', {token!r})")
     page = context.new_page()
     errors: list[str] = []

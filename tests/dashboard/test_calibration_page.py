@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from browser_fleet import signed_in
 from playwright.sync_api import Browser, Page, expect
 
 from dcmonitor.physics.parameters import MotorParameters
@@ -50,16 +51,12 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
 
 @pytest.fixture
 def admin_page(browser: Browser, server: ServeProcess) -> Iterator[Page]:
-    context = browser.new_context(viewport={"width": 1400, "height": 900})
-    context.add_init_script(f"sessionStorage.setItem('dcmonitor.token', {server.admin_token!r})")
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
+    page = signed_in(browser, server.admin_token)
     try:
         yield page
     finally:
-        context.close()
-    assert errors == []
+        page.context.close()
+    assert page.errors == []  # type: ignore[attr-defined]
 
 
 def test_the_drive_page_lists_the_calibration_and_arms_the_next(

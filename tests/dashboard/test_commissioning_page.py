@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from browser_fleet import signed_in
 from playwright.sync_api import Browser, Page, expect
 
 from dcmonitor.physics.commissioning.commission import Recording
@@ -76,12 +77,8 @@ def _stream_no_load(server: ServeProcess, drive_id: str) -> tuple[ct.Recording, 
 
 
 def _page(browser: Browser, token: str) -> tuple[Page, list[str]]:
-    context = browser.new_context(viewport={"width": 1400, "height": 900})
-    context.add_init_script(f"sessionStorage.setItem('dcmonitor.token', {token!r})")
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    return page, errors
+    page = signed_in(browser, token)
+    return page, page.errors  # type: ignore[attr-defined]
 
 
 def test_upload_fit_plot_and_apply(

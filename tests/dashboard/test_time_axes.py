@@ -12,7 +12,7 @@ from zoneinfo import ZoneInfo
 
 import httpx2 as httpx
 import pytest
-from browser_fleet import screenshot
+from browser_fleet import screenshot, signed_in
 from playwright.sync_api import Browser, Page, expect
 
 from dcmonitor.physics.parameters import MotorParameters
@@ -63,18 +63,12 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ServeProc
 @pytest.fixture
 def berlin_page(browser: Browser, served: tuple[ServeProcess, float]) -> Iterator[Page]:
     """A page of a browser set to Berlin's zone and a 24-hour English locale."""
-    server, _ = served
-    context = browser.new_context(viewport={"width": 1400, "height": 900},
-                                  timezone_id="Europe/Berlin", locale="en-GB")  # fmt: skip
-    context.add_init_script(f"sessionStorage.setItem('dcmonitor.token', {server.admin_token!r})")
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
+    page = signed_in(browser, served[0].admin_token, timezone_id="Europe/Berlin", locale="en-GB")
     try:
         yield page
     finally:
-        context.close()
-    assert errors == []
+        page.context.close()
+    assert page.errors == []  # type: ignore[attr-defined]
 
 
 def _chart(page: Page) -> dict[str, Any]:
