@@ -144,8 +144,12 @@ def test_history_across_the_autumn_change_keeps_order_and_zooms_to_the_dragged_s
     assert float(zq["start"]) == pytest.approx(want_start, abs=2 * px_s)
     assert float(zq["end"]) == pytest.approx(want_end, abs=2 * px_s)
     zbody = zoom.value.json()
+    # Until the zoomed span's buckets are drawn (the range moves with the drag already).
     page.wait_for_function(
-        f"document.getElementById('chart-history').layout.xaxis.range[0] === {float(zq['start'])}"
+        "(t0) => { const el = document.getElementById('chart-history');"
+        " const m = el.data.find(d => d.name && d.name.startsWith('mean ('));"
+        " return m && m.x[0] === t0 && el.layout.xaxis.tickvals.length > 0; }",
+        arg=zbody["t"][0],
     )
     zoomed = _chart(page)
     assert zoomed["x"] == zbody["t"]
@@ -199,8 +203,9 @@ def test_ticks_skip_the_spring_gap_and_fall_on_local_midnights(
       return [m.timeTicks({spring} - 3600, {spring} + 3600),
               m.timeTicks({autumn} - 3600, {autumn} + 3600),
               m.timeTicks({autumn} - 20 * 86400, {autumn} + 20 * 86400),
-              m.timeTicks({autumn} - 40, {autumn} + 40)]; }}""")
-    spring_ticks, autumn_ticks, month, seconds = got
+              m.timeTicks({autumn} - 40, {autumn} + 40),
+              m.timeTicks({autumn} - 365 * 86400, {autumn} + 365 * 86400)]; }}""")
+    spring_ticks, autumn_ticks, month, seconds, years = got
     for ticks in (spring_ticks, autumn_ticks):
         vals = ticks["tickvals"]
         # 15 min apart in real time across either change: no hour lost, none doubled up.
@@ -209,13 +214,21 @@ def test_ticks_skip_the_spring_gap_and_fall_on_local_midnights(
         _assert_ticks_read_berlin_time(ticks)
     assert not any(text.startswith("02:") for text in spring_ticks["ticktext"])  # skipped
     assert sum(text.startswith("02:00") for text in autumn_ticks["ticktext"]) == 2  # repeated
-    # Day ticks fall on Berlin's midnights, 23, 24 or 25 h apart.
+    # Week ticks fall on Berlin's Monday midnights, a week apart give or take the hour.
     days = month["tickvals"]
     assert len(days) >= 4
-    assert all(berlin(t).time() == dt.time(0, 0) for t in days)
+    assert all(berlin(t).time() == dt.time(0, 0) and berlin(t).weekday() == 0 for t in days)
     assert {b - a for a, b in zip(days, days[1:], strict=False)} <= {
-        k * 86400.0 + d for k in (7, 14) for d in (-3600.0, 0.0, 3600.0)
+        7 * 86400.0 + d for d in (-3600.0, 0.0, 3600.0)
     }
+    assert str(berlin(days[0]).year) in month["ticktext"][0]  # the year on the first
+    # Two years: the first of every third month, at Berlin's midnight, read "Jan 2026" etc.
+    quarters = years["tickvals"]
+    assert len(quarters) == 8
+    for t, text in zip(quarters, years["ticktext"], strict=True):
+        local = berlin(t)
+        assert (local.day, local.time(), local.month % 3) == (1, dt.time(0, 0), 1)
+        assert text == f"{local:%b} {local.year}"
     # Ticks seconds apart read seconds, with the zone on each side of the change.
     assert all(berlin(t).second % 10 == 0 for t in seconds["tickvals"])
     assert f"{berlin(seconds['tickvals'][0]):%H:%M:%S} CEST" in seconds["ticktext"][0]

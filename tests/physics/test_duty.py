@@ -110,9 +110,15 @@ def test_the_time_to_trip_of_an_erratic_duty_agrees_with_integrating_its_cycles(
             bare.duty_scale_limit) == (f.time_to_trip_s, f.time_to_warning_s,
                                        f.cycle_peak_rise_k, f.duty_scale_limit)  # fmt: skip
     # Thinned to at most max_points: the first point is the present, the highest kept.
-    few = forecast(P, duty, theta0, 80.0, 105.0, max_points=7)
-    assert 0 < few.t_s.size <= 7 and few.rise_k[0] == theta0
-    assert few.rise_k.max() == f.rise_k.max() or few.t_s.size == f.t_s.size
+    every = forecast(P, duty, theta0, 80.0, 105.0, max_points=10**9)
+    assert every.t_s.size > 100
+    for n in (7, 100, every.t_s.size - 1):
+        few = forecast(P, duty, theta0, 80.0, 105.0, max_points=n)
+        assert few.t_s.size == n and few.rise_k[0] == theta0  # as many as asked, from now
+        # Each stretch's highest point, in time order (what array_split would give).
+        want = [g[np.argmax(every.rise_k[g])] for g in np.array_split(np.arange(every.t_s.size), n)]
+        want[0] = 0
+        assert few.t_s.tolist() == every.t_s[want].tolist()
 
 
 def test_a_safe_duty_never_trips_and_reports_its_margin() -> None:

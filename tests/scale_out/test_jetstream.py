@@ -127,7 +127,14 @@ def test_a_node_started_after_the_data_stopped_shows_every_drives_estimate(
     _create(node)
     _send(node, run, range(0, 12))  # 3 s: history rows for a forecast
     cluster.wait_for("the batches applied", lambda: _applied(cluster, 12))
-    want = {d: node.http.get(f"/api/v1/drives/{d}/estimate").json() for d in DRIVES}
+    last_t = float(run.batch(11, n=N)["t0"]) + (N - 1) * 0.001  # type: ignore[arg-type]
+
+    def estimates() -> dict[str, Any]:
+        return {d: node.http.get(f"/api/v1/drives/{d}/estimate").json() for d in DRIVES}
+
+    cluster.wait_for("the last batch's estimates live on the node", lambda: all(
+        abs(e["t"] - last_t) < 1e-6 for e in estimates().values()))  # fmt: skip
+    want = estimates()
     late = cluster.node()
     with connect(f"{late.ws_url}/api/v1/live", additional_headers=late.headers) as ws:
         first = json.loads(ws.recv())

@@ -268,11 +268,13 @@ def forecast(p: MotorParameters, duty: DutyProfile, theta0_k: float, warning_ris
         rise = (star[None, :-1] + (amp**n)[:, None] * big_e[None, :-1] * delta).ravel()
     keep = t <= horizon
     t, rise = t[keep], rise[keep]
-    if t.size > max_points:  # evenly thinned, the highest point of each stretch kept
-        g = -(-t.size // max_points)  # points per stretch
-        padded = np.full(-(-t.size // g) * g, -np.inf)
-        padded[: rise.size] = rise
-        idx = padded.reshape(-1, g).argmax(axis=1) + np.arange(0, padded.size, g)
+    if t.size > max_points:  # thinned to max_points stretches, the highest point of each
+        q, r = divmod(t.size, max_points)  # r stretches of q + 1 points, then of q
+        k = np.arange(max_points)
+        starts = k * q + np.minimum(k, r)
+        highest = np.repeat(np.maximum.reduceat(rise, starts), np.diff(starts, append=t.size))
+        hits = np.flatnonzero(rise == highest)
+        idx = hits[np.searchsorted(hits, starts)]  # the first highest point of each stretch
         idx[0] = 0  # the projection starts at the present rise
         t, rise = t[idx], rise[idx]
     return DutyForecast(duty.period_s, peak, low, to_warning, to_trip, scale, t, rise)

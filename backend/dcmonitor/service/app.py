@@ -91,14 +91,8 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
     ingestor = StreamIngest(js, store, settings.partitions, settings.max_batch_samples)
     ingestor.metrics = fleet.metrics
 
+    loaded = {d: fleet.runtime(d) for d in fleet.ids()}  # resumed from their checkpoints
     fleet.remote, fleet.owns = {}, lambda _: False  # the workers own every drive
-    # Until a worker publishes anew, each drive's estimate is that of the checkpoint its
-    # worker committed last, which this node loaded: a drive with no batch since this node
-    # started is shown all the same (live snapshot, OPC UA, the fleet's forecasts).
-    for drive_id in fleet.ids():
-        est = fleet.runtime(drive_id).estimate()
-        if est is not None:
-            fleet.remote[drive_id] = est
 
     async def live(msg: Any) -> None:
         drive_id = msg.subject[len(bus.LIVE) + 1 :]
@@ -136,9 +130,28 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
         return result
 
     await nc.subscribe(f"{bus.LIVE}.>", cb=live)
+    await _seed_remote(fleet, store, loaded)
     await nc.subscribe(bus.CHANGED, cb=changed)
     fleet.on_change, fleet.command = tell, command
     return nc, ingestor
+
+
+async def _seed_remote(fleet: Fleet, store: Store, loaded: dict[str, DriveRuntime]) -> None:
+    """Until a worker publishes anew, each drive's estimate on a scale-out API node is its
+    last committed checkpoint's: a drive with no batch since the node started is shown all
+    the same (live snapshot, OPC UA, the fleet's forecasts). Run once subscribed to the
+    live subjects, so that an estimate published meanwhile is kept (it is newer); a drive
+    whose worker committed since this node loaded it is read afresh."""
+    assert fleet.remote is not None
+    for drive_id, rt in loaded.items():
+        if drive_id in fleet.remote:
+            continue
+        est = rt.estimate()
+        stats = await anyio.to_thread.run_sync(store.ingest_stats, drive_id)
+        if stats is not None and stats.last_seq != rt.last_seq:
+            est = await fleet.checkpoint_estimate(drive_id)
+        if est is not None and drive_id not in fleet.remote and fleet.has(drive_id):
+            fleet.remote[drive_id] = est
 
 
 def _warm_up_kernel() -> None:

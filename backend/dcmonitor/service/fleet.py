@@ -139,6 +139,15 @@ class Fleet:
             rt.alarm_state[a.kind] = a.level
         return rt
 
+    async def checkpoint_estimate(self, drive_id: str) -> Estimate | None:
+        """The drive's estimate as its last committed checkpoint has it, read afresh from
+        the store (the runtime this fleet holds is left as it is); None without one."""
+        rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
+        if rec is None:
+            return None
+        rt = await anyio.to_thread.run_sync(self._restore, rec)
+        return rt.estimate()
+
     async def adopt(self, drive_id: str) -> DriveRuntime:
         """The drive's runtime, restored from the store if this fleet does not hold it yet
         (a scale-out worker takes its drives over as their batches come)."""

@@ -20,9 +20,10 @@ SEGMENT_S = 10.0
 
 
 def forecast_motor(config: DriveConfig, est: Estimate) -> MotorParameters:
-    """The motor the estimate's limits were computed with, from the estimate alone (any
-    process of a sharded service has it): the configured one at the drive's ambient, with
-    the thermal parameters in use once refinement is applied."""
+    """The motor the estimate's limits were computed with, from the drive's configuration
+    and the estimate (which any process of a sharded service has): the configured motor at
+    the drive's ambient, with the k0 and H the estimate says are in use once refinement is
+    applied."""
     ref = est.refinement
     motor = config.motor
     if ref is not None and ref.applied and ref.k0_in_use_w_per_k and ref.h_in_use_j_per_k:

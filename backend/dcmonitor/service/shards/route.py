@@ -158,11 +158,19 @@ class ShardRouter:
         another process would show it without data). The number of estimates told."""
         f, n = self.fleet, 0
         for drive_id in f.ids():
-            if f.owns is not None and f.owns(drive_id):
-                est = f.runtime(drive_id).estimate()
-                if est is not None:
-                    self._estimated(drive_id, est, False)
-                    n += 1
+            if f.owns is None or not f.owns(drive_id):
+                continue
+            try:
+                rt = f.runtime(drive_id)
+                if rt.lock.locked():  # a batch a peer forwarded: it tells its own estimate
+                    continue
+                est = rt.estimate()
+            except Exception as e:  # noqa: BLE001 (a notice missed is not worth a start)
+                log.warning("drive %s: restored estimate not told: %s", drive_id, e)
+                continue
+            if est is not None:
+                self._estimated(drive_id, est, False)
+                n += 1
         return n
 
     def _estimated(self, drive_id: str, est: Estimate, alarms_changed: bool) -> None:
