@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -18,10 +19,15 @@ from cluster import Cluster
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.service import checkpoint, ingest
 from dcmonitor.service.batch import Batch
+from dcmonitor.service.forecast import duty_forecast, forecast_motor
 from dcmonitor.service.runtime import DriveRuntime
-from dcmonitor.service.schemas import DriveConfig
+from dcmonitor.service.schemas import DriveConfig, Estimate
 from dcmonitor.service.settings import Settings
+from dcmonitor.simulation.plant import Converter, PlantParameters
 from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
+from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S
+from dcmonitor.simulation.schedule import Segment
+from dcmonitor.simulation.simulator import simulate
 
 DRIVES = [f"s{k}" for k in range(6)]
 N_BATCHES = 24
@@ -151,6 +157,45 @@ def test_a_node_started_after_the_data_stopped_shows_every_drives_estimate(
             "checkpoint", True, False)  # fmt: skip
     forecasts = late.http.get("/api/v1/forecasts", params={"window_s": 60}).json()
     assert sorted(f["drive_id"] for f in forecasts) == DRIVES
+
+
+def test_a_cold_calibration_by_the_worker_reaches_the_api_nodes(cluster: Cluster) -> None:
+    """The worker calibrates a new drive's Ra0 on its first run and records it: the API
+    node follows the record (its forecast is the calibrated motor's), and the worker keeps
+    the drive's runtime rather than adopting it afresh."""
+    plant = PlantParameters(motor=MotorParameters(Ra0=3.43 * 1.06),
+                            converter=Converter(choke_h=0.15))  # fmt: skip
+    segs = [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
+    sim = simulate(plant, segs, 400.0)
+    node = cluster.node()
+    cluster.worker()
+    assert node.http.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+    t0, per = time.time() - 430.0, 10_000
+    starts = range(0, sim.t.size, per)
+    for k, lo in enumerate(starts):
+        part = slice(lo, lo + per)
+        r = node.http.post("/api/v1/drives/m1/samples", json={
+            "seq": k, "t0": t0 + float(sim.t[lo]), "dt": 0.001,
+            "va": sim.va[part].tolist(), "ia": sim.ia[part].tolist()})  # fmt: skip
+        assert r.status_code == 200, r.text
+    n = len(starts)
+    cluster.wait_for("the run applied", lambda: (
+        (s := cluster.store.ingest_stats("m1")) is not None and s.batches == n))  # fmt: skip
+    rec = cluster.store.get_drive("m1")
+    assert rec is not None
+    config = DriveConfig.model_validate(rec.config)
+    assert config.motor.Ra0 == pytest.approx(3.43 * 1.06, rel=0.006)  # calibrated, recorded
+    last_t = t0 + float(sim.t[-1])
+    cluster.wait_for("the last estimate on the node", lambda: abs(
+        node.http.get("/api/v1/drives/m1/estimate").json()["t"] - last_t) < 1e-6)  # fmt: skip
+    est = Estimate.model_validate(node.http.get("/api/v1/drives/m1/estimate").json())
+    assert est.start == "new"  # the worker kept its runtime through the calibration
+    rows = cluster.store.duty("m1", est.t - 300.0, est.t)
+    mine = duty_forecast(forecast_motor(config, est), config.ambient_c, config.limits, est,
+                         rows, 300.0, trajectory=False)  # fmt: skip
+    got = node.http.get("/api/v1/drives/m1/forecast", params={"window_s": 300}).json()
+    assert got["t"] == est.t
+    assert got["cycle_peak_rise_k"] == pytest.approx(mine["cycle_peak_rise_k"], rel=1e-12)
 
 
 def test_a_batch_the_worker_refuses_is_recorded_not_dropped(

@@ -172,6 +172,18 @@ class Fleet:
                 if self._drives.get(drive_id) is rt:
                     del self._drives[drive_id]
 
+    async def forget_if_changed(self, drive_id: str) -> None:
+        """Drop the drive's runtime if its stored record is not the one it runs with
+        (reconfigured elsewhere, or deleted): it is adopted afresh with its next batch. A
+        change this fleet made itself, such as a calibration it recorded, keeps it."""
+        rt = self._drives.get(drive_id)
+        if rt is None:
+            return
+        rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
+        if rec is not None and DriveConfig.model_validate(rec.config) == rt.config:
+            return
+        await self.forget([drive_id])
+
     def runtime(self, drive_id: str) -> DriveRuntime:
         try:
             return self._drives[drive_id]
@@ -512,8 +524,7 @@ class Fleet:
             _keep(rt, batch, done)
             if rt.config_changed:
                 await anyio.to_thread.run_sync(ingest.write_calibrated_record, self._store, rt)
-                if self.route:  # the other processes follow the calibrated record
-                    await self._changed(drive_id)
+                await self._changed(drive_id)  # other processes and nodes follow the record
             if done.alarms and self.on_alarms is not None:
                 self.on_alarms()
             est = done.estimate

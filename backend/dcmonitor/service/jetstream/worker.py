@@ -84,10 +84,14 @@ class Worker:
             await bus.ensure_stream(js, s)
             kv = await bus.leases(js, s.lease_s)
 
-            async def changed(msg: Any) -> None:  # reconfigured: adopt it afresh
-                await self.fleet.forget([msg.data.decode()])
+            async def changed(msg: Any) -> None:  # reconfigured elsewhere: adopt it afresh
+                await self.fleet.forget_if_changed(msg.data.decode())
+
+            async def tell(drive_id: str) -> None:  # a calibration recorded here
+                await nc.publish(bus.CHANGED, drive_id.encode())
 
             await nc.subscribe(bus.CHANGED, cb=changed)
+            self.fleet.on_change = tell
             me = await kv.put(f"w-{self.id}", b"1")
             log.info("worker %s: started (lease %s s, %d partitions)", self.id, s.lease_s,
                      s.partitions)  # fmt: skip
