@@ -26,15 +26,21 @@ DRIVE = "dst-1"
 HALF_SPAN_S = 300.0
 
 
-def last_autumn_change(now: dt.datetime) -> float:
-    """The latest past end of summer time in the EU (last Sunday of October, 01:00 UTC:
-    Berlin's 03:00 CEST becomes 02:00 CET), epoch s."""
-    for year in (now.year, now.year - 1):
-        oct31 = dt.datetime(year, 10, 31, 1, tzinfo=dt.UTC)
-        change = oct31 - dt.timedelta(days=(oct31.weekday() + 1) % 7)
-        if change < now - dt.timedelta(seconds=2 * HALF_SPAN_S):
+def last_eu_change(month: int, before: dt.datetime) -> float:
+    """The latest EU clock change of ``month`` (3: summer time starts, Berlin's 02:00 CET
+    becomes 03:00 CEST; 10: it ends, 03:00 CEST becomes 02:00 CET) before ``before``: the
+    last Sunday of the month, 01:00 UTC, epoch s."""
+    for year in (before.year, before.year - 1):
+        last_day = dt.datetime(year, month, 31, 1, tzinfo=dt.UTC)
+        change = last_day - dt.timedelta(days=(last_day.weekday() + 1) % 7)
+        if change < before:
             return change.timestamp()
     raise AssertionError("unreachable: last year's change is always past")
+
+
+def last_autumn_change(now: dt.datetime) -> float:
+    """The latest end of summer time with the whole served span before ``now``."""
+    return last_eu_change(10, now - dt.timedelta(seconds=2 * HALF_SPAN_S))
 
 
 def berlin(t: float) -> dt.datetime:
@@ -179,24 +185,13 @@ def _tick_x(page: Page, label: str) -> float:
     raise AssertionError(f"no tick {label!r}")
 
 
-def last_spring_change(now: dt.datetime) -> float:
-    """The latest past start of summer time in the EU (last Sunday of March, 01:00 UTC:
-    Berlin's 02:00 CET becomes 03:00 CEST), epoch s."""
-    for year in (now.year, now.year - 1):
-        mar31 = dt.datetime(year, 3, 31, 1, tzinfo=dt.UTC)
-        change = mar31 - dt.timedelta(days=(mar31.weekday() + 1) % 7)
-        if change < now:
-            return change.timestamp()
-    raise AssertionError("unreachable: last year's change is always past")
-
-
 def test_ticks_skip_the_spring_gap_and_fall_on_local_midnights(
     berlin_page: Page, served: tuple[ServeProcess, float]
 ) -> None:
     """The tick module, run in the Berlin browser: round local times however the offset
     changes in the span."""
     page, (server, autumn) = berlin_page, served
-    spring = last_spring_change(dt.datetime.now(dt.UTC))
+    spring = last_eu_change(3, dt.datetime.now(dt.UTC))
     page.goto(server.url + "/")
     got = page.evaluate(f"""async () => {{
       const m = await import('/js/timeaxis.js');

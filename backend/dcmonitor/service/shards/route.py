@@ -151,12 +151,12 @@ class ShardRouter:
             except PeerUnavailable as e:  # it reads the store when it starts again
                 log.warning("process %d not told of drive %s: %s", peer, drive_id, e)
 
-    def announce_loaded(self) -> int:
+    def announce_loaded(self) -> None:
         """Tell the other processes the estimates this one restored from its drives'
         checkpoints, once all serve: a drive that gets no batch after a restart is
         otherwise unknown to them (the fleet page, OPC UA and the fleet's forecasts on
-        another process would show it without data). The number of estimates told."""
-        f, n = self.fleet, 0
+        another process would show it without data)."""
+        f = self.fleet
         for drive_id in f.ids():
             if f.owns is None or not f.owns(drive_id):
                 continue
@@ -170,8 +170,6 @@ class ShardRouter:
                 continue
             if est is not None:
                 self._estimated(drive_id, est, False)
-                n += 1
-        return n
 
     def _estimated(self, drive_id: str, est: Estimate, alarms_changed: bool) -> None:
         """Queue the estimate for the other processes: sent every ``LIVE_NOTICE_S``, the
