@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import TypeAdapter
 
+from dcmonitor.service.batch_json import read_many, read_one
 from dcmonitor.service.schemas import DriveBatch, SampleBatch
 
 FloatArray = NDArray[np.float64]
@@ -65,12 +66,21 @@ class Batch:
 
 
 def parse_one(body: bytes | bytearray | str) -> Batch:
-    """One drive's batch from JSON; pydantic's ``ValidationError`` names a bad field."""
+    """One drive's batch from JSON; pydantic's ``ValidationError`` names a bad field.
+
+    Read straight into arrays where it can be exactly (:mod:`.batch_json`), else by the
+    schema: the same batch either way."""
+    got = read_one(body)
+    if got is not None:
+        return Batch(*got)
     return Batch.of(_ONE.validate_json(body))
 
 
 def parse_many(body: bytes | bytearray | str) -> list[Batch]:
     """Batches of several drives (each with its ``drive_id``) from a JSON array."""
+    got = read_many(body)
+    if got is not None:
+        return [Batch(seq, t0, dt, va, ia, drive_id) for drive_id, seq, t0, dt, va, ia in got]
     return [Batch.of(b) for b in _MANY.validate_json(body)]
 
 

@@ -1,0 +1,157 @@
+"""The direct JSON read of a batch (``batch_json``) against the API schema's.
+
+Whatever the direct read takes must be the batch pydantic reads, bit for bit; whatever
+it does not take goes to the schema, so refusals keep their wording."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from dcmonitor.service.batch import _MANY, _ONE, Batch, parse_many, parse_one
+from dcmonitor.service.batch_json import read_many, read_one
+
+T0 = time.time() - 60.0
+
+
+def by_schema(body: bytes | str) -> Batch:
+    return Batch.of(_ONE.validate_json(body))
+
+
+def words(e: ValidationError) -> tuple[object, str]:
+    """What a 422 says of ``e`` (its errors without the input, which may be NaN)."""
+    return e.errors(include_context=False, include_input=False), str(e)
+
+
+def same(a: Batch, b: Batch) -> None:
+    assert (a.seq, a.t0, a.dt, a.drive_id) == (b.seq, b.t0, b.dt, b.drive_id)
+    assert a.va.dtype == b.va.dtype == np.float64
+    assert a.va.tobytes() == b.va.tobytes() and a.ia.tobytes() == b.ia.tobytes()
+
+
+def body(va: str, ia: str = "[1.5]", head: str | None = None) -> bytes:
+    head = head or f'"seq":3,"t0":{T0!r},"dt":0.001'
+    return ("{" + head + ',"va":' + va + ',"ia":' + ia + "}").encode()
+
+
+#: Numbers as gateways write them: fixed decimals, %g, exponents, integers, padding.
+FORMATS = [lambda x: f"{x:.4f}", lambda x: f"{x:.1f}", lambda x: f"{x:.6g}", lambda x: f"{x:.3e}",
+           lambda x: f"{x:.9E}", lambda x: str(round(x)), lambda x: f"{x:.12g}",
+           lambda x: f"{x:.15g}", lambda x: f" {x:.2f} "]  # fmt: skip
+values = st.floats(min_value=-1e5, max_value=1e5, allow_nan=False, allow_infinity=False)
+#: Signals of a drive: zero, or between a microvolt (microampere) and the schema's bound.
+signals = values.filter(lambda x: x == 0.0 or abs(x) >= 1e-6)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(signals, st.sampled_from(range(len(FORMATS)))), min_size=1,
+                max_size=40))  # fmt: skip
+def test_every_number_a_gateway_writes_reads_as_the_schema_reads_it(items) -> None:
+    texts = [FORMATS[k](x) for x, k in items]
+    if any(abs(float(t)) > 1e5 for t in texts):  # rounding up past the bound: refused
+        return
+    arr = "[" + ",".join(texts) + "]"
+    b = body(arr, arr)
+    assert read_one(b) is not None, arr  # at most 15 digits: read directly
+    same(parse_one(b), by_schema(b))
+    assert read_one(b.decode()) is not None  # a WebSocket's text frame
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(values, min_size=1, max_size=20))
+def test_seventeen_digit_reprs_are_read_by_the_schema_identically(xs) -> None:
+    arr = json.dumps(xs)
+    b = body(arr, arr)
+    same(parse_one(b), by_schema(b))
+
+
+@pytest.mark.parametrize("arr", [
+    "[0]", "[0.0]", "[-0.0]", "[1E5]", "[1e+2]", "[-1e-2]", "[0.000001]", "[100000]",
+    "[-100000.0]", "[1.5e-300]", "[123456789012345]", "[1234567890123456]", "[1e22]",
+    "[1e23]", "[4.9e-324]", "[ 1 , 2 ,3 ]", "[\n1.25\t]", "[9007199254740993]",
+    "[0.1,0.2,0.30000000000000004]", "[-0]", '["1.5"]', "[true]", "[1.0000000000000002]",
+    "[99999.99999999999]", "[1e-7]", "[00.5e0]",
+])  # fmt: skip
+def test_edge_numbers_read_as_the_schema_reads_them(arr: str) -> None:
+    b = body(arr, arr)
+    try:
+        expected = by_schema(b)
+    except ValidationError as e:
+        with pytest.raises(ValidationError) as got:
+            parse_one(b)
+        assert words(got.value) == words(e)
+        assert read_one(b) is None
+        return
+    same(parse_one(b), expected)
+
+
+def test_minus_zero_keeps_its_sign_as_the_schema_does() -> None:
+    got = parse_one(body("[-0.0, 0.0]", "[1, 2]"))
+    assert math.copysign(1.0, got.va[0]) == -1.0 and math.copysign(1.0, got.va[1]) == 1.0
+    # "-0" is an integer to JSON, so 0.0 to the schema.
+    assert read_one(body("[-0]", "[1]")) is not None
+    assert read_one(body("[-0.0,-0e0,-0.000]", "[1,2,3]")) is not None
+    assert math.copysign(1.0, parse_one(body("[-0]", "[1]")).va[0]) == 1.0
+
+
+BAD = [
+    body("[]", "[]"), body("[1,2]", "[1]"), body("[1,]"), body("[1 2]"), body("[.5]"),
+    body("[1.]"), body("[+1]"), body("[01]"), body("[NaN]"), body("[Infinity]"),
+    body("[1e999]"), body("[100000.1]"), body("[-1e6]"), body("[1e]"), body("[1e+]"),
+    body("null"), body("{}"), body("[[1]]"), body("1"), body("[1]", "[1.5]]"),
+    body("[1]", head='"seq":-1,"t0":1000,"dt":0.001'),
+    body("[1]", head=f'"seq":{2**63},"t0":1000,"dt":0.001'),
+    body("[1]", head='"seq":1,"t0":0,"dt":0.001'),
+    body("[1]", head='"seq":1,"t0":1e11,"dt":0.001'),
+    body("[1]", head='"seq":1,"t0":1000,"dt":0'),
+    body("[1]", head='"seq":1,"t0":1000,"dt":1.5'),
+    body("[1]", head='"seq":1,"t0":1000,"dt":0.001,"x":1'),
+    body("[1]", head='"seq":1,"t0":1000'),
+    b'{"seq":1,"t0":1000,"dt":0.001,"va":[1],"ia":[1]} trailing',
+    b"not json", b"",
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("b", BAD, ids=range(len(BAD)))
+def test_a_refused_body_is_refused_in_the_schemas_words(b: bytes) -> None:
+    assert read_one(b) is None
+    with pytest.raises(ValidationError) as expected:
+        _ONE.validate_json(b)
+    with pytest.raises(ValidationError) as got:
+        parse_one(b)
+    assert words(got.value) == words(expected.value)
+
+
+def test_what_the_schema_coerces_it_still_accepts() -> None:
+    # Lax JSON the schema takes (a numeric string, a float seq of integral value): the
+    # direct read leaves it to the schema, which accepts it as before.
+    for b in (body('["1.5"]'), body("[1]", head=f'"seq":2.0,"t0":{T0!r},"dt":0.001')):
+        assert read_one(b) is None
+        same(parse_one(b), by_schema(b))
+
+
+def test_a_gateways_list_reads_as_the_schema_reads_it() -> None:
+    one = '{"drive_id":"%s","seq":%d,"t0":%r,"dt":0.001,"va":[1.25,2.5],"ia":[0.5,-3e-2]}'
+    b = "[" + ",".join(one % (d, k, T0 + k) for k, d in enumerate(["a", "b.c", "D_9"])) + "]"
+    assert read_many(b) is not None
+    expected = [Batch.of(x) for x in _MANY.validate_json(b)]
+    got = parse_many(b)
+    assert len(got) == 3
+    for g, e in zip(got, expected, strict=True):
+        same(g, e)
+    assert read_many("[]") == [] and parse_many("[]") == []
+    for bad in (b.replace('"b.c"', '"b c"'), b.replace('"D_9"', '"' + "x" * 65 + '"'),
+                b.replace(',"drive_id":"a"', "").replace('{"drive_id":"a",', "{")):  # fmt: skip
+        assert read_many(bad) is None
+        with pytest.raises(ValidationError) as expected_error:
+            _MANY.validate_json(bad)
+        with pytest.raises(ValidationError) as got_error:
+            parse_many(bad)
+        assert words(got_error.value) == words(expected_error.value)
