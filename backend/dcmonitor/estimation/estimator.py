@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from dcmonitor.estimation import kernel as kn
 from dcmonitor.estimation import layout as lay
+from dcmonitor.estimation import samples
 from dcmonitor.estimation.results import (
     Counters,
     DataQuality,
@@ -72,9 +73,8 @@ def _as_samples(name: str, values: ArrayLike) -> FloatArray:
     arr = np.ascontiguousarray(values, dtype=np.float64)
     if arr.ndim != 1:
         raise InvalidSamplesError(f"{name}: expected a 1-D sequence, got shape {arr.shape}")
-    finite = np.isfinite(arr)
-    if not finite.all():  # where exactly: only for a bad batch
-        k = int(np.argmin(finite))
+    k = samples.first_non_finite(arr)
+    if k >= 0:
         raise InvalidSamplesError(f"{name}[{k}]: not a finite number ({float(arr[k])})")
     return arr
 
@@ -119,7 +119,8 @@ class DriveEstimator:
             if not math.isfinite(value):
                 raise InvalidSamplesError(f"{name}: not a finite number ({value})")
         self._ambient_c = float(ambient_c)
-        self._params = parameter_vector(self._motor.at_ambient(ambient_c))
+        self._thermal_motor = self._motor.at_ambient(ambient_c)
+        self._params = parameter_vector(self._thermal_motor)
         n = self._settings.states
         self._qc = np.array(self._settings.process_noise(), dtype=np.float64)
         self._p0 = np.array(self._settings.initial_variances(), dtype=np.float64)
@@ -207,9 +208,10 @@ class DriveEstimator:
     def set_ambient(self, ambient_c: float) -> None:
         """Change the ambient, degC, keeping the absolute winding temperature continuous."""
         _check_ambient(ambient_c)
-        params = parameter_vector(self._motor.at_ambient(ambient_c))
+        motor = self._motor.at_ambient(ambient_c)
+        params = parameter_vector(motor)
         self._x[2] -= ambient_c - self._ambient_c
-        self._params = params
+        self._params, self._thermal_motor = params, motor
         self._ambient_c = float(ambient_c)
 
     @property
@@ -244,10 +246,8 @@ class DriveEstimator:
             raise InvalidSamplesError(
                 f"va, ia: lengths differ from t ({ts.size}, {vs.size}, {cs.size})"
             )
-        steps = np.diff(ts)
-        bad = np.flatnonzero(steps <= 0.0)
-        if bad.size:
-            k = int(bad[0]) + 1
+        k = samples.first_not_increasing(ts)
+        if k >= 0:
             now, before = float(ts[k]), float(ts[k - 1])
             raise InvalidSamplesError(
                 f"t[{k}]: time stamps must increase ({now!r} s after {before!r} s)"
@@ -269,16 +269,8 @@ class DriveEstimator:
             last = self.last_time_s
             self._bucket = -math.inf if last is None else math.floor(last / every_s + 1e-9)
             self._every = every_s
-        # A row at the first sample at or after each multiple of every_s; the
-        # tolerance keeps stamps like 0.001*1000 on their boundary.
-        bucket = np.floor(t / every_s + 1e-9)
-        prev = np.empty_like(bucket)
-        prev[0] = self._bucket
-        prev[1:] = bucket[:-1]
-        idx = np.flatnonzero(bucket > prev).astype(np.int64)
-        if self._bucket == -math.inf and idx.size and idx[0] == 0:
-            idx = idx[1:]  # the very first sample opens the first interval
-        return idx
+        # A row at the first sample at or after each multiple of every_s.
+        return samples.row_starts(t, every_s, self._bucket)
 
     def process(
         self,
@@ -343,7 +335,11 @@ class DriveEstimator:
     def temperature_sd_k(self) -> float:
         """Standard deviation of the present temperature estimate, K: the filter's own
         combined with the uncertainty of the configured Ra0 (see ``ra0_relative_sd``)."""
-        extra = float(self._ra0_variance_k2(self._x[2:3])[0])
+        alpha = float(self._params[lay.ALPHA])
+        extra = 0.0
+        if alpha > 0.0:  # as _ra0_variance_k2, for the present rise
+            sd = (1.0 + alpha * float(self._x[2])) * self._settings.ra0_relative_sd / alpha
+            extra = sd * sd
         return math.sqrt(max(float(self._P[2, 2]), 0.0) + extra)
 
     # -- thermal limits ----------------------------------------------------------
@@ -351,7 +347,7 @@ class DriveEstimator:
     def thermal_motor(self) -> MotorParameters:
         """The motor the thermal limits are computed with (at the drive's ambient, with the
         thermal parameters refined in operation once applied)."""
-        return self._motor.at_ambient(self._ambient_c)
+        return self._thermal_motor
 
     def thermal_limits(self, theta_max_k: float) -> thermal.ThermalLimits:
         """Thermal current limits from the present estimate (model.md §7).
@@ -360,8 +356,8 @@ class DriveEstimator:
         (:attr:`operating_point`) and the present temperature rise.
         """
         current, speed = self.operating_point
-        motor = self._motor.at_ambient(self._ambient_c)
-        return thermal.thermal_limits(motor, current, speed, float(self._x[2]), theta_max_k)
+        return thermal.thermal_limits(self._thermal_motor, current, speed, float(self._x[2]),
+                                      theta_max_k)  # fmt: skip
 
     def rest_until(self, t_s: float) -> None:
         """Carry the state over a downtime of the monitor to ``t_s`` (s): the drive is
@@ -377,7 +373,7 @@ class DriveEstimator:
         if last is None or not math.isfinite(t_s) or t_s <= last:
             return
         h = t_s - last
-        motor = self._motor.at_ambient(self._ambient_c)
+        motor = self._thermal_motor
         theta = thermal.rise_after_k(motor, 0.0, 0.0, float(self._x[2]), h)
         var_theta = float(self._P[2, 2]) + float(self._qc[2]) * h
         n = self._settings.states
@@ -477,7 +473,8 @@ class DriveEstimator:
         except np.linalg.LinAlgError as e:
             raise ValueError("P: not positive definite") from e
         _check_ambient(ambient)
-        self._params = parameter_vector(self._motor.at_ambient(ambient))
+        self._thermal_motor = self._motor.at_ambient(ambient)
+        self._params = parameter_vector(self._thermal_motor)
         self._ambient_c = ambient
         self._x = x.copy()
         self._P = p.copy()
