@@ -211,8 +211,8 @@ def cmd_simulate(args: argparse.Namespace) -> None:
 def uvicorn_options(settings: Settings) -> dict[str, Any]:
     """uvloop and httptools (the C event loop and HTTP parser): ingest is request-bound."""
     return {"host": settings.host, "port": settings.port, "loop": "uvloop", "http": "httptools",
-            "access_log": settings.access_log,
-            "ws_max_size": settings.ws_max_message_bytes}  # fmt: skip
+            "access_log": settings.access_log, "ws_max_size": settings.ws_max_message_bytes,
+            "ws_per_message_deflate": settings.ws_deflate}  # fmt: skip
 
 
 def cmd_serve(args: argparse.Namespace) -> None:

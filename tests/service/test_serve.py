@@ -52,3 +52,24 @@ def test_websocket_to_an_unknown_drive_is_closed(live_server: ServeProcess) -> N
         with pytest.raises(ConnectionClosed) as closed:
             ws.recv()
         assert closed.value.rcvd is not None and closed.value.rcvd.code == 4404
+
+
+def test_websocket_compression_is_off_unless_configured(live_server: ServeProcess,
+                                                        tmp_path: Path) -> None:  # fmt: skip
+    # The client offers permessage-deflate (websockets does by default): the service
+    # declines it, since it costs server CPU on every batch; configured, it accepts.
+    assert live_server.http.post("/api/v1/drives", json={"id": "z1"}).status_code == 201
+    url = "/api/v1/drives/z1/stream"
+    with connect(live_server.ws_url + url, additional_headers=live_server.headers) as ws:
+        assert ws.response is not None
+        assert "sec-websocket-extensions" not in ws.response.headers
+    other = ServeProcess(tmp_path / "deflate.db", DCMONITOR_WS_DEFLATE="true").start()
+    try:
+        assert other.http.post("/api/v1/drives", json={"id": "z1"}).status_code == 201
+        with connect(other.ws_url + url, additional_headers=other.headers) as ws:
+            assert ws.response is not None
+            assert "permessage-deflate" in ws.response.headers["sec-websocket-extensions"]
+            ws.send(json.dumps({"seq": 0, "t0": T0, "dt": 0.001, "va": [1.0], "ia": [0.5]}))
+            assert json.loads(ws.recv())["accepted"] is True
+    finally:
+        other.close()

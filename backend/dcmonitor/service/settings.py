@@ -69,6 +69,12 @@ class Settings(BaseSettings):
     ws_max_message_bytes: int = Field(
         16 * 2**20, gt=0, description="largest WebSocket message, bytes (close 1009 above)"
     )
+    ws_deflate: bool = Field(
+        False,
+        description="offer permessage-deflate on the WebSockets: a 1000-sample batch's 16 kB "
+        "frame shrinks to about 7 kB, for server CPU (measured in the README) that a plant "
+        "network's bandwidth seldom needs",
+    )
     allowed_origins: list[str] = Field(
         default_factory=list,
         description="browser origins allowed on the WebSockets besides the service's own",
