@@ -43,6 +43,15 @@ def test_a_checkpoint_of_an_older_version_reads_as_it_was() -> None:
     assert codec.decode(tagged.encode())["n"] == 1
 
 
+def test_what_messagepack_cannot_hold_is_written_as_json() -> None:
+    x = np.array([0.1, math.nan])
+    text = codec.encode({"seq": 2**64, "x": x, "n": -(2**70)})
+    assert text.startswith("{")
+    back = codec.decode(text)
+    assert back["seq"] == 2**64 and back["n"] == -(2**70)
+    assert back["x"].tobytes() == x.tobytes()
+
+
 def test_a_drives_checkpoint_reads_back_as_it_was_composed() -> None:
     from dcmonitor.service.batch import Batch
     from dcmonitor.service.checkpoint import compose

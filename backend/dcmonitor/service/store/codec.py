@@ -8,7 +8,8 @@ base64 of the MessagePack; an array is the extension ``_F64``: its number of
 dimensions (u8), each dimension (u32), then its values, all little-endian.
 
 Checkpoints written before, JSON with arrays as ``{"__f64__": base64, "shape": [...]}``
-(or lists, older still), read as they were.
+(or lists, older still), read as they were; a snapshot MessagePack cannot hold (an
+integer beyond 64 bits) is still written in that JSON.
 """
 
 from __future__ import annotations
@@ -50,6 +51,15 @@ _ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 _DECODER = msgspec.msgpack.Decoder(ext_hook=_ext_hook)
 
 
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        arr = np.asarray(value, dtype="<f8", order="C")
+        return {_TAG: base64.b64encode(arr.tobytes()).decode("ascii"), "shape": list(arr.shape)}
+    if isinstance(value, np.floating | np.integer | np.bool_):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not serialisable in a checkpoint")
+
+
 def _json_hook(obj: dict[str, Any]) -> Any:
     if _TAG in obj:
         flat = np.frombuffer(base64.b64decode(obj[_TAG]), dtype="<f8")
@@ -60,7 +70,11 @@ def _json_hook(obj: dict[str, Any]) -> Any:
 def encode(snapshot: dict[str, Any]) -> str:
     """``snapshot`` (str-keyed dicts, lists, numbers, strings, None and float arrays) as
     ASCII text."""
-    return MAGIC + base64.b64encode(_ENCODER.encode(snapshot)).decode("ascii")
+    try:
+        packed = _ENCODER.encode(snapshot)
+    except OverflowError:  # an integer beyond 64 bits: JSON holds it
+        return json.dumps(snapshot, default=_json_default, separators=(",", ":"))
+    return MAGIC + base64.b64encode(packed).decode("ascii")
 
 
 def decode(text: str | bytes) -> dict[str, Any]:
