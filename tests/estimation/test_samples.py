@@ -50,3 +50,18 @@ def test_the_first_bad_sample_is_found_where_numpy_finds_it() -> None:
     c[8] = 2.0  # and back
     assert samples.first_not_increasing(c) == int(np.flatnonzero(np.diff(c) <= 0)[0]) + 1 == 5
     assert samples.first_not_increasing(np.array([1.0])) == -1
+
+
+def test_the_span_of_flowing_current_is_where_current_flows_says() -> None:
+    from dcmonitor.estimation.calibration import current_flow_span, current_flows
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 99, 100, 101, 1000):
+        t = 1.7e9 + 1e-3 * np.arange(n)
+        for ia in (np.zeros(n), rng.normal(0.0, 0.3, n), rng.normal(0.0, 3.0, n),
+                   np.where(np.arange(n) % 400 < 50, 8.0, 0.0)):  # fmt: skip
+            for dt in (1e-3, None):
+                on = np.flatnonzero(current_flows(t, ia, 1.0, dt))
+                span = current_flow_span(t, ia, 1.0, dt)
+                assert span == (None if on.size == 0 else (int(on[0]), int(on[-1])))
+    assert current_flow_span(np.zeros(0), np.zeros(0), 1.0) is None

@@ -64,6 +64,15 @@ def max_correction(settings: EstimatorSettings) -> float:
 CURRENT_MEAN_S = 0.1
 
 
+def _window(ts: NDArray[np.float64], dt_s: float | None) -> int:
+    """Samples in ``CURRENT_MEAN_S`` at the interval ``dt_s`` (s; else the median step)."""
+    if dt_s is not None:
+        dt = dt_s
+    else:
+        dt = float(np.median(np.diff(ts))) if ts.size > 1 else CURRENT_MEAN_S
+    return min(max(1, int(round(CURRENT_MEAN_S / dt))) if dt > 0 else 1, ts.size)
+
+
 def current_flows(t: ArrayLike, ia: ArrayLike, threshold_a: float,
                   dt_s: float | None = None) -> NDArray[np.bool_]:  # fmt: skip
     """Per sample: the mean |ia| over the ``CURRENT_MEAN_S`` ending there reaches
@@ -76,31 +85,59 @@ def current_flows(t: ArrayLike, ia: ArrayLike, threshold_a: float,
     [False, False, True]
     """
     ts = np.asarray(t, dtype=np.float64)
-    cs = np.abs(np.asarray(ia, dtype=np.float64))
+    cs = np.ascontiguousarray(ia, dtype=np.float64)
     if ts.size == 0:
         return np.zeros(0, dtype=bool)
-    if dt_s is not None:
-        dt = dt_s
-    else:
-        dt = float(np.median(np.diff(ts))) if ts.size > 1 else CURRENT_MEAN_S
-    width = min(max(1, int(round(CURRENT_MEAN_S / dt))) if dt > 0 else 1, ts.size)
-    return _mean_reaches(np.ascontiguousarray(cs), width, float(threshold_a))
+    return _mean_reaches(cs, _window(ts, dt_s), float(threshold_a))
+
+
+def current_flow_span(t: NDArray[np.float64], ia: NDArray[np.float64], threshold_a: float,
+                      dt_s: float | None = None) -> tuple[int, int] | None:  # fmt: skip
+    """The first and the last sample where :func:`current_flows` is true; None if it is
+    nowhere (the cold start's standstill count asks this of every batch).
+
+    >>> current_flow_span(np.array([0.1, 0.2, 0.3, 0.4]), np.array([0.0, 1.0, -1.0, 0.0]), 0.2)
+    (1, 2)
+    """
+    if t.size == 0:
+        return None
+    cs = np.ascontiguousarray(ia, dtype=np.float64)
+    first, last = _mean_reach_span(cs, _window(t, dt_s), float(threshold_a))
+    return None if first < 0 else (first, last)
 
 
 @njit(cache=True)
-def _mean_reaches(abs_ia: NDArray[np.float64], width: int, threshold: float) -> NDArray[np.bool_]:
-    """Per sample: the mean of ``abs_ia`` over the ``width`` samples ending there (the first
+def _mean_reaches(ia: NDArray[np.float64], width: int, threshold: float) -> NDArray[np.bool_]:
+    """Per sample: the mean of ``|ia|`` over the ``width`` samples ending there (the first
     ``width`` over the first window) reaches ``threshold``; one pass, as on every batch."""
-    n = abs_ia.size
+    n = ia.size
     out = np.empty(n, dtype=np.bool_)
     c = np.empty(n + 1)
     c[0] = 0.0
     for i in range(n):
-        c[i + 1] = c[i] + abs_ia[i]
+        c[i + 1] = c[i] + abs(ia[i])
     for i in range(n):
         k = max(i + 1, width)
         out[i] = (c[k] - c[k - width]) / width >= threshold
     return out
+
+
+@njit(cache=True)
+def _mean_reach_span(ia: NDArray[np.float64], width: int, threshold: float) -> tuple[int, int]:
+    """The first and last index where :func:`_mean_reaches` is true; (-1, -1) if none."""
+    n = ia.size
+    c = np.empty(n + 1)
+    c[0] = 0.0
+    for i in range(n):
+        c[i + 1] = c[i] + abs(ia[i])
+    first, last = -1, -1
+    for i in range(n):
+        k = max(i + 1, width)
+        if (c[k] - c[k - width]) / width >= threshold:
+            if first < 0:
+                first = i
+            last = i
+    return first, last
 
 
 class CalibrationRefused(InvalidSamplesError):

@@ -154,6 +154,11 @@ class DriveEstimator:
         return self._ambient_c
 
     @property
+    def state_finite(self) -> bool:
+        """Whether every element of :attr:`state` is finite."""
+        return samples.first_non_finite(self._x) < 0
+
+    @property
     def state(self) -> FloatArray:
         """Present state ``[ia (A), omega (rad/s), theta (K)(, TL (N*m)(, La_cfg/La (1)))]``
         (a copy)."""

@@ -33,6 +33,7 @@ from dcmonitor.estimation.calibration import (
     CURRENT_MEAN_S,
     CalibrationRefused,
     calibrate_cold_start,
+    current_flow_span,
     current_flows,
 )
 from dcmonitor.estimation.estimator import InvalidSamplesError
@@ -100,16 +101,16 @@ class ColdCalibrator:
         follows = self._end_t is not None and float(t[0]) - self._end_t <= max(2.0 * dt, 1.0)
         if not follows:
             self._standstill_s = 0.0  # no data in between: what the motor did is unknown
-        on = np.flatnonzero(current_flows(t, ia, observable_a, dt or None))
+        on = current_flow_span(t, ia, observable_a, dt or None)
         start = self._end_t if follows and self._end_t is not None else float(t[0])
         self._end_t = float(t[-1])
-        if on.size == 0:
+        if on is None:
             self._standstill_s += float(t[-1]) - start
             return
         still = self._standstill_s + float(t[on[0]]) - start
         if self.armed_reason is None and still >= STANDSTILL_TIME_CONSTANTS * motor.H / motor.k0:
             self.arm(f"standstill of {still / 3600.0:.1f} h")
-        self._standstill_s = float(t[-1]) - float(t[on[-1]])
+        self._standstill_s = float(t[-1]) - float(t[on[1]])
 
     def feed(
         self,

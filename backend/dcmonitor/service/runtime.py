@@ -259,24 +259,24 @@ class DriveRuntime:
         ended_before = self.estimator.last_implausible_episode
         rows = self.estimator.process(t, va, ia, every_s=every_s, sample_interval_s=batch.dt)
         current, speed = self.estimator.operating_point
-        if not (np.all(np.isfinite(self.estimator.state)) and math.isfinite(current)):
+        if not (self.estimator.state_finite and math.isfinite(current)):
             raise InvalidSamplesError("va, ia: the samples drive the estimate out of range")
         if current >= self.config.estimator.observable_current_a:
             self.resumed = False  # current flows again: observed, no longer a prediction
         self._keep_recent(before, t, va, ia)
         last_s = ia[-max(1, round(1.0 / batch.dt)) :]  # the last ~1 s of interval means
-        self.mean_current_a = float(np.mean(last_s))
+        self.mean_current_a = float(last_s.sum()) / last_s.size  # np.mean's, bit for bit
         # Observed: the interval's RMS current reached the threshold, as for the estimate
         # (in discontinuous conduction most samples of a loaded drive have no current).
         # Held for data quality, the temperature is a prediction too.
         obs_a = self.config.estimator.observable_current_a
         sd = rows.temperature_sd_k
         history = [
-            HistoryRow(float(r_t), float(temp), float(th), float(w), float(i),
-                       bool(i >= obs_a and held < 0.5), float(s), float(f))
+            HistoryRow(r_t, temp, th, w, i, i >= obs_a and held < 0.5, s, f)
             for r_t, temp, th, w, i, s, f, held in zip(
-                rows.t_s, rows.temperature_c, rows.theta_k, rows.omega_mean_rad_s,
-                rows.ia_rms_a, sd, rows.flagged_fraction, rows.held_fraction, strict=True,
+                rows.t_s.tolist(), rows.temperature_c.tolist(), rows.theta_k.tolist(),
+                rows.omega_mean_rad_s.tolist(), rows.ia_rms_a.tolist(), sd.tolist(),
+                rows.flagged_fraction.tolist(), rows.held_fraction.tolist(), strict=True,
             )
         ]  # fmt: skip
         events = self._quality_events(plausible_before, episodes_before, ended_before)
