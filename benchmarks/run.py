@@ -6,7 +6,16 @@ from __future__ import annotations
 import os
 import platform
 
-from benchmarks import dashboard, forecast, ingest, kernel, plant, replay, scale_out
+from benchmarks import (
+    dashboard,
+    forecast,
+    ingest,
+    ingest_baseline,
+    kernel,
+    plant,
+    replay,
+    scale_out,
+)
 
 
 def main() -> None:
@@ -18,6 +27,7 @@ def main() -> None:
     replay.main()
     print("\n== service ingest and history ==")
     ingest.main()
+    ingest_baseline.main()
     print("\n== scale-out (NATS JetStream, PostgreSQL) ==")
     scale_out.main()
     print("\n== dashboard ==")
