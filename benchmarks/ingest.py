@@ -75,6 +75,8 @@ class Server:
                 return
             except httpx.HTTPError:
                 if time.monotonic() > deadline or self.proc.poll() is not None:
+                    self.proc.kill()  # not left running behind the failed start
+                    self.proc.wait()
                     raise
                 time.sleep(0.2)
 

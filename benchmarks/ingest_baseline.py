@@ -67,8 +67,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
         base = tmp / "baseline"
-        made = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base),
-                               BASELINE], capture_output=True, text=True)  # fmt: skip
+        try:
+            add = ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base), BASELINE]
+            made = subprocess.run(add, capture_output=True, text=True)
+        except FileNotFoundError:
+            print(f"  baseline {BASELINE} not measured: no git command here")
+            return
         if made.returncode != 0:
             print(
                 f"  baseline {BASELINE} not measured: no git history here "
@@ -83,8 +87,10 @@ def main() -> None:
                 for name, tree in (("baseline", base), ("this tree", ROOT)):
                     runs[name].append(_measure(tree, tmp / f"{name[0]}{k}.db"))
         finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)],
-                           capture_output=True)  # fmt: skip
+            gone = subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
+                                   str(base)], capture_output=True, text=True)  # fmt: skip
+            if gone.returncode != 0:  # the directory goes with tmp: forget its record
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "prune"], capture_output=True)
     print(
         f"{'ingest, JSON, 1000 drives, in turns (' + str(ROUNDS) + ' each)':55s} "
         f"{'samples/s':>14s} {'p99 ack ms':>11s} {'per server CPU-s':>17s}"

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -119,14 +120,20 @@ BAD = [
 ]  # fmt: skip
 
 
+def refused_alike(b: bytes | str, read: Any, parse: Any, schema: Any) -> None:
+    """``b`` is left to the schema by the direct ``read``, and ``parse`` refuses it in
+    the schema's words."""
+    assert read(b) is None
+    with pytest.raises(ValidationError) as expected:
+        schema.validate_json(b)
+    with pytest.raises(ValidationError) as got:
+        parse(b)
+    assert words(got.value) == words(expected.value)
+
+
 @pytest.mark.parametrize("b", BAD, ids=range(len(BAD)))
 def test_a_refused_body_is_refused_in_the_schemas_words(b: bytes) -> None:
-    assert read_one(b) is None
-    with pytest.raises(ValidationError) as expected:
-        _ONE.validate_json(b)
-    with pytest.raises(ValidationError) as got:
-        parse_one(b)
-    assert words(got.value) == words(expected.value)
+    refused_alike(b, read_one, parse_one, _ONE)
 
 
 def test_what_the_schema_coerces_it_still_accepts() -> None:
@@ -149,9 +156,40 @@ def test_a_gateways_list_reads_as_the_schema_reads_it() -> None:
     assert read_many("[]") == [] and parse_many("[]") == []
     for bad in (b.replace('"b.c"', '"b c"'), b.replace('"D_9"', '"' + "x" * 65 + '"'),
                 b.replace(',"drive_id":"a"', "").replace('{"drive_id":"a",', "{")):  # fmt: skip
-        assert read_many(bad) is None
-        with pytest.raises(ValidationError) as expected_error:
-            _MANY.validate_json(bad)
-        with pytest.raises(ValidationError) as got_error:
-            parse_many(bad)
-        assert words(got_error.value) == words(expected_error.value)
+        refused_alike(bad, read_many, parse_many, _MANY)
+
+
+#: What msgspec skips less strictly than the schema's parser, or cannot read at all
+#: (found by review): each must reach the schema, and be refused in its words.
+TRICKY = [
+    body("[0." + "0" * 99_999 + "5e1000000]"),  # an exponent past the scanner's cap
+    b'{"va":"\xff","seq":1,"t0":1000,"dt":0.001,"ia":[2],"va":[1]}',  # invalid UTF-8, overwritten
+    b'{"va":' + b"[" * 300 + b"]" * 300 + b',"seq":1,"t0":1000,"dt":0.001,"ia":[2],"va":[1]}',
+    b'{"va":' + b'{"a":' * 300 + b"1" + b"}" * 300 + b',"seq":1,"t0":1000,"dt":0.001,'
+    b'"ia":[2],"va":[1]}',
+    b'{"x\xff":1,"seq":1,"t0":1000,"dt":0.001,"va":[1],"ia":[2]}',  # invalid UTF-8 in a key
+    body("[" * 5000 + "1" + "]" * 5000),  # deeper than msgspec's recursion
+    body("[" * 5000),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("b", TRICKY, ids=range(len(TRICKY)))
+def test_what_msgspec_reads_less_strictly_goes_to_the_schema(b: bytes) -> None:
+    refused_alike(b, read_one, parse_one, _ONE)
+
+
+def test_a_gateways_list_with_what_msgspec_skips_goes_to_the_schema() -> None:
+    one = b'{"drive_id":"a","seq":1,"t0":1000.5,"dt":0.001,"ia":[2],"va":[1]}'
+    deep = b'{"drive_id":"b","va":' + b'{"a":' * 300 + b"1" + b"}" * 300 + one[16:]
+    for b in (b"[" + one + b"," + deep + b"]", b"[" + one.replace(b'"a"', b'"\xff"') + b"]",
+              b"[" + one + b"," + b"[" * 3000 + b"]" * 3000 + b"]"):  # fmt: skip
+        refused_alike(b, read_many, parse_many, _MANY)
+
+
+def test_a_header_past_the_budget_is_read_by_the_schema_as_before() -> None:
+    padded = body("[1.5,2]", "[0.25,-1]", head=f'"seq":3,"t0":{T0!r},' + " " * 300 + '"dt":0.001')
+    assert read_one(padded) is None
+    same(parse_one(padded), by_schema(padded))
+    snug = body("[1.5,2]", "[0.25,-1]", head=f'"seq":3,"t0":{T0!r},' + " " * 150 + '"dt":0.001')
+    assert read_one(snug) is not None
+    same(parse_one(snug), by_schema(snug))

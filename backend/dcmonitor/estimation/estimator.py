@@ -275,7 +275,7 @@ class DriveEstimator:
             self._bucket = -math.inf if last is None else math.floor(last / every_s + 1e-9)
             self._every = every_s
         # A row at the first sample at or after each multiple of every_s.
-        return samples.row_starts(t, every_s, self._bucket)
+        return samples.row_starts(t, every_s, float(self._bucket))  # one compiled signature
 
     def process(
         self,

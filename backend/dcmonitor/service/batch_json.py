@@ -125,6 +125,8 @@ def scan_numbers(buf: NDArray[np.uint8], pow10: FloatArray) -> tuple[FloatArray,
             while i < n and 48 <= buf[i] <= 57:
                 if ex < 100_000:
                     ex = ex * 10 + (buf[i] - 48)
+                elif m != 0:
+                    return fail  # far off the exact path; capped, it would not read true
                 i += 1
             e10 += sign * ex
         if m == 0:
@@ -173,13 +175,44 @@ def _arrays(h: _Head) -> tuple[FloatArray, FloatArray] | None:
     return va, ia
 
 
+#: The bytes of a one-drive body outside its two arrays, at most, for the direct read:
+#: the header's keys and numbers need about 80. A repeated key's earlier value (below)
+#: cannot nest past the schema parser's limit (200) in this much.
+HEAD_BUDGET = 256
+
+
+def _utf8(body: bytes | bytearray | str) -> bool:
+    if isinstance(body, str) or body.isascii():
+        return True
+    try:
+        bytes(body).decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return True
+
+
+def _plain(body: bytes | bytearray | str, batches: int) -> bool:
+    """Whether ``body`` is UTF-8 with no more brackets than ``batches`` batches need.
+    msgspec keeps the last of a repeated key, as the schema does, but skips an earlier
+    ``va`` or ``ia`` less strictly than the schema's parser (invalid UTF-8 in it, or
+    nesting past the parser's limit): such a body goes to the schema."""
+    text = body if isinstance(body, str) else bytes(body)
+    opens = text.count("[") if isinstance(text, str) else text.count(b"[")
+    objects = text.count("{") if isinstance(text, str) else text.count(b"{")
+    return _utf8(body) and opens <= 2 * batches + 1 and objects <= batches
+
+
 def read_one(body: bytes | bytearray | str) -> tuple[int, float, float, FloatArray,
                                                      FloatArray] | None:  # fmt: skip
     """``(seq, t0 s, dt s, va V, ia A)`` of a valid one-drive batch on the exact path; None:
-    let the schema judge the body."""
+    let the schema judge the body (whatever the reason: it words every refusal)."""
     try:
         h = _ONE.decode(body)
-    except (msgspec.DecodeError, msgspec.ValidationError):
+    except Exception:  # noqa: BLE001 (malformed in any way: the schema says how)
+        return None
+    # As _plain's check, cheaper (counting brackets costs as much as the scan): no room
+    # outside the arrays for a value nested too deep.
+    if len(body) - len(h.va) - len(h.ia) > HEAD_BUDGET or not _utf8(body):
         return None
     arrays = _arrays(h)
     return None if arrays is None else (h.seq, h.t0, h.dt, *arrays)
@@ -190,7 +223,9 @@ def read_many(body: bytes | bytearray | str) -> list[tuple[str, int, float, floa
     """As :func:`read_one`, for a JSON array of batches each with its ``drive_id``."""
     try:
         heads = _MANY.decode(body)
-    except (msgspec.DecodeError, msgspec.ValidationError):
+    except Exception:  # noqa: BLE001 (malformed in any way: the schema says how)
+        return None
+    if not _plain(body, len(heads)):
         return None
     out = []
     for h in heads:
