@@ -40,15 +40,8 @@ def _load(server: ingest.Server, drives: list[str], seconds: float) -> dict[str,
 
 
 def _measure(tree: Path, db: Path, seconds: float = SECONDS) -> dict[str, float]:
-    saved = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = str(tree / "backend")  # the server's code, and its CLI's
-    try:
-        server = ingest.Server(db, DCMONITOR_WORKERS="1")
-    finally:
-        if saved is None:
-            os.environ.pop("PYTHONPATH")
-        else:
-            os.environ["PYTHONPATH"] = saved
+    # PYTHONPATH: the server's code, and its CLI's (the token it makes).
+    server = ingest.Server(db, DCMONITOR_WORKERS="1", PYTHONPATH=str(tree / "backend"))
     try:
         drives = [f"m{k:04d}" for k in range(DRIVES)]
         with ingest.httpx.Client(base_url=server.url, headers=server.headers) as c:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -25,14 +26,15 @@ def numpy_row_starts(t: np.ndarray, every_s: float, last_bucket: float) -> np.nd
 @pytest.mark.parametrize("dt", [1e-3, 2.5e-4, 0.0137, 0.5])
 def test_row_starts_are_numpys(every_s: float, dt: float) -> None:
     rng = np.random.default_rng(int(every_s * 1e4 + dt * 1e6))
-    for t0 in (1.7e9, 1.7e9 + 0.9995, 0.001, 123.4567):
+    now = float(int(time.time()))  # stamps like a drive's today, on and off a boundary
+    for t0 in (now, now + 0.9995, 0.001, 123.4567):
         t = t0 + dt * np.arange(int(rng.integers(1, 3000)), dtype=np.float64)
         for last in (-math.inf, math.floor(t[0] / every_s + 1e-9) - 1.0,
                      math.floor(t[0] / every_s + 1e-9)):  # fmt: skip
             got = samples.row_starts(t, every_s, last)
             assert got.dtype == np.int64
             assert np.array_equal(got, numpy_row_starts(t, every_s, last)), (t0, last)
-    jittered = np.cumsum(rng.uniform(1e-4, 2e-3, 5000)) + 1.7e9
+    jittered = np.cumsum(rng.uniform(1e-4, 2e-3, 5000)) + time.time()
     assert np.array_equal(samples.row_starts(jittered, every_s, -math.inf),
                           numpy_row_starts(jittered, every_s, -math.inf))  # fmt: skip
 
@@ -57,7 +59,7 @@ def test_the_span_of_flowing_current_is_where_current_flows_says() -> None:
 
     rng = np.random.default_rng(5)
     for n in (1, 2, 99, 100, 101, 1000):
-        t = 1.7e9 + 1e-3 * np.arange(n)
+        t = time.time() + 1e-3 * np.arange(n)
         for ia in (np.zeros(n), rng.normal(0.0, 0.3, n), rng.normal(0.0, 3.0, n),
                    np.where(np.arange(n) % 400 < 50, 8.0, 0.0)):  # fmt: skip
             for dt in (1e-3, None):

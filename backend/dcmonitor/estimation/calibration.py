@@ -107,33 +107,40 @@ def current_flow_span(t: NDArray[np.float64], ia: NDArray[np.float64], threshold
 
 
 @njit(cache=True)
-def _mean_reaches(ia: NDArray[np.float64], width: int, threshold: float) -> NDArray[np.bool_]:
-    """Per sample: the mean of ``|ia|`` over the ``width`` samples ending there (the first
-    ``width`` over the first window) reaches ``threshold``; one pass, as on every batch."""
-    n = ia.size
-    out = np.empty(n, dtype=np.bool_)
-    c = np.empty(n + 1)
+def _abs_sums(ia: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``c[k]``: the sum of ``|ia|`` over the first ``k`` samples (``c[0] = 0``)."""
+    c = np.empty(ia.size + 1)
     c[0] = 0.0
-    for i in range(n):
+    for i in range(ia.size):
         c[i + 1] = c[i] + abs(ia[i])
-    for i in range(n):
-        k = max(i + 1, width)
-        out[i] = (c[k] - c[k - width]) / width >= threshold
+    return c
+
+
+@njit(cache=True)
+def _reaches(c: NDArray[np.float64], i: int, width: int, threshold: float) -> bool:
+    """Whether the mean of ``|ia|`` over the ``width`` samples ending at ``i`` (the first
+    ``width`` for the first samples) reaches ``threshold``, from :func:`_abs_sums`."""
+    k = max(i + 1, width)
+    return bool((c[k] - c[k - width]) / width >= threshold)
+
+
+@njit(cache=True)
+def _mean_reaches(ia: NDArray[np.float64], width: int, threshold: float) -> NDArray[np.bool_]:
+    """Per sample, :func:`_reaches`; one pass, as on every batch."""
+    c = _abs_sums(ia)
+    out = np.empty(ia.size, dtype=np.bool_)
+    for i in range(ia.size):
+        out[i] = _reaches(c, i, width, threshold)
     return out
 
 
 @njit(cache=True)
 def _mean_reach_span(ia: NDArray[np.float64], width: int, threshold: float) -> tuple[int, int]:
     """The first and last index where :func:`_mean_reaches` is true; (-1, -1) if none."""
-    n = ia.size
-    c = np.empty(n + 1)
-    c[0] = 0.0
-    for i in range(n):
-        c[i + 1] = c[i] + abs(ia[i])
+    c = _abs_sums(ia)
     first, last = -1, -1
-    for i in range(n):
-        k = max(i + 1, width)
-        if (c[k] - c[k - width]) / width >= threshold:
+    for i in range(ia.size):
+        if _reaches(c, i, width, threshold):
             if first < 0:
                 first = i
             last = i

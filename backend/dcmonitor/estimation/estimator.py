@@ -324,8 +324,9 @@ class DriveEstimator:
         return Estimates.from_kernel(out, self._ambient_c,
                                      self._ra0_variance_k2(out[:, lay.OUT_THETA]))  # fmt: skip
 
-    def _ra0_variance_k2(self, theta_k: FloatArray) -> FloatArray:
-        """Variance of the temperature from the Ra0 uncertainty at rises ``theta_k``, K^2.
+    def _ra0_variance_k2(self, theta_k: Any) -> Any:
+        """Variance of the temperature from the Ra0 uncertainty at rises ``theta_k`` (K, an
+        array or one rise), K^2.
 
         ``R = Ra0 (1 + alpha theta)``: a relative error ``e`` of Ra0 reads as a rise error
         ``(1 + alpha theta) e / alpha``.
@@ -340,11 +341,7 @@ class DriveEstimator:
     def temperature_sd_k(self) -> float:
         """Standard deviation of the present temperature estimate, K: the filter's own
         combined with the uncertainty of the configured Ra0 (see ``ra0_relative_sd``)."""
-        alpha = float(self._params[lay.ALPHA])
-        extra = 0.0
-        if alpha > 0.0:  # as _ra0_variance_k2, for the present rise
-            sd = (1.0 + alpha * float(self._x[2])) * self._settings.ra0_relative_sd / alpha
-            extra = sd * sd
+        extra = float(self._ra0_variance_k2(float(self._x[2])))
         return math.sqrt(max(float(self._P[2, 2]), 0.0) + extra)
 
     # -- thermal limits ----------------------------------------------------------

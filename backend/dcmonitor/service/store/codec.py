@@ -28,14 +28,31 @@ _F64 = 1  # the MessagePack extension type of a float64 array
 _TAG = "__f64__"
 
 
-def _enc_hook(value: Any) -> Any:
+def _plain(value: Any, array: Any) -> Any:
+    """``value`` as the encoders take it: a float array through ``array`` (given it as
+    little-endian float64, C order), a numpy scalar as its Python value."""
     if isinstance(value, np.ndarray):
-        arr = np.asarray(value, dtype="<f8", order="C")
-        head = struct.pack(f"<B{arr.ndim}I", arr.ndim, *arr.shape)
-        return msgspec.msgpack.Ext(_F64, head + arr.tobytes())
+        return array(np.asarray(value, dtype="<f8", order="C"))
     if isinstance(value, np.floating | np.integer | np.bool_):
         return value.item()
-    raise NotImplementedError(f"{type(value).__name__} is not serialisable in a checkpoint")
+    raise TypeError(f"{type(value).__name__} is not serialisable in a checkpoint")
+
+
+def _ext(arr: np.ndarray) -> msgspec.msgpack.Ext:
+    head = struct.pack(f"<B{arr.ndim}I", arr.ndim, *arr.shape)
+    return msgspec.msgpack.Ext(_F64, head + arr.tobytes())
+
+
+def _tagged(arr: np.ndarray) -> dict[str, Any]:
+    return {_TAG: base64.b64encode(arr.tobytes()).decode("ascii"), "shape": list(arr.shape)}
+
+
+def _enc_hook(value: Any) -> Any:
+    return _plain(value, _ext)
+
+
+def _json_default(value: Any) -> Any:
+    return _plain(value, _tagged)
 
 
 def _ext_hook(code: int, data: memoryview) -> Any:
@@ -49,15 +66,6 @@ def _ext_hook(code: int, data: memoryview) -> Any:
 
 _ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 _DECODER = msgspec.msgpack.Decoder(ext_hook=_ext_hook)
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        arr = np.asarray(value, dtype="<f8", order="C")
-        return {_TAG: base64.b64encode(arr.tobytes()).decode("ascii"), "shape": list(arr.shape)}
-    if isinstance(value, np.floating | np.integer | np.bool_):
-        return value.item()
-    raise TypeError(f"{type(value).__name__} is not serialisable in a checkpoint")
 
 
 def _json_hook(obj: dict[str, Any]) -> Any:
@@ -81,7 +89,7 @@ def decode(text: str | bytes) -> dict[str, Any]:
     """An :func:`encode`'d snapshot (or a JSON one of an older version), its arrays as
     numpy float64 arrays."""
     if isinstance(text, bytes | bytearray):
-        text = text.decode("ascii") if text[:1] != b"{" else text.decode()
+        text = bytes(text).decode()
     if text.startswith(MAGIC):
         out: dict[str, Any] = _DECODER.decode(base64.b64decode(text[len(MAGIC) :]))
         return out
