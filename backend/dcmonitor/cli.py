@@ -234,7 +234,8 @@ def cmd_serve(args: argparse.Namespace) -> None:
     if count > 1:  # every core: processes sharing the drives
         logging.basicConfig(level=logging.INFO, format="%(message)s")
         sys.exit(serve_sharded(settings, count))
-    uvicorn.run(create_app(settings), **uvicorn_options(settings), log_level="info")
+    uvicorn.run(create_app(settings, settle_heap=True), **uvicorn_options(settings),
+                log_level="info")  # fmt: skip
 
 
 def cmd_worker(args: argparse.Namespace) -> None:
@@ -291,7 +292,8 @@ def cmd_demo(args: argparse.Namespace) -> None:
     print(f"dcmonitor: admin token for the dashboard and the API (this run only):\n{admin}",
           flush=True)  # fmt: skip
     try:
-        uvicorn.run(create_app(settings), **uvicorn_options(settings), log_level="warning")
+        uvicorn.run(create_app(settings, settle_heap=True), **uvicorn_options(settings),
+                    log_level="warning")  # fmt: skip
     finally:
         stop.set()
 

@@ -26,6 +26,7 @@ from dcmonitor.service.batch import parse_many, parse_one
 from dcmonitor.service.deps import refuse_unknown_query
 from dcmonitor.service.fleet import Fleet
 from dcmonitor.service.forecast import ForecastCache
+from dcmonitor.service.heap import settle
 from dcmonitor.service.ingest_asgi import IngestFastPath
 from dcmonitor.service.metrics import Metrics
 from dcmonitor.service.refusals import DriveExists, DriveNotFound, TimeWentBack, refusal
@@ -169,9 +170,12 @@ async def _no_others() -> list[list[Any]]:
     return []
 
 
-def create_app(settings: Settings | None = None, place: Place | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, place: Place | None = None,
+               settle_heap: bool = False) -> FastAPI:  # fmt: skip
     """The service; ``place``: which process of a sharded service this is (None: the
-    only one)."""
+    only one). ``settle_heap``: a process that serves until it stops (``dcmonitor
+    serve``) freezes what it holds once started (:func:`dcmonitor.service.heap.settle`);
+    not an app of the tests, whose process creates hundreds."""
     settings = settings or Settings()
 
     @asynccontextmanager
@@ -236,6 +240,8 @@ def create_app(settings: Settings | None = None, place: Place | None = None) -> 
             dispatcher.start()
             fleet.on_alarms = dispatcher.poke
         app.state.webhooks = dispatcher
+        if settle_heap:  # what exists now lives as long as the service
+            settle()
         try:
             yield
         finally:

@@ -146,5 +146,6 @@ def run_process() -> None:
     sock = socket.socket(fileno=int(fd))
     options = uvicorn_options(settings)
     options.pop("host"), options.pop("port")
-    config = uvicorn.Config(create_app(settings, place), log_level="info", **options)
+    app = create_app(settings, place, settle_heap=True)
+    config = uvicorn.Config(app, log_level="info", **options)
     uvicorn.Server(config).run(sockets=[sock])
