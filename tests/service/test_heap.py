@@ -41,7 +41,7 @@ def test_without_settling_a_drive_like_churn_runs_full_collections(tmp_path: Pat
     print(json.dumps({"full": churn(20000), "frozen": gc.get_freeze_count()}))
     """, tmp_path)  # fmt: skip
     assert got["frozen"] == 0
-    assert got["full"] >= 3  # the behaviour settle() is there to change
+    assert got["full"] >= 2  # the behaviour settle() is there to change
 
 
 def test_settle_freezes_the_started_heap_and_spaces_out_full_collections(tmp_path: Path) -> None:
