@@ -6,6 +6,7 @@ STAMP  := $(VENV)/.installed
 # The browser tests drive Debian's Chromium (never a downloaded browser build).
 CHROMIUM := /usr/bin/chromium
 NATS_SERVER := /usr/sbin/nats-server
+WRK := /usr/bin/wrk
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: test run lint typecheck pytest bench accuracy commissioning clean services
@@ -56,7 +57,12 @@ pytest: $(STAMP) $(CHROMIUM) $(NATS_SERVER) services
 run: $(STAMP)
 	$(BIN)/dcmonitor demo
 
-bench: $(STAMP)
+# The ingest benchmark's load comes from wrk (Debian's), as issue 13 measures it.
+$(WRK):
+	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y wrk || \
+	  ($(SUDO) apt-get update && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y wrk)
+
+bench: $(STAMP) $(WRK)
 	$(BIN)/python -m benchmarks.run
 
 accuracy: $(STAMP)

@@ -11,6 +11,7 @@ from benchmarks import (
     forecast,
     ingest,
     ingest_baseline,
+    ingest_wrk,
     kernel,
     plant,
     replay,
@@ -28,6 +29,8 @@ def main() -> None:
     print("\n== service ingest and history ==")
     ingest.main()
     ingest_baseline.main()
+    print("\n== ingest under wrk (the defaults beside one process) ==")
+    ingest_wrk.main()
     print("\n== scale-out (NATS JetStream, PostgreSQL) ==")
     scale_out.main()
     print("\n== dashboard ==")

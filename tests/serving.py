@@ -32,8 +32,12 @@ class ServeProcess:
     def __init__(self, db: Path, port: int | None = None, **env: str) -> None:
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        self.env = os.environ | {"DCMONITOR_PORT": str(self.port),
+        # One process unless a test asks for more (or, with DCMONITOR_WORKERS="", for the
+        # default: a process per core): each test means one service's behaviour.
+        self.env = os.environ | {"DCMONITOR_PORT": str(self.port), "DCMONITOR_WORKERS": "1",
                                  "DCMONITOR_DATABASE_URL": f"sqlite:///{db}"} | env  # fmt: skip
+        if self.env["DCMONITOR_WORKERS"] == "":
+            del self.env["DCMONITOR_WORKERS"]
         self.proc: subprocess.Popen[bytes] | None = None
         self.log_path = db.with_suffix(".log")
         self.log: Any = None

@@ -24,6 +24,7 @@ from websockets.sync.client import connect
 
 from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.service.batch import BINARY_MEDIA_TYPE, Batch, encode_binary
+from dcmonitor.service.shards.cores import usable_cores
 from dcmonitor.service.shards.mesh import shard_of
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, synthetic_run
 from serving import ServeProcess
@@ -144,6 +145,24 @@ def test_every_process_answers_for_every_drive(sharded: ServeProcess, tmp_path: 
     for d in DRIVES:
         r = call(sharded, "POST", f"/api/v1/drives/{d}/samples", json=batch(7))
         assert r.status_code == 200 and r.json()["duplicate"], r.text
+
+
+def test_the_default_is_a_process_per_usable_core(tmp_path: Path) -> None:
+    """`dcmonitor serve` without DCMONITOR_WORKERS: one process per core it may use (two
+    here), sharing the drives as above."""
+    server = ServeProcess(tmp_path / "default.db", DCMONITOR_WORKERS="").start()
+    try:
+        assert "DCMONITOR_WORKERS" not in server.env
+        assert server.proc is not None
+        assert len(children(server.proc.pid)) == usable_cores() == 2
+        create_drives(server)
+        last = ingest_every_way(server, range(4))
+        text = call(server, "GET", "/metrics").text
+        assert counter(text, "dcmonitor_batches_ingested_total") == 4 * len(DRIVES)
+        for d in DRIVES:
+            assert call(server, "GET", f"/api/v1/drives/{d}/estimate").json() == last[d]
+    finally:
+        server.close()
 
 
 def test_a_refused_gateway_body_changes_nothing_on_either_process(sharded: ServeProcess) -> None:

@@ -87,9 +87,10 @@ class Settings(BaseSettings):
     )
     access_log: bool = Field(False, description="log every request (costs ingest throughput)")
     workers: int = Field(
-        1, ge=0, le=256,
-        description="embedded mode: processes sharing the drives, each on a core (1: a single "
-        "process; 0: one per CPU core). Scale-out nodes are one process each",
+        0, ge=0, le=256,
+        description="embedded mode: processes sharing the drives, each on a core (0, the "
+        "default: one per core this process may use, its affinity and CPU quota; 1: a single "
+        "process). Scale-out nodes are one process each",
     )  # fmt: skip
     nats_url: str | None = Field(
         None,

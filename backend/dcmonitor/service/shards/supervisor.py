@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from dcmonitor.service.settings import Settings
+from dcmonitor.service.shards.cores import usable_cores
 
 log = logging.getLogger("dcmonitor.shards")
 
@@ -51,7 +52,7 @@ def worker_count(settings: Settings) -> int:
     scale-out, whose ingest and API nodes scale as separate processes already."""
     if settings.nats_url:
         return 1
-    return settings.workers or (os.cpu_count() or 1)
+    return settings.workers or usable_cores()
 
 
 def serve(settings: Settings, count: int) -> int:
