@@ -14,6 +14,7 @@ import pytest
 from dcmonitor.service.store import DriveRecord, HistoryRow, SqliteStore, Store, open_store
 from dcmonitor.service.store.postgres import SCHEMA_VERSION as PG_SCHEMA_VERSION
 from dcmonitor.service.store.sqlite import SCHEMA_VERSION as SQLITE_SCHEMA_VERSION
+from dcmonitor.service.store.sqlite import writers_lock_path
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S
 from serving import PG_URL, pg_schema
 
@@ -66,6 +67,45 @@ def test_concurrent_batches_all_land(backend: Backend) -> None:
     again = backend.open()
     assert sum(len(again.history(f"d{d}", 0.0, 1e9)) for d in range(8)) == 800
     again.close()
+
+
+def test_sqlite_writers_take_turns_by_the_lock_file(tmp_path: Path) -> None:
+    """A write waits while another process holds the writers' turn, and lands once it is
+    released (the processes of a sharded service share one file)."""
+    import subprocess
+    import sys
+    import threading
+
+    db = tmp_path / "db.sqlite"
+    store = SqliteStore(db)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDWR); "
+         "fcntl.flock(fd, fcntl.LOCK_EX); print('held', flush=True); sys.stdin.readline()",
+         writers_lock_path(db)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        done = threading.Event()
+
+        def write() -> None:
+            store.create_drive(DriveRecord("turn", {"name": ""}, 1.0, 1.0))
+            done.set()
+
+        writer = threading.Thread(target=write)
+        writer.start()
+        assert not done.wait(1.0)  # the other process's turn: not committed meanwhile
+        assert store.get_drive("turn") is None
+        assert holder.stdin is not None
+        holder.stdin.write("\n")
+        holder.stdin.flush()
+        assert done.wait(30)  # released: the write lands
+        writer.join()
+        assert store.get_drive("turn") is not None
+    finally:
+        holder.kill()
+        holder.communicate(timeout=30)  # reaped, its pipes closed
+        store.close()
 
 
 def test_sqlite_runs_in_wal_mode(tmp_path: Path) -> None:
