@@ -8,6 +8,7 @@ estimate, its commands, the fleet's counters, refusals that change nothing).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -27,7 +28,7 @@ from dcmonitor.service.batch import BINARY_MEDIA_TYPE, Batch, encode_binary
 from dcmonitor.service.shards.cores import usable_cores
 from dcmonitor.service.shards.mesh import shard_of
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, synthetic_run
-from serving import ServeProcess
+from serving import ServeProcess, pg_schema
 
 T0 = RECENT_EPOCH_S
 #: Drive ids of both processes (their hash decides), four each.
@@ -147,22 +148,29 @@ def test_every_process_answers_for_every_drive(sharded: ServeProcess, tmp_path: 
         assert r.status_code == 200 and r.json()["duplicate"], r.text
 
 
-def test_the_default_is_a_process_per_usable_core(tmp_path: Path) -> None:
+@pytest.mark.parametrize("store", ["sqlite", "postgresql"])
+def test_the_default_is_a_process_per_usable_core(tmp_path: Path, store: str) -> None:
     """`dcmonitor serve` without DCMONITOR_WORKERS: one process per core it may use (two
-    here), sharing the drives as above."""
-    server = ServeProcess(tmp_path / "default.db", DCMONITOR_WORKERS="").start()
-    try:
-        assert "DCMONITOR_WORKERS" not in server.env
-        assert server.proc is not None
-        assert len(children(server.proc.pid)) == usable_cores() == 2
-        create_drives(server)
-        last = ingest_every_way(server, range(4))
-        text = call(server, "GET", "/metrics").text
-        assert counter(text, "dcmonitor_batches_ingested_total") == 4 * len(DRIVES)
-        for d in DRIVES:
-            assert call(server, "GET", f"/api/v1/drives/{d}/estimate").json() == last[d]
-    finally:
-        server.close()
+    here), sharing the drives as above, on either store (docker compose's is PostgreSQL)."""
+    with contextlib.ExitStack() as stack:
+        env = {"DCMONITOR_WORKERS": ""}
+        if store == "postgresql":
+            env["DCMONITOR_DATABASE_URL"] = stack.enter_context(pg_schema())
+        server = ServeProcess(tmp_path / "default.db", **env).start()
+        stack.callback(server.close)
+        _default_serves(server)
+
+
+def _default_serves(server: ServeProcess) -> None:
+    assert "DCMONITOR_WORKERS" not in server.env
+    assert server.proc is not None
+    assert len(children(server.proc.pid)) == usable_cores() == 2
+    create_drives(server)
+    last = ingest_every_way(server, range(4))
+    text = call(server, "GET", "/metrics").text
+    assert counter(text, "dcmonitor_batches_ingested_total") == 4 * len(DRIVES)
+    for d in DRIVES:
+        assert call(server, "GET", f"/api/v1/drives/{d}/estimate").json() == last[d]
 
 
 def test_a_refused_gateway_body_changes_nothing_on_either_process(sharded: ServeProcess) -> None:
