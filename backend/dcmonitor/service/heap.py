@@ -13,7 +13,7 @@ into the collector's permanent generation (``gc.freeze``: the modules, classes a
 functions of FastAPI, pydantic, numba and numpy, and the drives loaded at start; those
 objects are still freed when their last reference goes, only never walked again), and
 lets a full collection come only every ``FULL_EVERY`` young-generation collections
-(about every 3 min under that load) instead of 10. Measured with it: p99 28 ms, median
+(every 2-3 min under that load) instead of 10. Measured with it: p99 28 ms, median
 unchanged. Garbage in reference cycles waits longer for its collection, a bounded
 amount: ``FULL_EVERY`` x 10 x 700 allocations.
 """

@@ -92,7 +92,11 @@ class SqliteStore(SqlStore):
         self._path = path
         # The writers' turn, beside the file (see _run_group): before the writer starts.
         self._turn = os.open(writers_lock_path(path), os.O_RDWR | os.O_CREAT, 0o644)
-        super().__init__()
+        try:
+            super().__init__()
+        except BaseException:
+            os.close(self._turn)
+            raise
 
     def _run_group(self, group: Sequence[tuple[Callable[[Conn], Any], WriteFuture]]) -> None:
         """One transaction for the group, in the writers' turn: the processes of a sharded
