@@ -24,11 +24,14 @@ from serving import ServeProcess
 BROKER = ("127.0.0.1", 1883)
 
 
-@pytest.fixture
-def served(tmp_path: Path) -> Iterator[tuple[ServeProcess, str]]:
+@pytest.fixture(params=["1", ""], ids=["one-process", "default-per-core"])
+def served(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[tuple[ServeProcess, str]]:
+    """The service with MQTT ingest: one process, and the default (a process per core: the
+    first subscribes, and hands each batch of the other's drives to it)."""
     prefix = f"dcm-test-{uuid.uuid4().hex[:8]}"  # a topic tree of this test's own
     server = ServeProcess(tmp_path / "mqtt.db", DCMONITOR_MQTT_URL="mqtt://127.0.0.1:1883",
-                          DCMONITOR_MQTT_TOPIC=f"{prefix}/+/samples").start()  # fmt: skip
+                          DCMONITOR_MQTT_TOPIC=f"{prefix}/+/samples",
+                          DCMONITOR_WORKERS=request.param).start()  # fmt: skip
     try:
         yield server, prefix
     finally:
