@@ -4,9 +4,9 @@ CPython's full (generation 2) collection walks every container object the proces
 holds, and under ingest it ran every ~2 s, measured here (wrk, 1000 drives, one
 process): a drive's state lives about a second, from one batch to the next, long enough
 to be promoted past the young generations, and CPython starts a full collection once the
-promoted objects reach a quarter of the old ones. Each walked some 200 000 objects in
-70-115 ms and freed none (the runtime's objects die by reference count, not in cycles);
-the requests waiting behind it made the p99 ack 90-200 ms against a median of 13 ms.
+promoted objects reach a quarter of the old ones. Each took 70-115 ms and freed nothing
+(the runtime's objects die by reference count, not in cycles), and the requests waiting
+behind it made the p99 ack 90-200 ms against a median of 13 ms.
 
 :func:`settle`, once the service has started, collects what start-up left, moves the rest
 into the collector's permanent generation (``gc.freeze``: the modules, classes and
