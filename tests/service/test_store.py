@@ -5,6 +5,8 @@ durability, isolation, history buckets and the rollup."""
 from __future__ import annotations
 
 import sqlite3
+import subprocess
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -69,23 +71,27 @@ def test_concurrent_batches_all_land(backend: Backend) -> None:
     again.close()
 
 
-def test_sqlite_writers_take_turns_by_the_lock_file(tmp_path: Path) -> None:
-    """A write waits while another process holds the writers' turn, and lands once it is
-    released (the processes of a sharded service share one file)."""
-    import subprocess
-    import sys
-    import threading
-
-    db = tmp_path / "db.sqlite"
-    store = SqliteStore(db)
+def _hold_turn(db: Path) -> subprocess.Popen[str]:
+    """Another process that holds the writers' turn of ``db`` until a line on its stdin."""
     holder = subprocess.Popen(
         [sys.executable, "-c", "import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDWR); "
          "fcntl.flock(fd, fcntl.LOCK_EX); print('held', flush=True); sys.stdin.readline()",
          writers_lock_path(db)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
+    assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+    return holder
+
+
+def test_sqlite_writers_take_turns_by_the_lock_file(tmp_path: Path) -> None:
+    """A write waits while another process holds the writers' turn, and lands once it is
+    released (the processes of a sharded service share one file)."""
+    import threading
+
+    db = tmp_path / "db.sqlite"
+    store = SqliteStore(db)
+    holder = _hold_turn(db)
     try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
         done = threading.Event()
 
         def write() -> None:
@@ -105,6 +111,30 @@ def test_sqlite_writers_take_turns_by_the_lock_file(tmp_path: Path) -> None:
     finally:
         holder.kill()
         holder.communicate(timeout=30)  # reaped, its pipes closed
+        store.close()
+
+
+def test_a_turn_held_too_long_is_not_waited_for(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A process stopped in its turn (a debugger, SIGSTOP) does not stop the others' writes
+    for good: after ``TURN_WAIT_S`` they commit under SQLite's own lock."""
+    import time
+
+    from dcmonitor.service.store import sqlite as sqlite_store
+
+    monkeypatch.setattr(sqlite_store, "TURN_WAIT_S", 0.5)
+    db = tmp_path / "db.sqlite"
+    store = SqliteStore(db)
+    holder = _hold_turn(db)
+    try:
+        t0 = time.monotonic()
+        store.create_drive(DriveRecord("late", {"name": ""}, 1.0, 1.0))  # still held
+        assert time.monotonic() - t0 >= 0.5  # it waited its turn that long first
+        assert store.get_drive("late") is not None
+    finally:
+        holder.kill()
+        holder.communicate(timeout=30)
         store.close()
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import fcntl
 import os
 import sqlite3
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -78,6 +79,10 @@ _ADDED_COLUMNS: tuple[tuple[str, str, str], ...] = (
 )
 
 
+#: How long a writer waits for its turn before it commits under SQLite's lock alone, s.
+TURN_WAIT_S = 5.0
+
+
 def writers_lock_path(db: Path) -> str:
     """The lock file beside the database file that its writers take turns by."""
     return f"{db}-writer"
@@ -99,17 +104,36 @@ class SqliteStore(SqlStore):
             raise
 
     def _run_group(self, group: Sequence[tuple[Callable[[Conn], Any], WriteFuture]]) -> None:
-        """One transaction for the group, in the writers' turn: the processes of a sharded
-        service (and any other store on the file) take it by ``flock`` on the lock file, so
-        a commit waits in the kernel only until the other's ends, and is woken at once. Left
-        to SQLite's own lock, a writer that finds the file locked sleeps in the busy handler
-        for 1, 2, 5, 10 ms... between tries, with its event loop stopped: measured under
-        wrk on two processes, 2-13 % less ingest, run by run, than with the turn."""
-        fcntl.flock(self._turn, fcntl.LOCK_EX)
+        """One transaction for the group, in the writers' turn (:meth:`_take_turn`)."""
+        turn = self._take_turn()
         try:
             super()._run_group(group)
         finally:
-            fcntl.flock(self._turn, fcntl.LOCK_UN)
+            if turn:
+                fcntl.flock(self._turn, fcntl.LOCK_UN)
+
+    def _take_turn(self) -> bool:
+        """The writers' turn: the processes of a sharded service (and any other store on
+        the file) take it by ``flock`` on the lock file before they begin a transaction, and
+        one that finds it taken looks again after 50 us, doubling to 1 ms. Left to SQLite's
+        own lock, a writer that found the file locked slept in the busy handler for 1, 2,
+        5, 10 ms... between tries, with its event loop stopped. Under wrk on two processes,
+        in turns: 1.90 M samples/s on average against 1.81 M without the turn (run by run
+        -9 % to +26 %; this machine's speed drifts). A turn held for ``TURN_WAIT_S`` (a
+        stopped process) is not waited for longer: the commit goes on under SQLite's lock
+        alone, and its busy timeout. False then."""
+        pause, deadline = 50e-6, 0.0
+        while True:
+            try:
+                fcntl.flock(self._turn, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return True
+            except BlockingIOError:
+                now = time.monotonic()
+                deadline = deadline or now + TURN_WAIT_S
+                if now >= deadline:
+                    return False
+            time.sleep(pause)
+            pause = min(2.0 * pause, 1e-3)
 
     def close(self) -> None:
         super().close()
