@@ -89,9 +89,9 @@ def measure(tmp: Path, workers: str | None) -> dict[str, float]:
         if not got["requests"] <= applied <= got["requests"] + CONNS:
             raise RuntimeError(f"wrk saw {got['requests']} acks, the service applied {applied}")
         samples = got["requests"] * 1000
-        return {"samples_per_s": samples / got["seconds"], "p50_ms": got["p50_ms"],
-                "p99_ms": got["p99_ms"], "max_ms": got["max_ms"], "server_cores": cpu / wall,
-                "per_cpu_s": samples / cpu, "wrk_cores": wrk_cpu / wall,
+        return {"samples_per_s": samples / got["seconds"], "p99_ms": got["p99_ms"],
+                "server_cores": cpu / wall, "per_cpu_s": samples / cpu,
+                "wrk_cores": wrk_cpu / wall,
                 "processes": float(len(ingest._children(server.proc.pid)) or 1)}  # fmt: skip
     finally:
         server.stop()

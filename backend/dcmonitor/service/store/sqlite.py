@@ -95,7 +95,7 @@ class SqliteStore(SqlStore):
     def __init__(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self._path = path
-        # The writers' turn, beside the file (see _run_group): before the writer starts.
+        # The writers' turn, beside the file (_take_turn): before the writer starts.
         self._turn = os.open(writers_lock_path(path), os.O_RDWR | os.O_CREAT, 0o644)
         try:
             super().__init__()
