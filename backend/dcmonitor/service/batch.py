@@ -87,7 +87,9 @@ def parse_many(body: bytes | bytearray | str) -> list[Batch]:
 def encode_binary(batch: Batch) -> bytes:
     """``batch`` (already validated) in the binary form :func:`parse_binary` reads."""
     head = _HEAD.pack(_MAGIC, _VERSION, batch.seq, batch.t0, batch.dt, batch.size)
-    return head + batch.va.astype("<f8").tobytes() + batch.ia.astype("<f8").tobytes()
+    # Each array copied once, into the result (ascontiguousarray: a view if it is "<f8").
+    return b"".join((head, np.ascontiguousarray(batch.va, "<f8").data,
+                     np.ascontiguousarray(batch.ia, "<f8").data))  # fmt: skip
 
 
 def parse_binary(data: bytes, drive_id: str | None = None) -> Batch:

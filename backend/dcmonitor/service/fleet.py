@@ -478,6 +478,9 @@ class Fleet:
         if self.metrics is not None:
             self.metrics.rejected.labels(reason).inc()
 
+    async def ingest_json(self, drive_id: str, batch: Batch, transport: str = "http") -> bytes:
+        return (await self.ingest(drive_id, batch, transport)).model_dump_json().encode()
+
     async def ingest(self, drive_id: str, batch: Batch, transport: str = "http",
                      position: StreamPosition | None = None) -> IngestAck:  # fmt: skip
         """Apply one batch (or acknowledge a retry); counted in the metrics either way.

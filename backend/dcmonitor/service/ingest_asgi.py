@@ -20,7 +20,7 @@ import re
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any, TypeVar
 
-from pydantic import TypeAdapter, ValidationError
+from pydantic import ValidationError
 
 from dcmonitor.service.auth import AuthError, Principal, RateLimited, admit, bearer
 from dcmonitor.service.batch import (
@@ -32,7 +32,7 @@ from dcmonitor.service.batch import (
     parse_one,
 )
 from dcmonitor.service.refusals import DriveNotFound, refusal
-from dcmonitor.service.schemas import IngestAck, field_errors
+from dcmonitor.service.schemas import field_errors
 
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
@@ -42,7 +42,6 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 _ONE_PATH = re.compile(r"/api/v1/drives/([A-Za-z0-9_.-]{1,64})/samples")
 _MANY_PATH = "/api/v1/samples"
-_ACKS = TypeAdapter(list[IngestAck])
 T = TypeVar("T")
 
 
@@ -202,9 +201,10 @@ class IngestFastPath:
         except InvalidBody as e:
             raise Refused(422, e.detail) from None
 
-    async def _ingest(self, drive_id: str, batch: Batch) -> IngestAck:
+    async def _ingest(self, drive_id: str, batch: Batch) -> bytes:
+        """The batch's ack, JSON (``IngestAck``)."""
         try:
-            ack: IngestAck = await self.state.ingestor.ingest(drive_id, batch)
+            ack: bytes = await self.state.ingestor.ingest_json(drive_id, batch)
         except Exception as e:
             why = refusal(e)
             if why is None:
@@ -226,8 +226,7 @@ class IngestFastPath:
             raise Refused(404, str(DriveNotFound(drive_id)))
         body = await self._body(headers, receive, binary=True)
         batch = self._parse(body, headers, parse_one, parse_binary_body)
-        ack = await self._ingest(drive_id, batch)
-        return ack.model_dump_json().encode()
+        return await self._ingest(drive_id, batch)
 
     async def _many(self, _: None, scope: Scope, headers: dict[bytes, bytes],
                     receive: Receive) -> bytes:  # fmt: skip
@@ -250,7 +249,7 @@ class IngestFastPath:
                 raise
             raise Refused(why[0], why[1]) from None
         acks = [await self._ingest(d, b) for d, b in zip(ids, batches, strict=True)]
-        return _ACKS.dump_json(acks)
+        return b"[" + b",".join(acks) + b"]"
 
 
 def _text(value: bytes | None) -> str | None:

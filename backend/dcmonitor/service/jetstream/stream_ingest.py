@@ -80,6 +80,9 @@ class StreamIngest:
         if self.metrics is not None:
             self.metrics.rejected.labels(reason).inc()
 
+    async def ingest_json(self, drive_id: str, batch: Batch, transport: str = "http") -> bytes:
+        return (await self.ingest(drive_id, batch, transport)).model_dump_json().encode()
+
     async def ingest(self, drive_id: str, batch: Batch, transport: str = "http") -> IngestAck:
         """Publish one batch; its ack once the stream holds it (a republished one is
         acknowledged as a duplicate, stored once)."""

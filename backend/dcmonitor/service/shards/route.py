@@ -122,12 +122,24 @@ class ShardRouter:
         assert self.mesh is not None
         if self.mesh.owns(drive_id):
             return await self.fleet.ingest(drive_id, batch, transport)
+        return IngestAck.model_validate_json(await self._forward(drive_id, batch, transport))
+
+    async def ingest_json(self, drive_id: str, batch: Batch, transport: str = "http") -> bytes:
+        """:meth:`ingest` for an HTTP answer: the owner's JSON passed on as it came."""
+        assert self.mesh is not None
+        if self.mesh.owns(drive_id):
+            return await self.fleet.ingest_json(drive_id, batch, transport)
+        return await self._forward(drive_id, batch, transport)
+
+    async def _forward(self, drive_id: str, batch: Batch, transport: str) -> bytes:
+        """The batch applied by the drive's owner: its ack (JSON) or its refusal raised."""
+        assert self.mesh is not None
         head, body = await self._ask(self.mesh.owner(drive_id),
                                      {"op": "ingest", "drive": drive_id, "transport": transport},
                                      encode_binary(batch))  # fmt: skip
         if "error" in head:
             _raise(head["error"], drive_id)
-        return IngestAck.model_validate_json(body)
+        return body
 
     # --- the fleet's hooks -----------------------------------------------------------------
 
@@ -207,8 +219,8 @@ class ShardRouter:
         try:
             if op == "ingest":
                 await self.fleet.adopt(drive_id)
-                ack = await self.fleet.ingest(drive_id, parse_binary(body), head["transport"])
-                return {}, ack.model_dump_json().encode()
+                return {}, await self.fleet.ingest_json(drive_id, parse_binary(body),
+                                                        head["transport"])  # fmt: skip
             if op == "check":
                 for drive_id, seq, t0 in head["items"]:
                     rt = await self.fleet.adopt(drive_id)
