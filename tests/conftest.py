@@ -11,6 +11,17 @@ from dcmonitor.physics.parameters import MotorParameters
 from dcmonitor.simulation.ripple_plant import SyntheticRun, synthetic_run
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """Every kernel a batch runs compiled into numba's cache on disk before any test, as
+    `dcmonitor serve` does before its port opens: the servers the tests start then load
+    it in a second. Compiling afresh (a new checkout) took longer than a server start's
+    timeout on a slow hour of this machine."""
+    from dcmonitor.service.app import warm_up_kernels
+
+    warm_up_kernels()
+
+
 @pytest.fixture(scope="session")
 def paper_motor() -> MotorParameters:
     return MotorParameters()

@@ -68,8 +68,11 @@ class ServeProcess:
                 httpx.get(f"{self.url}/api/v1/drives", timeout=1)
                 return self
             except httpx.TransportError:
-                assert self.proc.poll() is None, "server exited"
-                assert time.monotonic() < deadline, "server did not start"
+                exited = self.proc.poll() is not None
+                if exited or time.monotonic() > deadline:
+                    self.kill()  # nothing left running or open behind the failed start
+                    why = "server exited" if exited else f"server did not start in {timeout_s} s"
+                    raise AssertionError(f"{why}: {self.log_text()[-2000:]}") from None
                 time.sleep(0.2)
 
     def stop(self) -> None:

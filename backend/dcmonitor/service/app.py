@@ -155,7 +155,7 @@ async def _seed_remote(fleet: Fleet, store: Store, loaded: dict[str, DriveRuntim
             fleet.remote[drive_id] = est
 
 
-def _warm_up_kernel() -> None:
+def warm_up_kernels() -> None:
     """Compile (or load from numba's cache) everything a batch runs before the port opens:
     the body scanner, the EKF, the cold calibrator's mean and the thermal limits."""
     body = b'{"seq":0,"t0":1000.001,"dt":0.001,"va":[1.0,2.0],"ia":[0.5,0.25]}'
@@ -193,7 +193,7 @@ def create_app(settings: Settings | None = None, place: Place | None = None,
         fleet.load()
         # Compile (or load from numba's cache) the EKF kernel before serving: a first batch
         # must not wait seconds for it, nor a gateway time out meanwhile.
-        await anyio.to_thread.run_sync(_warm_up_kernel)
+        await anyio.to_thread.run_sync(warm_up_kernels)
         app.state.settings, app.state.store, app.state.fleet = settings, store, fleet
         app.state.forecasts = ForecastCache()
         fleet.metrics = Metrics(fleet.metrics_view)

@@ -311,14 +311,14 @@ def run_worker(settings: Settings) -> None:
     """``dcmonitor worker``: run until SIGINT or SIGTERM, then hand the partitions back."""
     import signal
 
-    from dcmonitor.service.app import _warm_up_kernel
+    from dcmonitor.service.app import warm_up_kernels
     from dcmonitor.service.heap import settle
     from dcmonitor.service.store import open_store
 
     if settings.nats_url is None:
         raise SystemExit("dcmonitor worker: DCMONITOR_NATS_URL is not set")
     store = open_store(settings.database_url)
-    _warm_up_kernel()
+    warm_up_kernels()
     settle()  # the full garbage collections spaced out, what start-up made frozen
 
     async def main() -> None:
