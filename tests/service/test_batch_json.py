@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from dcmonitor.service.batch import _MANY, _ONE, Batch, parse_many, parse_one
-from dcmonitor.service.batch_json import read_many, read_one
+from dcmonitor.service.batch_json import _POW10, read_many, read_one, scan_one
 
 T0 = time.time() - 60.0
 
@@ -187,9 +187,75 @@ def test_a_gateways_list_with_what_msgspec_skips_goes_to_the_schema() -> None:
 
 
 def test_a_header_past_the_budget_is_read_by_the_schema_as_before() -> None:
-    padded = body("[1.5,2]", "[0.25,-1]", head=f'"seq":3,"t0":{T0!r},' + " " * 300 + '"dt":0.001')
+    # Whitespace in a plain object is read in the one pass; where msgspec reads the body
+    # (here: a repeated key), its budget outside the arrays still holds.
+    head = f'"seq":3,"t0":{T0!r},' + " " * 300 + '"dt":0.001'
+    plain = body("[1.5,2]", "[0.25,-1]", head=head)
+    assert scan_one(np.frombuffer(plain, np.uint8), _POW10)[-1]
+    same(parse_one(plain), by_schema(plain))
+    padded = body("[1.5,2]", "[0.25,-1]", head='"seq":9,' + head)
     assert read_one(padded) is None
     same(parse_one(padded), by_schema(padded))
-    snug = body("[1.5,2]", "[0.25,-1]", head=f'"seq":3,"t0":{T0!r},' + " " * 150 + '"dt":0.001')
+    snug = body("[1.5,2]", "[0.25,-1]",
+                head=f'"seq":9,"seq":3,"t0":{T0!r},' + " " * 150 + '"dt":0.001')  # fmt: skip
     assert read_one(snug) is not None
     same(parse_one(snug), by_schema(snug))
+
+
+def one_pass(b: bytes | str) -> bool:
+    raw = b.encode() if isinstance(b, str) else b
+    return bool(scan_one(np.frombuffer(raw, np.uint8), _POW10)[-1])
+
+
+#: A header's numbers as gateways write them: repr, fixed decimals, exponents, integers.
+TIME_FORMATS = [repr, lambda x: f"{x:.6f}", lambda x: f"{x:.3f}", lambda x: f"{x:.9e}",
+                lambda x: f"{x:.17g}", lambda x: f"{x:.20f}", lambda x: str(round(x))]  # fmt: skip
+KEYS = ("seq", "t0", "dt", "va", "ia")
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.permutations(KEYS), st.integers(0, 2**63 - 1),
+       st.floats(1.0, 1e11, exclude_max=True), st.floats(1e-6, 1.0, exclude_min=True),
+       st.sampled_from(range(len(TIME_FORMATS))), st.sampled_from(["", " ", "\n\t", "\r "]),
+       st.lists(signals, min_size=1, max_size=5))  # fmt: skip
+def test_the_plain_object_gateways_write_is_read_in_one_pass_as_the_schema_reads_it(
+    keys, seq, t0, dt, fmt, ws, xs
+) -> None:
+    arr = "[" + ",".join(f"{x:.6g}" for x in xs) + "]"  # on the arrays' exact path
+    value = {"seq": str(seq), "t0": TIME_FORMATS[fmt](t0), "dt": TIME_FORMATS[fmt](dt),
+             "va": arr, "ia": arr}  # fmt: skip
+    b = ws + "{" + ",".join(f'{ws}"{k}"{ws}:{ws}{value[k]}{ws}' for k in keys) + "}" + ws
+    try:
+        expected = by_schema(b)
+    except ValidationError:
+        assert read_one(b) is None  # a dt that rounds to a bound, say: the schema words it
+        return
+    assert one_pass(b), b
+    same(parse_one(b), expected)
+    same(parse_one(b.encode()), expected)
+
+
+#: Objects the one pass leaves to msgspec (which reads each as the schema does).
+NOT_PLAIN = [
+    body("[1]", head=f'"seq":2,"seq":3,"t0":{T0!r},"dt":0.001'),  # a repeated key: the last
+    body("[1]", head=f'"s\\u0065q":3,"t0":{T0!r},"dt":0.001'),  # an escaped key
+    body("[1]", "[2]", head=f'"seq":3,"t0":{T0!r},"dt":0.001,"va":[9]'),  # va twice
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("b", NOT_PLAIN, ids=range(len(NOT_PLAIN)))
+def test_what_the_one_pass_leaves_msgspec_reads_as_the_schema_does(b: bytes) -> None:
+    assert not one_pass(b)
+    assert read_one(b) is not None
+    same(parse_one(b), by_schema(b))
+
+
+@pytest.mark.parametrize("head", [
+    '"seq":' + "1" * 5000 + ',"t0":1000,"dt":0.001',  # past int()'s digit limit
+    '"seq":01,"t0":1000,"dt":0.001', '"seq":1.5,"t0":1000,"dt":0.001',
+    '"seq":1,"t0":1e999,"dt":0.001', '"seq":1,"t0":-5,"dt":0.001',
+    '"seq":1,"t0":1000,"dt":1e-7', '"seq":1,"t0":1000,"dt":.5', '"seq":1,"t0":1000.,"dt":0.5',
+    '"seq":1,"t0":1000,"dt":0.001,"dt":null', '"seq":1,"t0":1000,"dt":0.001,',
+])  # fmt: skip
+def test_a_header_the_schema_refuses_is_refused_in_its_words(head: str) -> None:
+    refused_alike(body("[1]", head=head), read_one, parse_one, _ONE)
