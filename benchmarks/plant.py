@@ -111,9 +111,19 @@ def opcua(tmp: Path) -> dict[str, float]:
         c.set_user(viewer.split("_")[1])
         c.set_password(viewer)
         async with c:
-            await asyncio.sleep(2.0)  # the server follows the new drives within a sweep
             ns = await c.get_namespace_index("urn:dcmonitor:drives")
             nodes = [c.get_node(ua.NodeId(f"drives/{d}/temperature_c", ns)) for d in drives]
+            # The server follows new drives within a sweep, later on a busy machine (a
+            # fixed 2 s wait once subscribed before the nodes were there: no updates).
+            deadline = time.monotonic() + 60.0
+            while True:
+                try:
+                    await nodes[-1].read_browse_name()
+                    break
+                except ua.UaStatusCodeError:
+                    if time.monotonic() > deadline:
+                        raise RuntimeError("OPC UA: the drives' nodes never appeared") from None
+                    await asyncio.sleep(0.2)
             sub = await c.create_subscription(100, Handler())
             await sub.subscribe_data_change(nodes)
             stop = threading.Event()
@@ -139,6 +149,9 @@ def opcua(tmp: Path) -> dict[str, float]:
         cpu_off = (cpu_seconds(plain.proc.pid) - cpu0) / (time.monotonic() - t0)  # type: ignore[union-attr]
     finally:
         plain.close()
+    if len(seen) <= N_DRIVES:
+        raise RuntimeError(f"OPC UA: {len(seen)} data changes for {N_DRIVES} drives, none "
+                           "after the first values")  # fmt: skip
     from_sample = np.array([at - src for _, src, at in seen[N_DRIVES:]])
     from_ack = np.array([at - sent[(d, round(src, 6))] for d, src, at in seen[N_DRIVES:]
                          if (d, round(src, 6)) in sent])  # fmt: skip
