@@ -239,7 +239,7 @@ def scan_one(buf: NDArray[np.uint8], pow10: FloatArray
     n = buf.size
     spans = np.zeros(6, np.int64)
     out = np.empty(n // 2 + 1)
-    none = (spans, out[:0].copy(), out[:0].copy(), 0.0, False)
+    none = (spans, out[:0], out[:0], 0.0, False)  # views: nothing copied on the way in
     i = _skip_space(buf, 0, n)
     if i >= n or buf[i] != 123:  # {
         return none
@@ -297,7 +297,7 @@ def scan_one(buf: NDArray[np.uint8], pow10: FloatArray
 
 def _numbers(raw: msgspec.Raw) -> FloatArray | None:
     values, top, ok = scan_numbers(np.frombuffer(raw, dtype=np.uint8), _POW10)
-    if not ok or values.size == 0 or top > _ABS_MAX:
+    if not ok or top > _ABS_MAX:  # ok: not empty (an empty array fails the scan)
         return None
     return values
 
