@@ -53,10 +53,23 @@ export function fraction(value, full) {
   return Math.min(1, Math.max(0, value / full));
 }
 
+const LEVELS = ["ok", "warning", "trip"];
+
 /**
- * The fleet rows in display order: filtered ("alarm": only drives with an active
- * alarm or a non-ok level) and sorted ("headroom": least thermal headroom first,
- * "name": by name).
+ * A drive's alarm level ("ok" | "warning" | "trip"): its estimate's (the service's level
+ * when it made the estimate) or, until an estimate has arrived, the worst of its active
+ * alarms (the page may load them before the live socket's first estimates).
+ */
+export function alarmLevel(est, activeAlarms) {
+  if (est) return est.alarm;
+  return activeAlarms.reduce((worst, a) =>
+    LEVELS.indexOf(a.level) > LEVELS.indexOf(worst) ? a.level : worst, "ok");
+}
+
+/**
+ * The fleet rows in display order, each with its `level` (see alarmLevel): filtered
+ * ("alarm": only drives with an active alarm or a non-ok level) and sorted ("headroom":
+ * least thermal headroom first, "name": by name).
  */
 export function fleetRows(drives, estimates, activeAlarms, { sort = "headroom", filter = "all" }) {
   const alarmsByDrive = new Map();
@@ -66,10 +79,11 @@ export function fleetRows(drives, estimates, activeAlarms, { sort = "headroom", 
   }
   let rows = drives.map((d) => {
     const est = estimates.get(d.id) || null;
-    return { drive: d, est, alarms: alarmsByDrive.get(d.id) || [], headroom: headroomK(d, est) };
+    const alarms = alarmsByDrive.get(d.id) || [];
+    return { drive: d, est, alarms, level: alarmLevel(est, alarms), headroom: headroomK(d, est) };
   });
   if (filter === "alarm") {
-    rows = rows.filter((r) => r.alarms.length > 0 || (r.est && r.est.alarm !== "ok"));
+    rows = rows.filter((r) => r.alarms.length > 0 || r.level !== "ok");
   }
   const byName = (a, b) => (a.drive.name || a.drive.id).localeCompare(b.drive.name || b.drive.id);
   rows.sort(sort === "name" ? byName : (a, b) => a.headroom - b.headroom || byName(a, b));

@@ -157,6 +157,34 @@ def test_overheating_drive_warns_on_both_pages_and_is_acknowledged(
     )
 
 
+def test_a_drive_without_an_estimate_yet_takes_its_active_alarms_level(
+    page: Page, fleet: Fleet
+) -> None:
+    """The page may hold the drives and their active alarms before the live socket's first
+    estimates: the row is then at its alarms' level, never "ok" beside a warning badge."""
+    alarms = {"drive_id": HOT_DRIVE, "active": "true"}
+    deadline = time.monotonic() + 60
+    while not fleet.server.http.get("/api/v1/alarms", params=alarms).json():
+        assert time.monotonic() < deadline, "the hot drive raised no alarm"
+        time.sleep(0.5)
+    held: list[Any] = []
+    page.route_web_socket("**/live*", lambda ws: held.append(ws))  # open; no estimate comes
+    page.goto(fleet.url + "/")
+    row = _row(page, HOT_DRIVE)
+    expect(row.locator(".badge", has_text="temperature")).to_be_visible(timeout=TIMEOUT_MS)
+    assert held, "the page's live socket was not the one held"
+    assert row.get_attribute("data-alarm") in ("warning", "trip")
+    assert row.locator("td.temp .value").text_content() == "—"  # no estimate: none shown
+    expect(page.locator(".summary")).to_have_text(_re(r"^\d+ drives, [1-9]\d* in alarm$"))
+    # The drive's page, its estimate not loaded either (the page takes a null body as it
+    # takes the 404 of a drive without one, whose console error this page would fail on):
+    # its level is its active alarms'.
+    page.route(f"**/api/v1/drives/{HOT_DRIVE}/estimate", lambda r: r.fulfill(json=None))
+    page.goto(fleet.url + f"/#/drive/{HOT_DRIVE}")
+    expect(page.locator("#alarm-list tbody tr.active").first).to_be_visible(timeout=TIMEOUT_MS)
+    expect(page.locator("#drive-alarm")).to_have_attribute("data-level", _re("^(warning|trip)$"))
+
+
 def test_history_picker_loads_downsampled_data_and_zoom_requeries(page: Page, fleet: Fleet) -> None:
     page.goto(fleet.url + "/#/drive/mill-1")
     chart = page.locator("#chart-history")
@@ -203,10 +231,15 @@ def test_browser_modules_derive_state_headroom_and_units(page: Page, fleet: Flee
                             ['c', est(70, 9, 50, 1000)]]);
       const order = m.fleetRows(drives, ests, [], {}).map(r => r.drive.id);
       const alarmed = m.fleetRows(drives, ests, [], { filter: 'alarm' }).map(r => r.drive.id);
+      // Until a drive's first estimate arrives its level is its active alarms' worst.
+      const active = [{ drive_id: 'a', level: 'warning' }, { drive_id: 'a', level: 'trip' },
+                      { drive_id: 'b', level: 'warning' }];
+      const levels = m.fleetRows(drives, new Map([['b', est(20, 0, 0, 1000)]]), active, {})
+        .map(r => [r.drive.id, r.level]);
       const t = Math.floor(Date.now() / 1000) + 0.25;
       // 10 s old on arrival by the service's clock, 4 s later by the browser's: 14 s old.
       const age = new m.EstimateAge({ t: 1000 }, 1010, 50000).now(54000) - 1000;
-      return { order, alarmed, age,
+      return { order, alarmed, age, levels,
         states: [m.driveState(drives[0], ests.get('a'), 1005),
                  m.driveState(drives[1], ests.get('b'), 1005),
                  m.driveState(drives[0], ests.get('a'), 1100),
@@ -216,6 +249,8 @@ def test_browser_modules_derive_state_headroom_and_units(page: Page, fleet: Flee
     }""")
     assert got["order"] == ["c", "b", "a"]  # headroom 35 K, 40 K, 75 K
     assert got["alarmed"] == ["c"]
+    # a: no estimate yet, two alarms; b: the estimate's level (newer than the alarm list)
+    assert sorted(got["levels"]) == [["a", "trip"], ["b", "ok"], ["c", "ok"]]
     assert got["states"] == ["running", "stopped", "no data", "no data"]
     assert got["age"] == 14
     assert abs(got["roundTrip"]) < 1e-3

@@ -7,9 +7,12 @@ import { clear, el, setText } from "./dom.js";
 const USER_KEY = "dcmonitor.ackBy";
 
 export class AlarmsView {
-  constructor(container, driveId, canAck) {
+  /** `onLoaded()` runs after each refresh; `active` then holds the active alarms. */
+  constructor(container, driveId, canAck, onLoaded = () => {}) {
     this.driveId = driveId;
     this.canAck = canAck;
+    this.onLoaded = onLoaded;
+    this.active = [];
     this.body = el("tbody");
     this.who = el("input", { id: "ack-by", placeholder: "your name", maxlength: 200,
                              value: sessionStorage.getItem(USER_KEY) || "" });
@@ -32,6 +35,8 @@ export class AlarmsView {
       setText(this.message, `alarms could not be loaded: ${e.message}`);
       return;
     }
+    this.active = alarms.filter((a) => a.active);
+    this.onLoaded();
     clear(this.body);
     if (!alarms.length) {
       this.body.append(el("tr", {}, el("td", { colspan: 7, class: "empty" }, "no alarms")));

@@ -2,7 +2,9 @@
 
 import { LiveConnection, getDrive, getEstimate, getHistory, getWaveform } from "../api.js";
 import * as fmt from "../format.js";
-import { EstimateAge, RPM_PER_RAD_S, dataQuality, driveState, thresholdsC } from "../model.js";
+import {
+  EstimateAge, RPM_PER_RAD_S, alarmLevel, dataQuality, driveState, thresholdsC,
+} from "../model.js";
 import { AlarmsView } from "./alarms.js";
 import { CalibrationView } from "./calibration.js";
 import { CommissioningView } from "./commissioning.js";
@@ -174,7 +176,8 @@ export class DrivePage {
       ...(admin ? [el("section", { id: "commissioning" },
                       el("h2", {}, "Commissioning the motor"), commissioningBox)] : []),
       el("section", {}, el("h2", {}, "Configuration"), configBox));
-    this.alarms = new AlarmsView(alarmBox, d.id, ["admin", "viewer"].includes(this.me.role));
+    this.alarms = new AlarmsView(alarmBox, d.id, ["admin", "viewer"].includes(this.me.role),
+                                 () => this._summary(this.est));
     this.calibration = new CalibrationView(calibrationBox, d.id, this.me.role === "admin");
     const saved = (drive) => {
       this.drive = drive;
@@ -208,7 +211,7 @@ export class DrivePage {
     const state = driveState(this.drive, est, this.age ? this.age.now() : Infinity);
     setText(this.state, state);
     setClass(this.state, `state state-${state.replace(" ", "-")}`);
-    const level = est ? est.alarm : "ok";
+    const level = alarmLevel(est, this.alarms.active);
     setText(this.alarmBadge, level === "ok" ? "no alarm" : `alarm: ${level}`);
     setClass(this.alarmBadge, `badge level-${level}`);
     this.alarmBadge.id = "drive-alarm";

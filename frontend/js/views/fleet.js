@@ -146,7 +146,7 @@ export class FleetPage {
         if (!this.drives.some((d) => d.id === id)) this.rows.delete(id);
       }
     }
-    const inAlarm = rows.filter((r) => r.est && r.est.alarm !== "ok").length;
+    const inAlarm = rows.filter((r) => r.level !== "ok").length;
     setText(this.summary, `${this.drives.length} drives, ${inAlarm} in alarm`);
     const t1 = performance.now();
     performance.measure("fleet-render", { start: t0, end: t1 });
@@ -194,7 +194,7 @@ class FleetRow {
       this.alarmCell);
   }
 
-  update({ drive, est, alarms }, nowS, forecast) {
+  update({ drive, est, alarms, level }, nowS, forecast) {
     this.tr.dataset.driveId = drive.id;
     this.link.href = `#/drive/${encodeURIComponent(drive.id)}`;
     setText(this.link, drive.name || drive.id);
@@ -202,7 +202,6 @@ class FleetRow {
     const state = driveState(drive, est, nowS);
     setText(this.state, state);
     setClass(this.state, `state state-${state.replace(" ", "-")}`);
-    const level = est ? est.alarm : "ok";
     this.tr.dataset.alarm = level;
     setClass(this.tr, `level-${level}${state === "no data" ? " stale" : ""}`);
 
