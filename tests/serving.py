@@ -137,3 +137,29 @@ def pg_schema() -> Iterator[str]:
     finally:
         with psycopg.connect(PG_URL, autocommit=True) as c:
             c.execute(f"DROP SCHEMA {name} CASCADE")
+
+
+@contextmanager
+def held_writers_turn(db: Path) -> Iterator[Any]:
+    """Another process holding the writers' turn of the SQLite file ``db`` (as the other
+    process of a sharded service does while it commits); yields ``release()``."""
+    from dcmonitor.service.store.sqlite import writers_lock_path
+
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDWR); "
+         "fcntl.flock(fd, fcntl.LOCK_EX); print('held', flush=True); sys.stdin.readline()",
+         writers_lock_path(db)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+    def release() -> None:
+        assert holder.stdin is not None
+        holder.stdin.write("\n")
+        holder.stdin.flush()
+
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        yield release
+    finally:
+        holder.kill()
+        holder.communicate(timeout=30)  # reaped, its pipes closed

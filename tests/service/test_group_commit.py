@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import asyncio
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from dcmonitor.service.commit import GroupCommitter
-from dcmonitor.service.store import DriveRecord, HistoryRow, Store, open_store
+from dcmonitor.service.store import DriveRecord, HistoryRow, SqliteStore, Store, open_store
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S
+from serving import held_writers_turn
 
 T0 = float(int(RECENT_EPOCH_S) // 3600 * 3600)
 
@@ -80,3 +82,32 @@ def test_a_write_whose_waiter_gave_up_does_not_stop_the_writer(store_url: str) -
     stats = store.ingest_stats("a")
     assert stats is not None and stats.last_seq == 2
     store.close()
+
+
+def test_the_loop_goes_on_while_another_process_has_the_writers_turn(tmp_path: Path) -> None:
+    """A sharded service's other process committing: the event loop does not sleep until
+    its turn (it goes on filtering the next batches); the batch lands once it comes."""
+    db = tmp_path / "db.sqlite"
+    store = SqliteStore(db)
+    store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+
+    async def meanwhile(release: Any) -> int:
+        loop = asyncio.get_running_loop()
+        done = asyncio.wrap_future(GroupCommitter(store).commit(_write(store, "a", 1)))
+        ticks, t0 = 0, loop.time()
+        while loop.time() - t0 < 0.5:
+            await asyncio.sleep(0.01)
+            ticks += 1
+        assert not done.done()  # still the other process's turn
+        release()
+        await asyncio.wait_for(done, 30)
+        return ticks
+
+    try:
+        with held_writers_turn(db) as release, ThreadPoolExecutor(1) as ex:
+            ticks = ex.submit(asyncio.run, meanwhile(release)).result()
+        assert ticks >= 10  # 50 turns of 10 ms in 0.5 s where the loop runs
+        stats = store.ingest_stats("a")
+        assert stats is not None and stats.last_seq == 1
+    finally:
+        store.close()

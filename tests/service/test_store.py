@@ -5,8 +5,7 @@ durability, isolation, history buckets and the rollup."""
 from __future__ import annotations
 
 import sqlite3
-import subprocess
-import sys
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -16,9 +15,8 @@ import pytest
 from dcmonitor.service.store import DriveRecord, HistoryRow, SqliteStore, Store, open_store
 from dcmonitor.service.store.postgres import SCHEMA_VERSION as PG_SCHEMA_VERSION
 from dcmonitor.service.store.sqlite import SCHEMA_VERSION as SQLITE_SCHEMA_VERSION
-from dcmonitor.service.store.sqlite import writers_lock_path
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S
-from serving import PG_URL, pg_schema
+from serving import PG_URL, held_writers_turn, pg_schema
 
 #: History stamps a day back, on a whole hour (rollup blocks fall where the tests say).
 T0 = float(int(RECENT_EPOCH_S) // 3600 * 3600)
@@ -71,18 +69,6 @@ def test_concurrent_batches_all_land(backend: Backend) -> None:
     again.close()
 
 
-def _hold_turn(db: Path) -> subprocess.Popen[str]:
-    """Another process that holds the writers' turn of ``db`` until a line on its stdin."""
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDWR); "
-         "fcntl.flock(fd, fcntl.LOCK_EX); print('held', flush=True); sys.stdin.readline()",
-         writers_lock_path(db)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
-    return holder
-
-
 def test_sqlite_writers_take_turns_by_the_lock_file(tmp_path: Path) -> None:
     """A write waits while another process holds the writers' turn, and lands once it is
     released (the processes of a sharded service share one file)."""
@@ -90,27 +76,56 @@ def test_sqlite_writers_take_turns_by_the_lock_file(tmp_path: Path) -> None:
 
     db = tmp_path / "db.sqlite"
     store = SqliteStore(db)
-    holder = _hold_turn(db)
     try:
-        done = threading.Event()
+        with held_writers_turn(db) as release:
+            done = threading.Event()
 
-        def write() -> None:
-            store.create_drive(DriveRecord("turn", {"name": ""}, 1.0, 1.0))
-            done.set()
+            def write() -> None:
+                store.create_drive(DriveRecord("turn", {"name": ""}, 1.0, 1.0))
+                done.set()
 
-        writer = threading.Thread(target=write)
-        writer.start()
-        assert not done.wait(1.0)  # the other process's turn: not committed meanwhile
-        assert store.get_drive("turn") is None
-        assert holder.stdin is not None
-        holder.stdin.write("\n")
-        holder.stdin.flush()
-        assert done.wait(30)  # released: the write lands
-        writer.join()
-        assert store.get_drive("turn") is not None
+            writer = threading.Thread(target=write)
+            writer.start()
+            assert not done.wait(1.0)  # the other process's turn: not committed meanwhile
+            assert store.get_drive("turn") is None
+            release()
+            assert done.wait(30)  # released: the write lands
+            writer.join()
+            assert store.get_drive("turn") is not None
     finally:
-        holder.kill()
-        holder.communicate(timeout=30)  # reaped, its pipes closed
+        store.close()
+
+
+def test_a_write_that_may_not_block_declines_while_another_writer_is_at_it(
+    tmp_path: Path,
+) -> None:
+    """``write_now(block=False)`` (the event loop's) writes nothing and says so while another
+    process has the writers' turn or the store's own writer is busy, and commits after."""
+    from concurrent.futures import Future
+
+    db = tmp_path / "db.sqlite"
+    store = SqliteStore(db)
+    store.create_drive(DriveRecord("a", {"name": ""}, 1.0, 1.0))
+
+    def batch(seq: int) -> list[tuple[Any, Future[Any]]]:
+        return [(store.prepare_batch("a", seq, [_row(T0 + seq)], {"seq": seq}), Future())]
+
+    try:
+        with held_writers_turn(db) as release:
+            first = batch(1)
+            assert store.write_now(first, block=False) is False
+            assert not first[0][1].done() and store.checkpoint("a") is None
+            release()
+            deadline = time.monotonic() + 30
+            while not store.write_now(first, block=False):  # the holder exits
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            assert first[0][1].result(timeout=0) is None
+            assert store.checkpoint("a") == (1, {"seq": 1})
+        with store._wlock:  # type: ignore[attr-defined]  # the writer thread at a group
+            assert store.write_now(batch(2), block=False) is False
+        assert store.checkpoint("a") == (1, {"seq": 1})
+    finally:
         store.close()
 
 
@@ -119,22 +134,18 @@ def test_a_turn_held_too_long_is_not_waited_for(
 ) -> None:
     """A process stopped in its turn (a debugger, SIGSTOP) does not stop the others' writes
     for good: after ``TURN_WAIT_S`` they commit under SQLite's own lock."""
-    import time
-
     from dcmonitor.service.store import sqlite as sqlite_store
 
     monkeypatch.setattr(sqlite_store, "TURN_WAIT_S", 0.5)
     db = tmp_path / "db.sqlite"
     store = SqliteStore(db)
-    holder = _hold_turn(db)
     try:
-        t0 = time.monotonic()
-        store.create_drive(DriveRecord("late", {"name": ""}, 1.0, 1.0))  # still held
-        assert time.monotonic() - t0 >= 0.5  # it waited its turn that long first
-        assert store.get_drive("late") is not None
+        with held_writers_turn(db):
+            t0 = time.monotonic()
+            store.create_drive(DriveRecord("late", {"name": ""}, 1.0, 1.0))  # still held
+            assert time.monotonic() - t0 >= 0.5  # it waited its turn that long first
+            assert store.get_drive("late") is not None
     finally:
-        holder.kill()
-        holder.communicate(timeout=30)
         store.close()
 
 
@@ -483,3 +494,39 @@ def test_a_reconfiguration_and_its_event_land_together(backend: Backend) -> None
     store.update_drive(DriveRecord("a", {"name": "newer"}, 1.0, 3.0))  # no events: none added
     assert store.events("a", 0.0, 10.0) == [event]
     store.close()
+
+
+@pytest.mark.parametrize("checkpointing", [False, True])
+def test_sqlite_log_is_checkpointed_by_the_writer_thread_not_by_the_committer(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, checkpointing: bool
+) -> None:
+    """The event loop commits inline and must not stop for a checkpoint of the write-ahead
+    log (SQLite's would come at 1000 pages, 4 MB): with the writer thread's checkpoints
+    off the log grows past that; with them on (every 50 ms here) it stays small, each
+    checkpoint letting the next commit start the log afresh."""
+    from concurrent.futures import Future
+
+    import numpy as np
+
+    from dcmonitor.service.store import sqlite as sqlite_store
+
+    every = 0.05 if checkpointing else None
+    monkeypatch.setattr(SqliteStore, "maintain_every_s", every)
+    monkeypatch.setattr(sqlite_store, "CHECKPOINT_S", every or float("inf"))
+    db = tmp_path / "db.sqlite"
+    store = SqliteStore(db)
+    drives = [f"d{k}" for k in range(20)]
+    for d in drives:
+        store.create_drive(DriveRecord(d, {"name": ""}, 1.0, 1.0))
+    snap = {"x": np.zeros(5), "P": np.eye(5), "note": "x" * 2000}  # a checkpoint's size
+    try:
+        for seq in range(150):  # 3000 batches in groups of 20, as a loop commits them
+            group = [(store.prepare_batch(d, seq, [_row(T0 + seq)], snap), Future())
+                     for d in drives]  # fmt: skip
+            assert store.write_now(group)
+            time.sleep(0.005)
+        wal_mb = (db.parent / f"{db.name}-wal").stat().st_size / 1e6
+        assert (wal_mb < 8.0) if checkpointing else (wal_mb > 8.0)  # 1.5 MB and 25 MB here
+        assert all(store.checkpoint(d)[0] == 149 for d in drives)  # type: ignore[index]
+    finally:
+        store.close()

@@ -180,8 +180,14 @@ class Store(Protocol):
         """Queue a write for the writer thread; the future completes once it is durable."""
         ...
 
-    def write_now(self, writes: Sequence[tuple[Callable[[Any], Any], WriteFuture]]) -> None:
-        """Commit writes, each with its future, on the calling thread in one transaction."""
+    def submit_group(self, writes: Sequence[tuple[Callable[[Any], Any], Future[Any]]]) -> None:
+        """Queue writes, each with its future, for the writer thread to commit together."""
+        ...
+
+    def write_now(self, writes: Sequence[tuple[Callable[[Any], Any], WriteFuture]],
+                  block: bool = True) -> bool:  # fmt: skip
+        """Commit writes, each with its future, on the calling thread in one transaction;
+        without ``block``, False at once (nothing written) while another writer is at it."""
         ...
 
     def ingest_stats(self, drive_id: str) -> IngestStats | None: ...

@@ -153,7 +153,8 @@ class SqlStore(webhooks.WebhookStore):
         self._prepare(self._writer)
         self._wlock = threading.Lock()  # the writer connection: its thread, or write_now
         self._idle: queue.Queue[Conn] = queue.Queue()
-        self._queue: queue.Queue[tuple[Callable[[Conn], Any], Future[Any]] | None]
+        # Groups of writes (a submit's one, or a loop's group the store was busy for).
+        self._queue: queue.Queue[list[tuple[Callable[[Conn], Any], Future[Any]]] | None]
         self._queue = queue.Queue()
         self._thread = threading.Thread(target=self._write_loop, name=f"{d.name}-writer",
                                         daemon=True)  # fmt: skip
@@ -174,12 +175,20 @@ class SqlStore(webhooks.WebhookStore):
             c.execute(self._rollup_sql, (drive_id, 0.0, float("inf")))
 
     # -- writer ------------------------------------------------------------------------
+    #: How often the writer thread does its :meth:`_maintain` work, s (None: never).
+    maintain_every_s: float | None = None
+
     def _write_loop(self) -> None:
         while True:
-            item = self._queue.get()
+            try:
+                item = self._queue.get(timeout=self.maintain_every_s)
+            except queue.Empty:
+                with self._wlock:
+                    self._maintain()
+                continue
             if item is None:
                 return
-            group = [item]
+            group = list(item)
             while len(group) < _MAX_GROUP:
                 try:
                     nxt = self._queue.get_nowait()
@@ -188,9 +197,22 @@ class SqlStore(webhooks.WebhookStore):
                 if nxt is None:
                     self._queue.put(None)
                     break
-                group.append(nxt)
+                group += nxt
             with self._wlock:
-                self._run_group(group)
+                self._run_in_turn(group, block=True)
+                self._maintain()
+
+    def _maintain(self) -> None:
+        """Work the writer thread does besides the writes, holding ``_wlock``: nothing
+        here (SQLite's store checkpoints its log)."""
+
+    def _run_in_turn(self, group: Sequence[tuple[Callable[[Conn], Any], WriteFuture]],
+                     block: bool) -> bool:  # fmt: skip
+        """:meth:`_run_group` in the writers' turn, where the store has one (SQLite's
+        processes take turns); without ``block``, False at once if another writer has it
+        (nothing written). The caller holds ``_wlock``."""
+        self._run_group(group)
+        return True
 
     def _run_group(self, group: Sequence[tuple[Callable[[Conn], Any], WriteFuture]]) -> None:
         """One transaction for the ``group``, each future given its write's outcome; the
@@ -238,13 +260,20 @@ class SqlStore(webhooks.WebhookStore):
                 err = StoreError(f"{self.dialect.name}: {err}")
             _settle(fut, value, err)
 
-    def write_now(self, writes: Sequence[tuple[Callable[[Conn], Any], WriteFuture]]) -> None:
+    def write_now(self, writes: Sequence[tuple[Callable[[Conn], Any], WriteFuture]],
+                  block: bool = True) -> bool:  # fmt: skip
         """Commit writes (:meth:`prepare_batch`'s), each with its future, on the calling
         thread in one transaction, serialised with the writer thread: where
         ``inline_writes``, the event loop commits the batches it filtered in one turn
-        itself, no thread hop in between."""
-        with self._wlock:
-            self._run_group(writes)
+        itself, no thread hop in between. Without ``block``, False at once (nothing
+        written) while another writer is at it: this store's writer thread, or another
+        process's writer of the same file."""
+        if not self._wlock.acquire(blocking=block):
+            return False
+        try:
+            return self._run_in_turn(writes, block)
+        finally:
+            self._wlock.release()
 
     def _write(self, fn: Callable[[Conn], T]) -> T:
         return self.submit(fn).result()
@@ -252,8 +281,13 @@ class SqlStore(webhooks.WebhookStore):
     def submit(self, write: Callable[[Conn], T]) -> Future[T]:
         """Queue a write (:meth:`prepare_batch`'s) for the writer thread."""
         fut: Future[T] = Future()
-        self._queue.put((write, fut))
+        self._queue.put([(write, fut)])
         return fut
+
+    def submit_group(self, writes: Sequence[tuple[Callable[[Conn], Any], Future[Any]]]) -> None:
+        """Queue writes, each with its future, for the writer thread to commit together
+        (a group :meth:`write_now` found the store busy for)."""
+        self._queue.put(list(writes))
 
     def _reader(self) -> _Rows:
         """Reads through a small pool of connections (made on demand, reused, at most

@@ -4,6 +4,7 @@ transaction survives a crash of the process)."""
 from __future__ import annotations
 
 import fcntl
+import logging
 import os
 import sqlite3
 import time
@@ -79,8 +80,16 @@ _ADDED_COLUMNS: tuple[tuple[str, str, str], ...] = (
 )
 
 
+log = logging.getLogger("dcmonitor.store")
+
 #: How long a writer waits for its turn before it commits under SQLite's lock alone, s.
 TURN_WAIT_S = 5.0
+#: How often the writer thread checkpoints the write-ahead log into the database file
+#: while there are writes, s (:meth:`SqliteStore._maintain`).
+CHECKPOINT_S = 0.5
+#: The log's size at which a committing connection checkpoints it itself, pages of 4 kB:
+#: a safety net the writer thread's checkpoints keep the log below.
+AUTOCHECKPOINT_PAGES = 16384
 
 
 def writers_lock_path(db: Path) -> str:
@@ -91,10 +100,12 @@ def writers_lock_path(db: Path) -> str:
 class SqliteStore(SqlStore):
     dialect = SQLITE
     inline_writes = True
+    maintain_every_s = CHECKPOINT_S
 
     def __init__(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self._path = path
+        self._written, self._checkpointed = False, time.monotonic()
         # The writers' turn, beside the file (_take_turn): before the writer starts.
         self._turn = os.open(writers_lock_path(path), os.O_RDWR | os.O_CREAT, 0o644)
         try:
@@ -103,14 +114,44 @@ class SqliteStore(SqlStore):
             os.close(self._turn)
             raise
 
-    def _run_group(self, group: Sequence[tuple[Callable[[Conn], Any], WriteFuture]]) -> None:
-        """One transaction for the group, in the writers' turn (:meth:`_take_turn`)."""
-        turn = self._take_turn()
+    def _run_in_turn(self, group: Sequence[tuple[Callable[[Conn], Any], WriteFuture]],
+                     block: bool) -> bool:  # fmt: skip
+        """One transaction for the group in the writers' turn (:meth:`_take_turn`), or,
+        without ``block``, False if another process has the turn."""
+        if block:
+            turn = self._take_turn()
+        else:
+            try:
+                fcntl.flock(self._turn, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return False
+            turn = True
         try:
-            super()._run_group(group)
+            self._run_group(group)
         finally:
             if turn:
                 fcntl.flock(self._turn, fcntl.LOCK_UN)
+        self._written = True
+        return True
+
+    def _maintain(self) -> None:
+        """Every ``CHECKPOINT_S`` after writes: the log checkpointed into the database, in
+        the writers' turn. SQLite would do it in the connection whose commit fills the
+        log to 1000 pages, which here is the event loop: it stopped for 10-40 ms each time,
+        about twice a second under wrk. In the turn no other writer appends meanwhile, so
+        the checkpoint catches up and the next commit starts the log from its beginning;
+        the event loop's commits go to this thread until it is done (:meth:`write_now`)."""
+        if not self._written or time.monotonic() - self._checkpointed < CHECKPOINT_S:
+            return
+        turn = self._take_turn()
+        try:
+            self._writer.execute("PRAGMA wal_checkpoint(PASSIVE)")
+        except self.dialect.errors as e:  # the next one tries again; the log holds it all
+            log.warning("sqlite: checkpoint of the write-ahead log failed: %s", e)
+        finally:
+            if turn:
+                fcntl.flock(self._turn, fcntl.LOCK_UN)
+        self._written, self._checkpointed = False, time.monotonic()
 
     def _take_turn(self) -> bool:
         """The writers' turn: the processes of a sharded service (and any other store on
@@ -121,7 +162,9 @@ class SqliteStore(SqlStore):
         in turns: 1.90 M samples/s on average against 1.81 M without the turn (run by run
         -9 % to +26 %; this machine's speed drifts). A turn held for ``TURN_WAIT_S`` (a
         stopped process) is not waited for longer: the commit goes on under SQLite's lock
-        alone, and its busy timeout. False then."""
+        alone, and its busy timeout. False then. Only the writer thread waits here: the
+        event loop's commits (:meth:`write_now` without ``block``) find the turn taken at
+        once and leave their group to the thread."""
         pause, deadline = 50e-6, 0.0
         while True:
             try:
@@ -144,6 +187,7 @@ class SqliteStore(SqlStore):
         conn.execute("PRAGMA journal_mode=WAL")
         conn.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable across process crashes
         conn.execute("PRAGMA busy_timeout=5000")
+        conn.execute(f"PRAGMA wal_autocheckpoint={AUTOCHECKPOINT_PAGES}")
         return conn
 
     def _prepare(self, c: Conn) -> None:
