@@ -530,3 +530,39 @@ def test_sqlite_log_is_checkpointed_by_the_writer_thread_not_by_the_committer(
         assert all(store.checkpoint(d)[0] == 149 for d in drives)  # type: ignore[index]
     finally:
         store.close()
+
+
+def test_a_batch_committed_again_at_its_stream_position_is_written_once(
+    backend: Backend,
+) -> None:
+    """A scale-out worker retries a batch whose commit's outcome it could not know (the
+    connection lost at COMMIT): if the first one landed, the partition's position says so,
+    and the retry writes nothing, neither rows, counts, alarm changes nor events; the
+    same holds for a refused batch's event. Another epoch's write is still fenced."""
+    from dcmonitor.service.store import AlarmUpdate, DataEvent, Fenced, StreamPosition
+
+    store = backend.open()
+    try:
+        store.create_drive(DriveRecord("a", {"name": ""}, 1.0, 1.0))
+        assert store.claim_partition(3, "worker-1", 1) == 0
+        pos = StreamPosition(3, 10, 1)
+        alarm = AlarmUpdate("temperature", "warning", 52.0, 50.0, T0)
+        event = DataEvent(T0, "data_implausible", {"reason": "test"})
+        for _ in range(2):  # the batch, then its retry (prepared afresh, as re-applied)
+            store.submit(store.prepare_batch("a", 1, [_row(T0)], {"seq": 1}, [alarm], 1000,
+                                             [event], pos)).result()  # fmt: skip
+        refused = DataEvent(T0 + 1, "batch_refused", {"status": 422})
+        for _ in range(2):
+            store.submit(store.position_write(StreamPosition(3, 11, 1), "a", [refused])).result()
+        stats = store.ingest_stats("a")
+        assert stats is not None and (stats.last_seq, stats.batches, stats.samples) == (1, 1, 1000)
+        assert len(store.history("a", T0 - 1, T0 + 1)) == 1
+        assert [a.kind for a in store.alarms(drive_id="a")] == ["temperature"]
+        kinds = [e.kind for e in store.events("a", T0 - 1, T0 + 2)]
+        assert sorted(kinds) == ["batch_refused", "data_implausible"]
+        with pytest.raises(Fenced):  # a worker whose lease was taken over
+            store.submit(store.prepare_batch("a", 2, [_row(T0 + 2)], {"seq": 2}, [], 1000, [],
+                                             StreamPosition(3, 12, 0))).result()  # fmt: skip
+        assert store.ingest_stats("a").last_seq == 1  # type: ignore[union-attr]
+    finally:
+        store.close()

@@ -412,8 +412,7 @@ class SqlStore(webhooks.WebhookStore):
         rows = _event_rows(drive_id, events)
 
         def fn(c: Conn) -> None:
-            _move_position(c, position)
-            if rows:
+            if _move_position(c, position) and rows:  # a retry's events are in already
                 c.executemany(_INSERT_EVENT, rows)
 
         return fn
@@ -655,8 +654,14 @@ class _BatchWrite:
 
     @staticmethod
     def write_all(c: Conn, writes: list[_BatchWrite]) -> None:
-        """Every write in order: history rows, then the rollup blocks they touched, the
-        checkpoints (each counting its batch once), alarm changes and events."""
+        """Every write in order: the partitions' positions, history rows, then the rollup
+        blocks they touched, the checkpoints (each counting its batch once), alarm changes
+        and events. A write whose position its partition has passed was committed before
+        (retried after a commit whose outcome was unknown): nothing of it is written
+        again, neither its alarm changes nor its events."""
+        writes = [w for w in writes if w.position is None or _move_position(c, w.position)]
+        if not writes:
+            return
         c.executemany(_INSERT_HISTORY, [row for w in writes for row in w.history])
         rollups = [w.rollup for w in writes if w.rollup is not None]
         if rollups:
@@ -668,9 +673,6 @@ class _BatchWrite:
         events = [e for w in writes for e in w.events]
         if events:
             c.executemany(_INSERT_EVENT, events)
-        for w in writes:
-            if w.position is not None:
-                _move_position(c, w.position)
 
 
 def _event_rows(drive_id: str | None, events: list[DataEvent] | None) -> list[tuple[Any, ...]]:
@@ -691,16 +693,18 @@ def _settle(fut: WriteFuture, value: Any, err: BaseException | None) -> None:
         pass
 
 
-def _move_position(c: Conn, pos: StreamPosition) -> None:
+def _move_position(c: Conn, pos: StreamPosition) -> bool:
     """The partition's position to ``pos`` if ``pos``'s epoch still owns it (else
-    :class:`Fenced`, and the transaction must not commit); never backwards."""
+    :class:`Fenced`, and the transaction must not commit); never backwards: False if the
+    partition is at or past it already (the message was committed before)."""
     cur = c.execute("UPDATE partitions SET stream_seq = ? WHERE p = ? AND epoch = ?"
                     " AND stream_seq < ?", (pos.stream_seq, pos.p, pos.epoch,
                                             pos.stream_seq))  # fmt: skip
     if cur.rowcount == 1:
-        return
+        return True
     row = c.execute("SELECT stream_seq, epoch FROM partitions WHERE p = ?", (pos.p,)).fetchone()
     if row is None or int(row[1]) != pos.epoch:
         raise Fenced(f"partition {pos.p}: owned by epoch {None if row is None else row[1]}, "
                      f"not {pos.epoch}")  # fmt: skip
     # Already at or past it: a message applied before (its checkpoint says so too).
+    return False
