@@ -4,6 +4,7 @@ are applied exactly once, whatever happens to the workers and the NATS server.""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import threading
@@ -279,3 +280,30 @@ def test_a_worker_with_another_partition_count_refuses_to_start(cluster: Cluster
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert out.returncode != 0
     assert "partitions: 4" in out.stderr and "DCMONITOR_PARTITIONS" in out.stderr
+
+
+def test_a_stream_made_anew_after_nats_lost_its_files_is_applied_from_its_start(
+    cluster: Cluster, run: SyntheticRun
+) -> None:
+    """A NATS server that lost its files makes the stream and the lease bucket anew, which
+    number messages and lease revisions from 1 again. The workers must neither skip the new
+    stream's batches as applied (PostgreSQL's positions are the old stream's) nor be
+    fenced for good by the old epochs."""
+    node = cluster.node()
+    _create(node)
+    worker = cluster.worker()
+    _send(node, run, range(0, 4))
+    cluster.wait_for("the first batches applied", lambda: _applied(cluster, 4), 90.0)
+    time.sleep(2.0)  # the worker renews its leases: the old bucket's revisions pass the new's
+    worker.stop()
+    node.stop()
+    cluster.nats.kill()
+    shutil.rmtree(cluster.nats.store_dir)  # the files lost
+    cluster.nats.start()
+    node.start()  # it makes the stream anew
+    cluster.worker()
+    _send(node, run, range(4, 8))
+    cluster.wait_for("the new stream's batches applied", lambda: _applied(cluster, 8), 90.0)
+    for d in DRIVES:
+        stats = cluster.store.ingest_stats(d)
+        assert stats is not None and (stats.last_seq, stats.batches) == (7, 8)

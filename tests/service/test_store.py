@@ -566,3 +566,29 @@ def test_a_batch_committed_again_at_its_stream_position_is_written_once(
         assert store.ingest_stats("a").last_seq == 1  # type: ignore[union-attr]
     finally:
         store.close()
+
+
+def test_a_partition_of_a_stream_made_anew_starts_afresh(backend: Backend) -> None:
+    """NATS lost its files and made the stream and the lease bucket anew: the position and
+    epoch recorded for the old stream are dropped when a worker takes the partition with
+    the new stream's identity, and the old epoch is fenced. A row recorded before
+    identities existed ('') is taken to be of the present stream."""
+    from dcmonitor.service.store import Fenced, StreamPosition
+
+    store = backend.open()
+    try:
+        store.create_drive(DriveRecord("a", {"name": ""}, 1.0, 1.0))
+        assert store.claim_partition(0, "w1", 5) == 0  # no identity: as recorded before
+        store.submit(store.position_write(StreamPosition(0, 40, 5))).result()
+        assert store.claim_partition(0, "w1", 6, "s1") == 40  # '' taken to be s1's
+        store.submit(store.position_write(StreamPosition(0, 90, 6))).result()
+        with pytest.raises(Fenced):
+            store.claim_partition(0, "w2", 6, "s1")  # the same stream: epochs still count
+        # The stream made anew numbers from 1: a lease revision of 2, messages from 1.
+        assert store.claim_partition(0, "w2", 2, "s2") == 0
+        with pytest.raises(Fenced):  # the old worker, unaware, is fenced
+            store.submit(store.position_write(StreamPosition(0, 91, 6))).result()
+        store.submit(store.position_write(StreamPosition(0, 1, 2))).result()
+        assert store.claim_partition(0, "w3", 3, "s2") == 1
+    finally:
+        store.close()

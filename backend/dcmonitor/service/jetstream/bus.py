@@ -89,6 +89,19 @@ async def ensure_stream(js: JetStreamContext, settings: Settings) -> None:
         await js.update_stream(config)
 
 
+async def stream_identity(js: JetStreamContext) -> str:
+    """The batch stream and the lease bucket as made: their creation times. Made anew (a
+    NATS server that lost its files), they number messages and lease revisions from 1
+    again, and what PostgreSQL recorded of the old ones must not be taken for theirs."""
+    batches = await js.stream_info(STREAM)
+    leases = await js.stream_info(f"KV_{LEASES}")  # a bucket is a stream of that name
+    return f"{_created(batches)}/{_created(leases)}"
+
+
+def _created(info: Any) -> str:
+    return "" if info.created is None else info.created.isoformat()
+
+
 async def leases(js: JetStreamContext, lease_s: float) -> KeyValue:
     """The lease bucket (created on first use)."""
     try:

@@ -12,6 +12,12 @@ their batches in stream order, exactly once.
 - **Exactly once.** History, checkpoint and the stream position commit together; a
   partition resumes after the position, from the checkpoints of its drives. A
   republished batch is dropped by the stream (message id) or, later, by the drive's seq.
+- **A stream made anew.** A NATS server that lost its files makes the stream and the
+  lease bucket anew, numbering from 1 again. PostgreSQL records each partition's stream
+  by its identity (:func:`bus.stream_identity`), and a partition recorded for another
+  starts afresh at position and epoch 0 when taken: nothing of the new stream skipped,
+  no claim fenced for good. Batches the old stream held and no worker had applied are
+  lost with its files (their ack meant "durable in the stream").
 - **Order.** A partition's batches are applied one after another in stream order;
   partitions run concurrently, their commits grouped.
 """
@@ -147,8 +153,10 @@ class Worker:
 
     async def _take(self, js: JetStreamContext, p: int, epoch: int) -> None:
         try:
-            after = await anyio.to_thread.run_sync(self.store.claim_partition, p, self.id, epoch)
-        except StoreError as e:
+            stream_id = await bus.stream_identity(js)
+            after = await anyio.to_thread.run_sync(self.store.claim_partition, p, self.id,
+                                                   epoch, stream_id)  # fmt: skip
+        except (StoreError, nats.errors.Error, TimeoutError) as e:
             log.warning("worker %s: partition %d not taken: %s", self.id, p, e)
             return
         own = _Owned(epoch, epoch)

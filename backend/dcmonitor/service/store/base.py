@@ -171,9 +171,11 @@ class Store(Protocol):
         a duplicate), with the drive's ``events`` saying why."""
         ...
 
-    def claim_partition(self, p: int, owner: str, epoch: int) -> int:
+    def claim_partition(self, p: int, owner: str, epoch: int, stream_id: str = "") -> int:
         """Take partition ``p`` for ``owner`` with ``epoch`` (newer than any before, or
-        :class:`Fenced`); the stream sequence number applied up to, 0 for none."""
+        :class:`Fenced`); the stream sequence number applied up to, 0 for none. With the
+        ``stream_id`` of another stream than the one recorded (the stream and the lease
+        bucket made anew), the partition starts afresh: position and epoch 0."""
         ...
 
     def submit(self, write: Callable[[Any], T]) -> Future[T]:

@@ -18,7 +18,7 @@ from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 POSTGRES = Dialect("postgresql", (psycopg.Error,), begin="BEGIN", least="LEAST",
                    greatest="GREATEST", double="DOUBLE PRECISION")  # fmt: skip
-SCHEMA_VERSION = 6
+SCHEMA_VERSION = 7
 _F = "DOUBLE PRECISION"
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
@@ -64,8 +64,10 @@ CREATE TABLE IF NOT EXISTS history_rollup (
 -- Schema 5: where each stream partition's worker is (scale-out mode, see service/jetstream).
 CREATE TABLE IF NOT EXISTS partitions (
     p INTEGER PRIMARY KEY, stream_seq BIGINT NOT NULL DEFAULT 0, owner TEXT NOT NULL DEFAULT '',
-    epoch BIGINT NOT NULL DEFAULT 0
+    epoch BIGINT NOT NULL DEFAULT 0, stream_id TEXT NOT NULL DEFAULT ''
 );
+-- Schema 7: the identity of the stream a partition's position and epoch belong to.
+ALTER TABLE partitions ADD COLUMN IF NOT EXISTS stream_id TEXT NOT NULL DEFAULT '';
 -- Schema 3 on a database of an older version: the temperature's standard deviation (NULL
 -- in older rows) and its rollup (older blocks have no rows with one: 0 and 0).
 ALTER TABLE history ADD COLUMN IF NOT EXISTS temperature_sd_k {_F};

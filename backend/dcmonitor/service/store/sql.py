@@ -417,9 +417,20 @@ class SqlStore(webhooks.WebhookStore):
 
         return fn
 
-    def claim_partition(self, p: int, owner: str, epoch: int) -> int:
+    def claim_partition(self, p: int, owner: str, epoch: int, stream_id: str = "") -> int:
         def fn(c: Conn) -> int:
             c.execute("INSERT INTO partitions (p) VALUES (?) ON CONFLICT (p) DO NOTHING", (p,))
+            if stream_id:
+                # Recorded for a stream made before this one (NATS lost its files): its
+                # position and epoch number another stream's messages and leases. The
+                # partition starts afresh on this one. A row recorded before streams had
+                # identities ('') is taken to be of this stream.
+                c.execute(
+                    "UPDATE partitions SET stream_seq = 0, epoch = 0, owner = ''"
+                    " WHERE p = ? AND stream_id NOT IN ('', ?)",
+                    (p, stream_id),
+                )
+                c.execute("UPDATE partitions SET stream_id = ? WHERE p = ?", (stream_id, p))
             # One statement: two claims at once cannot both win, nor an epoch go backwards.
             row = c.execute(
                 "UPDATE partitions SET owner = ?, epoch = ? WHERE p = ? AND epoch < ?"

@@ -18,7 +18,7 @@ from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 SQLITE = Dialect("sqlite", (sqlite3.Error,), begin="BEGIN IMMEDIATE", least="MIN",
                  greatest="MAX", double="REAL")  # fmt: skip
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS drives (
     id TEXT PRIMARY KEY, config TEXT NOT NULL, created_at REAL NOT NULL, updated_at REAL NOT NULL
@@ -61,13 +61,14 @@ CREATE TABLE IF NOT EXISTS history_rollup (
 ) WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS partitions (
     p INTEGER PRIMARY KEY, stream_seq INTEGER NOT NULL DEFAULT 0, owner TEXT NOT NULL DEFAULT '',
-    epoch INTEGER NOT NULL DEFAULT 0
+    epoch INTEGER NOT NULL DEFAULT 0, stream_id TEXT NOT NULL DEFAULT ''
 );
 """ + webhooks.schema("REAL", "INTEGER PRIMARY KEY AUTOINCREMENT")  # 5: webhooks
 #: Columns added to tables of an older file, and the schema version that brought them:
 #: 2 the ingest counters, 3 the temperature's standard deviation (NULL in older rows) and
 #: its rollup (older blocks have no rows with one: 0 and 0), 4 the fraction of samples
-#: flagged implausible and its rollup (likewise).
+#: flagged implausible and its rollup (likewise), 6 the identity of the stream a scale-out
+#: partition's position belongs to.
 _ADDED_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("checkpoints", "batches", "INTEGER NOT NULL DEFAULT 0"),
     ("checkpoints", "samples", "INTEGER NOT NULL DEFAULT 0"),
@@ -77,6 +78,7 @@ _ADDED_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("history", "implausible_fraction", "REAL"),
     ("history_rollup", "implausible_sum", "REAL NOT NULL DEFAULT 0"),
     ("history_rollup", "implausible_n", "INTEGER NOT NULL DEFAULT 0"),
+    ("partitions", "stream_id", "TEXT NOT NULL DEFAULT ''"),
 )
 
 
