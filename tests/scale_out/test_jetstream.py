@@ -294,7 +294,6 @@ def test_a_stream_made_anew_after_nats_lost_its_files_is_applied_from_its_start(
     worker = cluster.worker()
     _send(node, run, range(0, 4))
     cluster.wait_for("the first batches applied", lambda: _applied(cluster, 4), 90.0)
-    time.sleep(2.0)  # the worker renews its leases: the old bucket's revisions pass the new's
     worker.stop()
     node.stop()
     cluster.nats.kill()

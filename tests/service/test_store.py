@@ -501,9 +501,9 @@ def test_sqlite_log_is_checkpointed_by_the_writer_thread_not_by_the_committer(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, checkpointing: bool
 ) -> None:
     """The event loop commits inline and must not stop for a checkpoint of the write-ahead
-    log (SQLite's would come at 1000 pages, 4 MB): with the writer thread's checkpoints
-    off the log grows past that; with them on (every 50 ms here) it stays small, each
-    checkpoint letting the next commit start the log afresh."""
+    log (SQLite's own would come in a commit at 1000 pages): with the writer thread's
+    checkpoints off, the log holds every frame written; with them on (every 50 ms here),
+    once one has run the next commit starts the log afresh, and it holds that commit's."""
     from concurrent.futures import Future
 
     import numpy as np
@@ -519,15 +519,26 @@ def test_sqlite_log_is_checkpointed_by_the_writer_thread_not_by_the_committer(
     for d in drives:
         store.create_drive(DriveRecord(d, {"name": ""}, 1.0, 1.0))
     snap = {"x": np.zeros(5), "P": np.eye(5), "note": "x" * 2000}  # a checkpoint's size
+
+    def commit(seq: int) -> None:  # a group of 20 batches, as an event loop commits them
+        group = [(store.prepare_batch(d, seq, [_row(T0 + seq)], snap), Future())
+                 for d in drives]  # fmt: skip
+        assert store.write_now(group)
+
     try:
-        for seq in range(150):  # 3000 batches in groups of 20, as a loop commits them
-            group = [(store.prepare_batch(d, seq, [_row(T0 + seq)], snap), Future())
-                     for d in drives]  # fmt: skip
-            assert store.write_now(group)
-            time.sleep(0.005)
-        wal_mb = (db.parent / f"{db.name}-wal").stat().st_size / 1e6
-        assert (wal_mb < 8.0) if checkpointing else (wal_mb > 8.0)  # 1.5 MB and 25 MB here
-        assert all(store.checkpoint(d)[0] == 149 for d in drives)  # type: ignore[index]
+        for seq in range(150):
+            commit(seq)
+        if checkpointing:  # until the writer thread has checkpointed what was written
+            deadline = time.monotonic() + 30
+            while store._written:  # type: ignore[attr-defined]
+                assert time.monotonic() < deadline, "no checkpoint by the writer thread"
+                time.sleep(0.01)
+        commit(150)
+        with sqlite3.connect(db) as probe:  # (busy, frames in the log, frames checkpointed)
+            _, frames, _ = probe.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+        # About 40 frames a commit: all 151 commits' (6000), or the last one's.
+        assert (frames < 200) if checkpointing else (frames > 2000)
+        assert all(store.checkpoint(d)[0] == 150 for d in drives)  # type: ignore[index]
     finally:
         store.close()
 
@@ -571,8 +582,9 @@ def test_a_batch_committed_again_at_its_stream_position_is_written_once(
 def test_a_partition_of_a_stream_made_anew_starts_afresh(backend: Backend) -> None:
     """NATS lost its files and made the stream and the lease bucket anew: the position and
     epoch recorded for the old stream are dropped when a worker takes the partition with
-    the new stream's identity, and the old epoch is fenced. A row recorded before
-    identities existed ('') is taken to be of the present stream."""
+    the new stream's identity. The old stream's worker is fenced even where its epoch
+    equals the new one's (the new bucket's revisions repeat the old's). A row recorded
+    before identities existed ('') is taken to be of the present stream."""
     from dcmonitor.service.store import Fenced, StreamPosition
 
     store = backend.open()
@@ -581,14 +593,14 @@ def test_a_partition_of_a_stream_made_anew_starts_afresh(backend: Backend) -> No
         assert store.claim_partition(0, "w1", 5) == 0  # no identity: as recorded before
         store.submit(store.position_write(StreamPosition(0, 40, 5))).result()
         assert store.claim_partition(0, "w1", 6, "s1") == 40  # '' taken to be s1's
-        store.submit(store.position_write(StreamPosition(0, 90, 6))).result()
+        store.submit(store.position_write(StreamPosition(0, 90, 6, "s1"))).result()
         with pytest.raises(Fenced):
             store.claim_partition(0, "w2", 6, "s1")  # the same stream: epochs still count
-        # The stream made anew numbers from 1: a lease revision of 2, messages from 1.
-        assert store.claim_partition(0, "w2", 2, "s2") == 0
-        with pytest.raises(Fenced):  # the old worker, unaware, is fenced
-            store.submit(store.position_write(StreamPosition(0, 91, 6))).result()
-        store.submit(store.position_write(StreamPosition(0, 1, 2))).result()
-        assert store.claim_partition(0, "w3", 3, "s2") == 1
+        # The stream made anew numbers from 1: a lease revision of 6 again, messages from 1.
+        assert store.claim_partition(0, "w2", 6, "s2") == 0
+        with pytest.raises(Fenced):  # the old stream's worker, unaware, with the same epoch
+            store.submit(store.position_write(StreamPosition(0, 91, 6, "s1"))).result()
+        store.submit(store.position_write(StreamPosition(0, 1, 6, "s2"))).result()
+        assert store.claim_partition(0, "w3", 7, "s2") == 1
     finally:
         store.close()

@@ -16,8 +16,11 @@ their batches in stream order, exactly once.
   lease bucket anew, numbering from 1 again. PostgreSQL records each partition's stream
   by its identity (:func:`bus.stream_identity`), and a partition recorded for another
   starts afresh at position and epoch 0 when taken: nothing of the new stream skipped,
-  no claim fenced for good. Batches the old stream held and no worker had applied are
-  lost with its files (their ack meant "durable in the stream").
+  no claim fenced for good. Commits are fenced by the identity with the epoch, since the
+  new bucket's revisions repeat the old one's. Running processes do not make the stream
+  anew: restart the nodes and workers after NATS lost its files. Batches the old stream
+  held and no worker had applied are lost with its files (their ack meant "durable in
+  the stream").
 - **Order.** A partition's batches are applied one after another in stream order;
   partitions run concurrently, their commits grouped.
 """
@@ -62,6 +65,7 @@ MAX_FAILURES = 20
 class _Owned:
     epoch: int  # the lease's revision when taken
     revision: int  # the lease's latest revision (renewals)
+    stream_id: str = ""  # the identity of the stream it was taken on (bus.stream_identity)
     task: asyncio.Task[None] | None = None
     drives: set[str] = field(default_factory=set)
     commands: Any = None  # the subscription to the partition's command subject
@@ -159,7 +163,7 @@ class Worker:
         except (StoreError, nats.errors.Error, TimeoutError) as e:
             log.warning("worker %s: partition %d not taken: %s", self.id, p, e)
             return
-        own = _Owned(epoch, epoch)
+        own = _Owned(epoch, epoch, stream_id)
         self.owned[p] = own
         own.task = asyncio.create_task(self._consume(js, p, own, after))
         if self._nc is not None:
@@ -209,7 +213,9 @@ class Worker:
                         continue
                     drive_id = (m.headers or {}).get(bus.DRIVE_HEADER, "")
                     own.drives.add(drive_id)
-                    await self._apply(drive_id, m.data, StreamPosition(p, seq, own.epoch))
+                    await self._apply(
+                        drive_id, m.data, StreamPosition(p, seq, own.epoch, own.stream_id)
+                    )
                     after = seq
         finally:
             try:

@@ -29,11 +29,14 @@ class Fenced(StoreError):
 @dataclass(frozen=True)
 class StreamPosition:
     """Where a batch sits in the scale-out stream: partition ``p``, the stream's sequence
-    number of its message, and the epoch of the worker's lease on the partition."""
+    number of its message, and the epoch of the worker's lease on the partition; with the
+    identity of the stream the worker claimed it on (``claim_partition``'s ``stream_id``),
+    which fences too: epochs of a stream made anew count from 1 again."""
 
     p: int
     stream_seq: int
     epoch: int
+    stream_id: str = ""
 
 
 @dataclass(frozen=True)

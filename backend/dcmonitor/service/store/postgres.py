@@ -7,10 +7,12 @@ is keyed by (drive, time), which is the order every history query reads in.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any
 
 import psycopg
+import psycopg.errors
 
 from dcmonitor.service.store import webhooks
 from dcmonitor.service.store.base import StoreError
@@ -19,8 +21,10 @@ from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 POSTGRES = Dialect("postgresql", (psycopg.Error,), begin="BEGIN", least="LEAST",
                    greatest="GREATEST", double="DOUBLE PRECISION")  # fmt: skip
 SCHEMA_VERSION = 7
+MIGRATION_TRIES = 5
 _F = "DOUBLE PRECISION"
-_SCHEMA = f"""
+_SCHEMA = (
+    f"""
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
 CREATE TABLE IF NOT EXISTS drives (
     id TEXT PRIMARY KEY, config TEXT NOT NULL, created_at {_F} NOT NULL, updated_at {_F} NOT NULL
@@ -66,8 +70,6 @@ CREATE TABLE IF NOT EXISTS partitions (
     p INTEGER PRIMARY KEY, stream_seq BIGINT NOT NULL DEFAULT 0, owner TEXT NOT NULL DEFAULT '',
     epoch BIGINT NOT NULL DEFAULT 0, stream_id TEXT NOT NULL DEFAULT ''
 );
--- Schema 7: the identity of the stream a partition's position and epoch belong to.
-ALTER TABLE partitions ADD COLUMN IF NOT EXISTS stream_id TEXT NOT NULL DEFAULT '';
 -- Schema 3 on a database of an older version: the temperature's standard deviation (NULL
 -- in older rows) and its rollup (older blocks have no rows with one: 0 and 0).
 ALTER TABLE history ADD COLUMN IF NOT EXISTS temperature_sd_k {_F};
@@ -77,7 +79,15 @@ ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS temperature_var_n BIGINT NOT
 ALTER TABLE history ADD COLUMN IF NOT EXISTS implausible_fraction {_F};
 ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS implausible_sum {_F} NOT NULL DEFAULT 0;
 ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS implausible_n BIGINT NOT NULL DEFAULT 0;
-""" + webhooks.schema(_F, "BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY")  # 6: webhooks
+"""
+    + webhooks.schema(_F, "BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY")
+    + """;
+-- Schema 7: the identity of the stream a partition's position and epoch belong to. Last:
+-- the writers of older versions lock the partitions after the history tables, and an
+-- ALTER TABLE here before theirs deadlocked with them.
+ALTER TABLE partitions ADD COLUMN IF NOT EXISTS stream_id TEXT NOT NULL DEFAULT ''
+"""
+)  # 6: webhooks
 
 
 class _PgConn:
@@ -113,6 +123,20 @@ class PostgresStore(SqlStore):
                                        application_name="dcmonitor"))  # fmt: skip
 
     def _prepare(self, c: Conn) -> None:
+        """Create or migrate the schema. A migration's ALTER TABLE may deadlock with the
+        writes of the processes of an older version still running (PostgreSQL then aborts
+        one of the two): it is tried again, up to ``MIGRATION_TRIES`` times."""
+        for attempt in range(MIGRATION_TRIES):
+            try:
+                self._migrate(c)
+                return
+            except psycopg.errors.DeadlockDetected:
+                c.execute("ROLLBACK")
+                if attempt == MIGRATION_TRIES - 1:
+                    raise
+                time.sleep(0.2 * (attempt + 1))
+
+    def _migrate(self, c: Conn) -> None:
         c.execute("BEGIN")
         c.execute("SELECT pg_advisory_xact_lock(724651)")  # two services starting at once
         if c.execute("SELECT to_regclass('schema_version')").fetchone()[0] is not None:

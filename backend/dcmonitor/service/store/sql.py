@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 import queue
 import threading
@@ -42,6 +43,7 @@ _ALARM_COLS = (
 )
 _MAX_GROUP = 256  # writes per commit at most
 HISTORY_FIELDS = ("temperature_c", "rise_k", "speed_rad_s", "current_rms_a")
+log = logging.getLogger("dcmonitor.store")
 _TABLES = ("history", "history_rollup", "checkpoints", "alarms", "events")  # rows keyed by drive_id
 #: Block of the history rollup, s: block b holds the rows with ``b*ROLLUP_S <= t < (b+1)*ROLLUP_S``.
 ROLLUP_S = 10.0
@@ -156,6 +158,7 @@ class SqlStore(webhooks.WebhookStore):
         # Groups of writes (a submit's one, or a loop's group the store was busy for).
         self._queue: queue.Queue[list[tuple[Callable[[Conn], Any], Future[Any]]] | None]
         self._queue = queue.Queue()
+        self._closing, self._closed = threading.Lock(), False
         self._thread = threading.Thread(target=self._write_loop, name=f"{d.name}-writer",
                                         daemon=True)  # fmt: skip
         self._thread.start()
@@ -183,8 +186,7 @@ class SqlStore(webhooks.WebhookStore):
             try:
                 item = self._queue.get(timeout=self.maintain_every_s)
             except queue.Empty:
-                with self._wlock:
-                    self._maintain()
+                self._maintain_safely()
                 continue
             if item is None:
                 return
@@ -198,9 +200,23 @@ class SqlStore(webhooks.WebhookStore):
                     self._queue.put(None)
                     break
                 group += nxt
+            try:
+                with self._wlock:
+                    self._run_in_turn(group, block=True)
+            except Exception as e:  # noqa: BLE001 (the thread must live on for the others)
+                log.exception(
+                    "%s writer: a group failed outside its transaction", self.dialect.name
+                )
+                for _, fut in group:
+                    _settle(fut, None, StoreError(f"{self.dialect.name} write failed: {e}"))
+            self._maintain_safely()
+
+    def _maintain_safely(self) -> None:
+        try:
             with self._wlock:
-                self._run_in_turn(group, block=True)
                 self._maintain()
+        except Exception:  # noqa: BLE001 (tried again next time)
+            log.exception("%s writer: maintenance failed", self.dialect.name)
 
     def _maintain(self) -> None:
         """Work the writer thread does besides the writes, holding ``_wlock``: nothing
@@ -281,13 +297,19 @@ class SqlStore(webhooks.WebhookStore):
     def submit(self, write: Callable[[Conn], T]) -> Future[T]:
         """Queue a write (:meth:`prepare_batch`'s) for the writer thread."""
         fut: Future[T] = Future()
-        self._queue.put([(write, fut)])
+        self.submit_group([(write, fut)])
         return fut
 
     def submit_group(self, writes: Sequence[tuple[Callable[[Conn], Any], Future[Any]]]) -> None:
         """Queue writes, each with its future, for the writer thread to commit together
-        (a group :meth:`write_now` found the store busy for)."""
-        self._queue.put(list(writes))
+        (a group :meth:`write_now` found the store busy for); after :meth:`close` they
+        fail at once."""
+        with self._closing:
+            if not self._closed:
+                self._queue.put(list(writes))
+                return
+        for _, fut in writes:
+            _settle(fut, None, StoreError(f"{self.dialect.name}: the store is closed"))
 
     def _reader(self) -> _Rows:
         """Reads through a small pool of connections (made on demand, reused, at most
@@ -319,7 +341,9 @@ class SqlStore(webhooks.WebhookStore):
         raise AssertionError("unreachable")
 
     def close(self) -> None:
-        self._queue.put(None)
+        with self._closing:
+            self._closed = True
+            self._queue.put(None)
         self._thread.join(timeout=10)
         self._writer.close()
         while not self._idle.empty():
@@ -705,17 +729,19 @@ def _settle(fut: WriteFuture, value: Any, err: BaseException | None) -> None:
 
 
 def _move_position(c: Conn, pos: StreamPosition) -> bool:
-    """The partition's position to ``pos`` if ``pos``'s epoch still owns it (else
-    :class:`Fenced`, and the transaction must not commit); never backwards: False if the
-    partition is at or past it already (the message was committed before)."""
+    """The partition's position to ``pos`` if ``pos``'s epoch on ``pos``'s stream still
+    owns it (else :class:`Fenced`, and the transaction must not commit); never backwards:
+    False if the partition is at or past it already (the message was committed before)."""
     cur = c.execute("UPDATE partitions SET stream_seq = ? WHERE p = ? AND epoch = ?"
-                    " AND stream_seq < ?", (pos.stream_seq, pos.p, pos.epoch,
-                                            pos.stream_seq))  # fmt: skip
+                    " AND stream_id = ? AND stream_seq < ?",
+                    (pos.stream_seq, pos.p, pos.epoch, pos.stream_id, pos.stream_seq))  # fmt: skip
     if cur.rowcount == 1:
         return True
-    row = c.execute("SELECT stream_seq, epoch FROM partitions WHERE p = ?", (pos.p,)).fetchone()
-    if row is None or int(row[1]) != pos.epoch:
-        raise Fenced(f"partition {pos.p}: owned by epoch {None if row is None else row[1]}, "
-                     f"not {pos.epoch}")  # fmt: skip
+    row = c.execute("SELECT stream_seq, epoch, stream_id FROM partitions WHERE p = ?",
+                    (pos.p,)).fetchone()  # fmt: skip
+    if row is None or (int(row[1]), str(row[2])) != (pos.epoch, pos.stream_id):
+        owner = None if row is None else f"epoch {row[1]} of stream {row[2]!r}"
+        raise Fenced(f"partition {pos.p}: owned by {owner}, not epoch {pos.epoch} of stream "
+                     f"{pos.stream_id!r}")  # fmt: skip
     # Already at or past it: a message applied before (its checkpoint says so too).
     return False

@@ -145,14 +145,16 @@ class SqliteStore(SqlStore):
         the event loop's commits go to this thread until it is done (:meth:`write_now`)."""
         if not self._written or time.monotonic() - self._checkpointed < CHECKPOINT_S:
             return
-        turn = self._take_turn()
+        try:  # not waited for: another process's turn, or one held too long, is its own
+            fcntl.flock(self._turn, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return  # the next round tries again
         try:
             self._writer.execute("PRAGMA wal_checkpoint(PASSIVE)")
         except self.dialect.errors as e:  # the next one tries again; the log holds it all
             log.warning("sqlite: checkpoint of the write-ahead log failed: %s", e)
         finally:
-            if turn:
-                fcntl.flock(self._turn, fcntl.LOCK_UN)
+            fcntl.flock(self._turn, fcntl.LOCK_UN)
         self._written, self._checkpointed = False, time.monotonic()
 
     def _take_turn(self) -> bool:
