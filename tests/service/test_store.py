@@ -604,3 +604,15 @@ def test_a_partition_of_a_stream_made_anew_starts_afresh(backend: Backend) -> No
         assert store.claim_partition(0, "w3", 7, "s2") == 1
     finally:
         store.close()
+
+
+def test_a_write_queued_after_close_fails_at_once(backend: Backend) -> None:
+    """A write that reaches a closed store (an event loop's group handed over during
+    shutdown) is refused, not left waiting for a writer thread that has ended."""
+    from dcmonitor.service.store import StoreError
+
+    store = backend.open()
+    store.create_drive(DriveRecord("a", {"name": ""}, 1.0, 1.0))
+    store.close()
+    fut = store.submit(store.prepare_batch("a", 1, [_row(T0)], {"seq": 1}))
+    assert isinstance(fut.exception(timeout=5), StoreError)
