@@ -4,7 +4,6 @@ transaction survives a crash of the process)."""
 from __future__ import annotations
 
 import fcntl
-import logging
 import os
 import sqlite3
 import time
@@ -14,7 +13,7 @@ from typing import Any
 
 from dcmonitor.service.store import webhooks
 from dcmonitor.service.store.base import WriteFuture
-from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
+from dcmonitor.service.store.sql import Conn, Dialect, SqlStore, log
 
 SQLITE = Dialect("sqlite", (sqlite3.Error,), begin="BEGIN IMMEDIATE", least="MIN",
                  greatest="MAX", double="REAL")  # fmt: skip
@@ -82,8 +81,6 @@ _ADDED_COLUMNS: tuple[tuple[str, str, str], ...] = (
 )
 
 
-log = logging.getLogger("dcmonitor.store")
-
 #: How long a writer waits for its turn before it commits under SQLite's lock alone, s.
 TURN_WAIT_S = 5.0
 #: How often the writer thread checkpoints the write-ahead log into the database file
@@ -120,14 +117,9 @@ class SqliteStore(SqlStore):
                      block: bool) -> bool:  # fmt: skip
         """One transaction for the group in the writers' turn (:meth:`_take_turn`), or,
         without ``block``, False if another process has the turn."""
-        if block:
-            turn = self._take_turn()
-        else:
-            try:
-                fcntl.flock(self._turn, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                return False
-            turn = True
+        turn = self._take_turn() if block else self._try_turn()
+        if not (block or turn):
+            return False
         try:
             self._run_group(group)
         finally:
@@ -145,10 +137,8 @@ class SqliteStore(SqlStore):
         the event loop's commits go to this thread until it is done (:meth:`write_now`)."""
         if not self._written or time.monotonic() - self._checkpointed < CHECKPOINT_S:
             return
-        try:  # not waited for: another process's turn, or one held too long, is its own
-            fcntl.flock(self._turn, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return  # the next round tries again
+        if not self._try_turn():  # not waited for: the next round tries again
+            return
         try:
             self._writer.execute("PRAGMA wal_checkpoint(PASSIVE)")
         except self.dialect.errors as e:  # the next one tries again; the log holds it all
@@ -170,17 +160,22 @@ class SqliteStore(SqlStore):
         event loop's commits (:meth:`write_now` without ``block``) find the turn taken at
         once and leave their group to the thread."""
         pause, deadline = 50e-6, 0.0
-        while True:
-            try:
-                fcntl.flock(self._turn, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                return True
-            except BlockingIOError:
-                now = time.monotonic()
-                deadline = deadline or now + TURN_WAIT_S
-                if now >= deadline:
-                    return False
+        while not self._try_turn():
+            now = time.monotonic()
+            deadline = deadline or now + TURN_WAIT_S
+            if now >= deadline:
+                return False
             time.sleep(pause)
             pause = min(2.0 * pause, 1e-3)
+        return True
+
+    def _try_turn(self) -> bool:
+        """The writers' turn if it is free, else False at once."""
+        try:
+            fcntl.flock(self._turn, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        return True
 
     def close(self) -> None:
         super().close()
