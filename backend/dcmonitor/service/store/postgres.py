@@ -80,14 +80,14 @@ ALTER TABLE history ADD COLUMN IF NOT EXISTS implausible_fraction {_F};
 ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS implausible_sum {_F} NOT NULL DEFAULT 0;
 ALTER TABLE history_rollup ADD COLUMN IF NOT EXISTS implausible_n BIGINT NOT NULL DEFAULT 0;
 """
-    + webhooks.schema(_F, "BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY")
+    + webhooks.schema(_F, "BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY")  # 6: webhooks
     + """;
 -- Schema 7: the identity of the stream a partition's position and epoch belong to. Last:
 -- the writers of older versions lock the partitions after the history tables, and an
 -- ALTER TABLE here before theirs deadlocked with them.
 ALTER TABLE partitions ADD COLUMN IF NOT EXISTS stream_id TEXT NOT NULL DEFAULT ''
 """
-)  # 6: webhooks
+)
 
 
 class _PgConn:
