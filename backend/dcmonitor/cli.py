@@ -209,8 +209,12 @@ def cmd_simulate(args: argparse.Namespace) -> None:
 
 
 def uvicorn_options(settings: Settings) -> dict[str, Any]:
-    """uvloop and httptools (the C event loop and HTTP parser): ingest is request-bound."""
-    return {"host": settings.host, "port": settings.port, "loop": "uvloop", "http": "httptools",
+    """uvloop and httptools (the C event loop and HTTP parser), each answer in one write:
+    ingest is request-bound."""
+    from dcmonitor.service.http_protocol import HeadAndBodyProtocol
+
+    return {"host": settings.host, "port": settings.port, "loop": "uvloop",
+            "http": HeadAndBodyProtocol,
             "access_log": settings.access_log, "ws_max_size": settings.ws_max_message_bytes,
             "ws_per_message_deflate": settings.ws_deflate}  # fmt: skip
 
