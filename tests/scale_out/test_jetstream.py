@@ -220,6 +220,43 @@ def test_a_batch_the_worker_refuses_is_recorded_not_dropped(
     assert stats is not None and (stats.last_seq, stats.batches) == (3, 4)
 
 
+def test_a_drive_made_anew_under_its_id_gets_none_of_the_former_drives_batches(
+    cluster: Cluster, run: SyntheticRun
+) -> None:
+    """The former s0's batches wait in the stream (no worker yet) when node A deletes the
+    drive and node B creates it anew; the new s0's gateway starts again at seq 0, within
+    the stream's duplicate window, through B and then A. The worker applies the new
+    drive's batches only: the former's are recorded as refused on it, not applied, and
+    the new seqs are not taken for the former's duplicates."""
+    a, b = cluster.node(), cluster.node()
+    _create(a)
+    _send(a, run, range(0, 3))
+    assert a.http.delete("/api/v1/drives/s0").status_code == 204
+    r = b.http.post("/api/v1/drives", json={"id": "s0", "cold_at_creation": False})
+    assert r.status_code == 201, r.text
+    created = r.json()["created_at"]
+
+    def new_batch(seq: int) -> dict[str, Any]:  # later samples: told apart in the history
+        return run.batch(seq + 10, n=N) | {"seq": seq}
+
+    acks = [b.http.post("/api/v1/drives/s0/samples", json=new_batch(seq)) for seq in (0, 1)]
+    time.sleep(1.0)  # node A hears of the change (dcm.drives.changed) and looks it up again
+    acks.append(a.http.post("/api/v1/drives/s0/samples", json=new_batch(2)))
+    assert all(r.status_code == 200 and r.json()["duplicate"] is False for r in acks)
+    cluster.worker()
+    cluster.wait_for("every drive's batches applied", lambda: _applied(cluster, 3))
+    stats = cluster.store.ingest_stats("s0")
+    assert stats is not None and (stats.last_seq, stats.batches, stats.samples) == (2, 3, 3 * N)
+    rows = cluster.store.history("s0", 0.0, 2e9)
+    assert rows and min(r.t for r in rows) >= new_batch(0)["t0"]  # nothing of the former's
+    events = [e for e in cluster.store.events("s0", 0.0, 2e9) if e.kind == "batch_refused"]
+    assert sorted(e.detail["seq"] for e in events) == [0, 1, 2]
+    assert all(e.detail["status"] == 409 and repr(created) in e.detail["message"]
+               for e in events)  # fmt: skip
+    other = cluster.store.ingest_stats("s1")
+    assert other is not None and (other.last_seq, other.batches) == (2, 3)
+
+
 def test_an_api_node_asks_the_drives_worker_for_its_waveform_and_to_calibrate(
     cluster: Cluster, run: SyntheticRun
 ) -> None:

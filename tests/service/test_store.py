@@ -606,6 +606,108 @@ def test_a_partition_of_a_stream_made_anew_starts_afresh(backend: Backend) -> No
         store.close()
 
 
+def test_a_batch_for_a_drive_deleted_or_made_anew_writes_only_its_position(
+    backend: Backend,
+) -> None:
+    """A scale-out worker applied a batch for the drive as created at 1.0; an API node
+    deleted the drive meanwhile, and created it anew. The batch's commit moves the
+    partition's position and writes nothing of the former drive into the new one: no
+    row, count, checkpoint, alarm nor event. A batch for the new record is written, and
+    a write without a record's time (the embedded service's) is not checked."""
+    from dcmonitor.service.store import AlarmUpdate, DataEvent, StreamPosition
+
+    store = backend.open()
+    try:
+        store.create_drive(DriveRecord("a", {"name": ""}, 1.0, 1.0))
+        store.create_drive(DriveRecord("b", {"name": ""}, 1.0, 1.0))
+        assert store.claim_partition(0, "w1", 1) == 0
+        alarm = AlarmUpdate("temperature", "warning", 52.0, 50.0, T0)
+        event = DataEvent(T0, "data_implausible", {"reason": "test"})
+        first = store.prepare_batch("a", 0, [_row(T0)], {"seq": 0}, [], 1000, [],
+                                    StreamPosition(0, 1, 1), created_at=1.0)  # fmt: skip
+        store.submit(first).result()
+        assert store.delete_drive("a")
+        store.submit(store.prepare_batch("a", 1, [_row(T0 + 1)], {"seq": 1}, [alarm], 1000,
+                                         [event], StreamPosition(0, 2, 1),
+                                         created_at=1.0)).result()  # fmt: skip
+        assert store.ingest_stats("a") is None and store.history("a", T0 - 1, T0 + 9) == []
+        assert store.create_drive(DriveRecord("a", {"name": "new"}, 2.0, 2.0))
+        # One group: the former drive's batch, b's, and the new drive's first.
+        writes = [store.prepare_batch("a", 2, [_row(T0 + 2)], {"seq": 2}, [alarm], 1000,
+                                      [event], StreamPosition(0, 3, 1), created_at=1.0),
+                  store.prepare_batch("b", 0, [_row(T0 + 2)], {"seq": 0}, [], 1000, [],
+                                      StreamPosition(0, 4, 1), created_at=1.0),
+                  store.prepare_batch("a", 0, [_row(T0 + 3)], {"seq": 0}, [], 500, [],
+                                      StreamPosition(0, 5, 1), created_at=2.0)]  # fmt: skip
+        for f in [store.submit(w) for w in writes]:
+            f.result()
+        stats = store.ingest_stats("a")
+        assert stats is not None and (stats.last_seq, stats.batches, stats.samples) == (0, 1, 500)
+        assert [r.t for r in store.history("a", T0 - 1, T0 + 9)] == [T0 + 3]
+        assert store.checkpoint("a") == (0, {"seq": 0})
+        assert store.alarms(drive_id="a") == [] and store.events("a", T0 - 1, T0 + 9) == []
+        assert store.ingest_stats("b").batches == 1  # type: ignore[union-attr]
+        assert store.claim_partition(0, "w2", 2) == 5  # every position moved
+        store.commit_batch("a", 1, [_row(T0 + 4)], {"seq": 1})  # embedded: no record time
+        assert store.ingest_stats("a").last_seq == 1  # type: ignore[union-attr]
+    finally:
+        store.close()
+
+
+def test_a_reconfiguration_read_before_the_drive_was_made_anew_changes_nothing(
+    backend: Backend,
+) -> None:
+    from dcmonitor.service.store import DataEvent
+
+    store = backend.open()
+    try:
+        store.create_drive(DriveRecord("a", {"name": "old"}, 1.0, 1.0))
+        assert store.delete_drive("a")
+        store.create_drive(DriveRecord("a", {"name": "new"}, 2.0, 2.0))
+        event = DataEvent(3.0, "commissioned", {"changes": {}})
+        store.update_drive(DriveRecord("a", {"name": "stale"}, 1.0, 3.0), [event])
+        rec = store.get_drive("a")
+        assert rec is not None and rec.config == {"name": "new"} and rec.updated_at == 2.0
+        assert store.events("a", 0.0, 10.0) == []
+    finally:
+        store.close()
+
+
+def test_postgres_a_delete_waits_for_a_workers_commit_for_the_drive_and_removes_it(
+    tmp_path: Path,
+) -> None:
+    """The race the record's lock settles: a worker's transaction has written a batch of
+    the drive and not yet committed when an API node deletes the drive. The delete waits
+    for it and then removes what it wrote too: no row outlives the drive."""
+    from dcmonitor.service.store import StreamPosition
+    from dcmonitor.service.store.postgres import PostgresStore, _PgConn
+    from dcmonitor.service.store.sql import _BatchWrite
+
+    with pg_schema() as url:
+        store = open_store(url)
+        assert isinstance(store, PostgresStore)
+        worker = store._connect()
+        try:
+            store.create_drive(DriveRecord("a", {"name": ""}, 1.0, 1.0))
+            assert store.claim_partition(0, "w1", 1) == 0
+            write = store.prepare_batch("a", 0, [_row(T0)], {"seq": 0}, [], 1000, [],
+                                        StreamPosition(0, 1, 1), created_at=1.0)  # fmt: skip
+            assert isinstance(worker, _PgConn) and isinstance(write, _BatchWrite)
+            worker.execute("BEGIN")
+            write(worker)  # written, not committed
+            with ThreadPoolExecutor(1) as ex:
+                deleting = ex.submit(store.delete_drive, "a")
+                time.sleep(0.5)
+                assert not deleting.done(), "the delete did not wait for the worker's commit"
+                worker.execute("COMMIT")
+                assert deleting.result(timeout=10)
+            assert store.ingest_stats("a") is None and store.history("a", T0 - 1, T0 + 1) == []
+            assert store.checkpoint("a") is None
+        finally:
+            worker.close()
+            store.close()
+
+
 def test_a_write_queued_after_close_fails_at_once(backend: Backend) -> None:
     """A write that reaches a closed store (an event loop's group handed over during
     shutdown) is refused, not left waiting for a writer thread that has ended."""

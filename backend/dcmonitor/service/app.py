@@ -108,9 +108,12 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
                 fleet.live.publish(drive_id, est.model_dump(), alarms_changed=False)
 
     async def changed(msg: Any) -> None:  # a drive created, reconfigured or deleted anywhere
-        await fleet.refresh(msg.data.decode())
+        drive_id = msg.data.decode()
+        ingestor.forget(drive_id)
+        await fleet.refresh(drive_id)
 
     async def tell(drive_id: str) -> None:
+        ingestor.forget(drive_id)  # this node's next batch for it: the new record's
         await nc.publish(bus.CHANGED, drive_id.encode())
 
     async def command(drive_id: str, request: dict[str, Any]) -> dict[str, Any]:

@@ -85,11 +85,13 @@ class Fleet:
         #: or another process of a sharded service) and returns its answer (else None).
         self.command: Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]] | None = None
 
-    def _build(self, drive_id: str, config: DriveConfig, hot: bool = False) -> DriveRuntime:
+    def _build(self, drive_id: str, config: DriveConfig, created_at: float | None,
+               hot: bool = False) -> DriveRuntime:  # fmt: skip
         rise = None
         if hot:
             rise = config.limits.warning_rise_k if self._hot_rise is None else self._hot_rise
         rt = DriveRuntime.build(drive_id, config, rise)
+        rt.created_at = created_at
         rt.waveform_s = self._waveform_s
         rt.raw = RawBuffer(self._raw_s)
         return rt
@@ -104,7 +106,8 @@ class Fleet:
             if self._mine(rec.id):
                 self._drives[rec.id] = self._restore(rec)
             else:
-                self._drives[rec.id] = self._build(rec.id, DriveConfig.model_validate(rec.config))
+                config = DriveConfig.model_validate(rec.config)
+                self._drives[rec.id] = self._build(rec.id, config, rec.created_at)
 
     def _restore(self, rec: DriveRecord, first: bool = False) -> DriveRuntime:
         """A stored drive's runtime, resumed from its checkpoint (blocking store reads).
@@ -115,7 +118,7 @@ class Fleet:
         first run calibrating Ra0 if configured cold at creation).
         """
         config = DriveConfig.model_validate(rec.config)
-        rt = self._build(rec.id, config)
+        rt = self._build(rec.id, config, rec.created_at)
         stats = self._store.ingest_stats(rec.id)  # the seq, even if the snapshot is bad
         if first and stats is None:  # no checkpoint either: it never had a batch
             if config.cold_at_creation:
@@ -133,7 +136,7 @@ class Fleet:
             rt.start, rt.resumed = "checkpoint", True
         except Exception as e:  # any way a checkpoint can be unusable: never fatal
             log.warning("drive %s: %s; hot start", rec.id, e or type(e).__name__)
-            rt = self._build(rec.id, config, hot=True)
+            rt = self._build(rec.id, config, rec.created_at, hot=True)
         rt.last_seq = None if stats is None else stats.last_seq
         for a in self._store.alarms(active=True, drive_id=rec.id):
             rt.alarm_state[a.kind] = a.level
@@ -180,7 +183,8 @@ class Fleet:
         if rt is None:
             return
         rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
-        if rec is not None and DriveConfig.model_validate(rec.config) == rt.config:
+        if (rec is not None and rec.created_at == rt.created_at
+                and DriveConfig.model_validate(rec.config) == rt.config):  # fmt: skip
             return
         await self.forget([drive_id])
 
@@ -218,11 +222,11 @@ class Fleet:
     async def create(self, drive_id: str, config: DriveConfig) -> DriveRecord:
         now = time.time()
         rec = DriveRecord(drive_id, config.model_dump(mode="json"), now, now)
-        if drive_id in self._drives or not await anyio.to_thread.run_sync(
-            self._store.create_drive, rec
-        ):
+        # The store decides: a scale-out node may still hold a drive that another node
+        # deleted a moment ago (its notice on the way).
+        if not await anyio.to_thread.run_sync(self._store.create_drive, rec):
             raise DriveExists(drive_id)
-        rt = self._build(drive_id, config)
+        rt = self._build(drive_id, config, now)
         if config.cold_at_creation:
             rt.cold.arm("new drive")  # its first run is cold: calibrate Ra0 from it
         self._drives[drive_id] = rt
@@ -362,7 +366,7 @@ class Fleet:
         config = DriveConfig.model_validate(base | patch)
         rec = DriveRecord(drive_id, config.model_dump(mode="json"), stored.created_at,
                           time.time())  # fmt: skip
-        new = self._build(drive_id, config)
+        new = self._build(drive_id, config, stored.created_at)
         new.alarm_state = rt.alarm_state
         new.recent, new.mean_current_a = rt.recent, rt.mean_current_a
         new.applied = rt.applied
@@ -391,7 +395,8 @@ class Fleet:
         rt = await self._locked(drive_id)
         try:
             await anyio.to_thread.run_sync(self._store.delete_drive, drive_id)
-            self._drives.pop(drive_id, None)
+            if self._drives.get(drive_id) is rt:  # not a drive created anew meanwhile
+                del self._drives[drive_id]
         finally:
             rt.lock.release()
         await self._changed(drive_id)
@@ -418,8 +423,8 @@ class Fleet:
             return
         cur = self._drives.get(drive_id)
         config = DriveConfig.model_validate(rec.config)
-        if cur is None or cur.config != config:
-            rt = self._build(drive_id, config)
+        if cur is None or cur.config != config or cur.created_at != rec.created_at:
+            rt = self._build(drive_id, config, rec.created_at)
             if cur is not None:
                 rt.lock = cur.lock
             self._drives[drive_id] = rt

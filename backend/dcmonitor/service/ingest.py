@@ -151,10 +151,14 @@ def apply(rt: DriveRuntime, batch: Batch, every_s: float, before: dict[str, Any]
 def submit(committer: GroupCommitter, store: Store, rt: DriveRuntime, batch: Batch,
            applied: Applied, position: StreamPosition | None = None) -> Commit:  # fmt: skip
     """Queue the batch's transaction (with its stream ``position``, in scale-out); the
-    future completes once it is durable."""
+    future completes once it is durable. In scale-out the drive's record is checked in
+    the transaction too: an API node may delete the drive (and create it anew) while its
+    worker applies a batch; in the embedded service its owner does both, in turn."""
+    created_at = None if position is None else rt.created_at
     return committer.commit(store.prepare_batch(
         rt.drive_id, batch.seq, applied.rows, applied.checkpoint, applied.alarms,
-        samples=batch.size, events=applied.events, position=position))  # fmt: skip
+        samples=batch.size, events=applied.events, position=position,
+        created_at=created_at))  # fmt: skip
 
 
 def write_calibrated_record(store: Store, rt: DriveRuntime) -> None:
@@ -165,7 +169,7 @@ def write_calibrated_record(store: Store, rt: DriveRuntime) -> None:
     rt.config_changed = False
     try:
         stored = store.get_drive(rt.drive_id)
-        if stored is not None:
+        if stored is not None and rt.created_at in (None, stored.created_at):  # not made anew
             store.update_drive(DriveRecord(rt.drive_id, rt.config.model_dump(mode="json"),
                                            stored.created_at, time.time()))  # fmt: skip
     except Exception as e:  # noqa: BLE001 (logged; repaired at the next start)

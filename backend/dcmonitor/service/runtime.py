@@ -79,6 +79,9 @@ class DriveRuntime:
     #: The Ra0 (ohm) the last applied calibration replaced: a checkpoint whose record still
     #: holds it missed the record update; any other record Ra0 is an admin's choice.
     ra0_replaced: float | None = None
+    #: The creation time of the drive record it runs for, epoch s: which drive of that id
+    #: it is (one deleted and created anew is another). None outside a fleet.
+    created_at: float | None = None
 
     def is_duplicate(self, seq: int) -> bool:
         if self.last_seq is None:

@@ -2,7 +2,8 @@
 
 - Stream ``DCM_BATCHES``: subjects ``dcm.batches.<partition>``, file storage, a batch a
   message (binary, :func:`dcmonitor.service.batch.encode_binary`) with the drive in the
-  ``dcm-drive`` header, deduplicated by ``Nats-Msg-Id`` = ``<drive>/<seq>`` over
+  ``dcm-drive`` header and its record's creation time in ``dcm-drive-created``,
+  deduplicated by ``Nats-Msg-Id`` = ``<drive>/<seq>@<created>`` over
   ``DUPLICATE_WINDOW_S`` (a gateway's retry within it is never stored twice; after it,
   the worker knows the drive's seq).
 - Key-value bucket ``dcm_leases``: ``p<k>`` holds the worker that owns partition ``k``
@@ -38,6 +39,10 @@ COMMAND_TIMEOUT_S = 5.0
 #: store's record; workers drop the runtime and adopt it afresh with its next batch.
 CHANGED = "dcm.drives.changed"
 DRIVE_HEADER = "dcm-drive"
+#: The creation time (epoch s, ``repr`` of the float) of the drive record a batch was
+#: published for: a drive deleted and created anew under its id is another drive, and the
+#: worker applies none of the former one's batches to it.
+CREATED_HEADER = "dcm-drive-created"
 #: How long the stream remembers a message id to drop a republished batch, s.
 DUPLICATE_WINDOW_S = 120.0
 
@@ -55,8 +60,23 @@ def subject(partition: int) -> str:
     return f"{SUBJECTS}.{partition}"
 
 
-def message_id(drive_id: str, seq: int) -> str:
-    return f"{drive_id}/{seq}"
+def message_id(drive_id: str, seq: int, created_at: float | None = None) -> str:
+    """``<drive>/<seq>``, and ``@<created_at>`` of its record: a drive created anew under
+    the id within the duplicate window starts its seq again, and is not the same drive.
+
+    >>> message_id("mill-1", 7), message_id("mill-1", 7, 1700000000.25)
+    ('mill-1/7', 'mill-1/7@1700000000.25')
+    """
+    return f"{drive_id}/{seq}" if created_at is None else f"{drive_id}/{seq}@{created_at!r}"
+
+
+def created_at(headers: dict[str, str] | None) -> float | None:
+    """The drive record's creation time a message names (None: published without it)."""
+    raw = (headers or {}).get(CREATED_HEADER)
+    try:
+        return None if raw is None else float(raw)
+    except ValueError:
+        return None
 
 
 async def connect(url: str, name: str) -> tuple[Any, JetStreamContext]:

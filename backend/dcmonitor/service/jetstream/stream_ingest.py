@@ -44,31 +44,50 @@ class StreamIngest:
                  max_batch_samples: int) -> None:  # fmt: skip
         self._js, self._store = js, store
         self._partitions, self._max_batch = partitions, max_batch_samples
-        self._known: dict[str, float] = {}
-        self._looking: dict[str, asyncio.Future[bool]] = {}
+        #: Drives found in the store: when (monotonic s), and their records' creation time.
+        self._known: dict[str, tuple[float, float]] = {}
+        self._looking: dict[str, asyncio.Future[float | None]] = {}
+        self._changes: dict[str, int] = {}  # forget()s per drive: a lookup begun before one
         self.metrics: Metrics | None = None
 
     async def exists(self, drive_id: str) -> bool:
-        """Whether the drive exists (cached for ``KNOWN_S``). One lookup at a time per
-        drive, its waiters resumed in the order they came: two batches of a drive that
-        arrive together are published in that order."""
+        return await self._created_at(drive_id) is not None
+
+    async def _created_at(self, drive_id: str) -> float | None:
+        """The creation time of the drive's record (epoch s; cached for ``KNOWN_S``), None
+        if there is none. One lookup at a time per drive, its waiters resumed in the order
+        they came: two batches of a drive that arrive together are published in that
+        order."""
         seen = self._known.get(drive_id)
-        if seen is not None and time.monotonic() - seen < KNOWN_S:
-            return True
+        if seen is not None and time.monotonic() - seen[0] < KNOWN_S:
+            return seen[1]
         pending = self._looking.get(drive_id)
         if pending is None:
             pending = asyncio.ensure_future(self._look_up(drive_id))
             self._looking[drive_id] = pending
-            pending.add_done_callback(lambda _: self._looking.pop(drive_id, None))
+            pending.add_done_callback(lambda f: self._looked_up(drive_id, f))
         return await asyncio.shield(pending)
 
-    async def _look_up(self, drive_id: str) -> bool:
+    async def _look_up(self, drive_id: str) -> float | None:
+        mark = self._changes.get(drive_id, 0)
         rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
+        if mark != self._changes.get(drive_id, 0):  # changed meanwhile: may be stale
+            return await self._created_at(drive_id)
         if rec is None:
             self._known.pop(drive_id, None)
-            return False
-        self._known[drive_id] = time.monotonic()
-        return True
+            return None
+        self._known[drive_id] = (time.monotonic(), rec.created_at)
+        return rec.created_at
+
+    def _looked_up(self, drive_id: str, fut: asyncio.Future[float | None]) -> None:
+        if self._looking.get(drive_id) is fut:  # not a lookup begun after a forget()
+            del self._looking[drive_id]
+
+    def forget(self, drive_id: str) -> None:
+        """The drive was created, reconfigured or deleted somewhere: look it up again."""
+        self._changes[drive_id] = self._changes.get(drive_id, 0) + 1
+        self._known.pop(drive_id, None)
+        self._looking.pop(drive_id, None)
 
     def check(self, drive_id: str, batch: Batch, after_t: float | None = None) -> None:
         ingest.check_stateless(batch, self._max_batch, after_t)
@@ -87,11 +106,13 @@ class StreamIngest:
         """Publish one batch; its ack once the stream holds it (a republished one is
         acknowledged as a duplicate, stored once)."""
         t0 = time.perf_counter()
-        if not await self.exists(drive_id):
+        created = await self._created_at(drive_id)
+        if created is None:
             self.count_rejected("unknown_drive")
             raise DriveNotFound(drive_id)
         self.check(drive_id, batch)
-        headers = {"Nats-Msg-Id": bus.message_id(drive_id, batch.seq), bus.DRIVE_HEADER: drive_id}
+        headers = {"Nats-Msg-Id": bus.message_id(drive_id, batch.seq, created),
+                   bus.DRIVE_HEADER: drive_id, bus.CREATED_HEADER: repr(created)}  # fmt: skip
         try:
             ack = await self._js.publish(bus.subject(bus.partition_of(drive_id, self._partitions)),
                                          encode_binary(batch), timeout=PUBLISH_TIMEOUT_S,

@@ -213,9 +213,9 @@ class Worker:
                         continue
                     drive_id = (m.headers or {}).get(bus.DRIVE_HEADER, "")
                     own.drives.add(drive_id)
-                    await self._apply(
-                        drive_id, m.data, StreamPosition(p, seq, own.epoch, own.stream_id)
-                    )
+                    await self._apply(drive_id, m.data,
+                                      StreamPosition(p, seq, own.epoch, own.stream_id),
+                                      bus.created_at(m.headers))  # fmt: skip
                     after = seq
         finally:
             try:
@@ -223,14 +223,23 @@ class Worker:
             except nats.errors.Error:
                 pass
 
-    async def _apply(self, drive_id: str, data: bytes, pos: StreamPosition) -> None:
+    async def _apply(self, drive_id: str, data: bytes, pos: StreamPosition,
+                     created_at: float | None = None) -> None:  # fmt: skip
         """Apply one message until it is committed: a store failure is retried, a refusal
-        is recorded with the position; :class:`Fenced` ends the partition."""
+        is recorded with the position; :class:`Fenced` ends the partition. ``created_at``:
+        the creation time of the drive record it was published for (None: not stated)."""
         failures = 0
         while True:
             try:
                 batch = parse_binary(data, drive_id)
-                await self.fleet.adopt(drive_id)
+                if not await self._same_drive(drive_id, created_at):
+                    # Acknowledged for a former drive under this id: recorded, not applied.
+                    now = self.fleet.runtime(drive_id).created_at
+                    await self._refuse(drive_id, data, pos, 409,
+                                       f"published for the drive {drive_id!r} created at "
+                                       f"{created_at!r}, deleted since; this one was created "
+                                       f"at {now!r}")  # fmt: skip
+                    return
                 ack = await self.fleet.ingest(drive_id, batch, transport="jetstream",
                                               position=pos)  # fmt: skip
                 if ack.duplicate:
@@ -275,6 +284,20 @@ class Worker:
                 await self._refuse(drive_id, data, pos, why[0] if why else 422,
                                    why[1] if why else str(e))  # fmt: skip
                 return
+
+    async def _same_drive(self, drive_id: str, created_at: float | None) -> bool:
+        """Whether the drive's record is the one a batch was published for, its runtime
+        adopted for that record. A batch for an earlier record is a former drive's; a
+        runtime older than the batch's record is dropped and the record read again (the
+        notice of the change may not have come yet). :class:`DriveNotFound` if there is
+        none."""
+        rt = await self.fleet.adopt(drive_id)
+        if created_at is None or rt.created_at == created_at:
+            return True
+        if rt.created_at is not None and created_at < rt.created_at:
+            return False
+        await self.fleet.forget([drive_id])
+        return (await self.fleet.adopt(drive_id)).created_at == created_at
 
     async def _refuse(self, drive_id: str, data: bytes, pos: StreamPosition, status: int,
                       message: str) -> None:  # fmt: skip

@@ -131,7 +131,9 @@ class Store(Protocol):
     def get_drive(self, drive_id: str) -> DriveRecord | None: ...
     def list_drives(self) -> list[DriveRecord]: ...
     def update_drive(self, record: DriveRecord, events: list[DataEvent] | None = None) -> None:
-        """Replace the drive's configuration and record ``events`` with it, atomically."""
+        """Replace the drive's configuration and record ``events`` with it, atomically;
+        only where the stored record has ``record.created_at`` (a drive created anew
+        under the id since it was read is left alone)."""
         ...
 
     def delete_drive(self, drive_id: str) -> bool: ...
@@ -162,10 +164,13 @@ class Store(Protocol):
         samples: int = 0,
         events: list[DataEvent] | None = None,
         position: StreamPosition | None = None,
+        created_at: float | None = None,
     ) -> Callable[[Any], None]:
         """:meth:`commit_batch`'s write, encoded, for :meth:`submit` or :meth:`write_now`;
         with ``position``, the partition's position moves to it in the same transaction
-        (:class:`Fenced` if the epoch is no longer the partition's)."""
+        (:class:`Fenced` if the epoch is no longer the partition's); with ``created_at``
+        (the drive record's), nothing else is written if the drive is no longer that
+        record (deleted, or created anew under its id)."""
         ...
 
     def position_write(self, position: StreamPosition, drive_id: str | None = None,

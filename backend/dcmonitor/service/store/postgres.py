@@ -19,7 +19,8 @@ from dcmonitor.service.store.base import StoreError
 from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 POSTGRES = Dialect("postgresql", (psycopg.Error,), begin="BEGIN", least="LEAST",
-                   greatest="GREATEST", double="DOUBLE PRECISION")  # fmt: skip
+                   greatest="GREATEST", double="DOUBLE PRECISION",
+                   key_share=" FOR KEY SHARE")  # fmt: skip
 SCHEMA_VERSION = 7
 MIGRATION_TRIES = 5
 _F = "DOUBLE PRECISION"

@@ -93,6 +93,10 @@ class Dialect:
     least: str  # scalar minimum of two values
     greatest: str  # scalar maximum of two values
     double: str  # the 64-bit float type, for casts
+    #: Appended to a SELECT of drive rows in a batch's transaction: a lock that a
+    #: concurrent delete of the drive waits for (PostgreSQL's FOR KEY SHARE; SQLite's
+    #: transactions are serial already).
+    key_share: str = ""
 
     def floor_int(self, expr: str) -> str:
         """``expr`` (>= 0 where used) down to an integer."""
@@ -374,17 +378,23 @@ class SqlStore(webhooks.WebhookStore):
 
     def update_drive(self, record: DriveRecord, events: list[DataEvent] | None = None) -> None:
         def fn(c: Conn) -> None:
-            c.execute("UPDATE drives SET config = ?, updated_at = ? WHERE id = ?",
-                      (json.dumps(record.config), record.updated_at, record.id))  # fmt: skip
-            c.executemany(_INSERT_EVENT, _event_rows(record.id, events))
+            # Only the record it was read as: not a drive created anew under its id since.
+            cur = c.execute("UPDATE drives SET config = ?, updated_at = ? WHERE id = ?"
+                            " AND created_at = ?", (json.dumps(record.config),
+                            record.updated_at, record.id, record.created_at))  # fmt: skip
+            if cur.rowcount == 1:
+                c.executemany(_INSERT_EVENT, _event_rows(record.id, events))
 
         self._write(fn)
 
     def delete_drive(self, drive_id: str) -> bool:
         def fn(c: Conn) -> bool:
+            # The drive's row first: a scale-out worker's commit for the drive holds it
+            # (FOR KEY SHARE) and this waits for it, so its rows are deleted below too.
+            gone = c.execute("DELETE FROM drives WHERE id = ?", (drive_id,)).rowcount == 1
             for table in _TABLES:
                 c.execute(f"DELETE FROM {table} WHERE drive_id = ?", (drive_id,))
-            return bool(c.execute("DELETE FROM drives WHERE id = ?", (drive_id,)).rowcount == 1)
+            return bool(gone)
 
         return self._write(fn)
 
@@ -412,10 +422,12 @@ class SqlStore(webhooks.WebhookStore):
         samples: int = 0,
         events: list[DataEvent] | None = None,
         position: StreamPosition | None = None,
+        created_at: float | None = None,
     ) -> Callable[[Conn], None]:
         """:meth:`commit_batch`'s write, its rows and checkpoint encoded, for
         :meth:`write_now` (or the writer thread); ``position``: the partition's, moved in
-        the same transaction."""
+        the same transaction; ``created_at``: the drive record's, written only if the drive
+        is still that one (not deleted, nor deleted and created anew) when it commits."""
         data = [
             (drive_id, r.t, r.temperature_c, r.rise_k, r.speed_rad_s, r.current_rms_a,
              int(r.observable), r.temperature_sd_k, r.implausible_fraction)
@@ -427,7 +439,8 @@ class SqlStore(webhooks.WebhookStore):
                       (math.floor(rows[-1].t / ROLLUP_S) + 1) * ROLLUP_S)  # fmt: skip
         return _BatchWrite(self._rollup_sql, drive_id, data, rollup,
                            (drive_id, seq, codec.encode(checkpoint), samples), alarms or [],
-                           _event_rows(drive_id, events), position)  # fmt: skip
+                           _event_rows(drive_id, events), position, created_at,
+                           self.dialect.key_share)  # fmt: skip
 
     def position_write(
         self, position: StreamPosition, drive_id: str | None = None,
@@ -674,15 +687,17 @@ class _BatchWrite:
     commit rather than a few times per batch, while the event loop fills the next group."""
 
     __slots__ = ("rollup_sql", "drive_id", "history", "rollup", "checkpoint", "alarms",
-                 "events", "position")  # fmt: skip
+                 "events", "position", "created_at", "key_share")  # fmt: skip
 
     def __init__(self, rollup_sql: str, drive_id: str, history: list[tuple[Any, ...]],
                  rollup: tuple[str, float, float] | None, checkpoint: tuple[Any, ...],
                  alarms: list[AlarmUpdate], events: list[tuple[Any, ...]],
-                 position: StreamPosition | None = None) -> None:  # fmt: skip
+                 position: StreamPosition | None = None, created_at: float | None = None,
+                 key_share: str = "") -> None:  # fmt: skip
         self.rollup_sql, self.drive_id = rollup_sql, drive_id
         self.history, self.rollup, self.checkpoint = history, rollup, checkpoint
         self.alarms, self.events, self.position = alarms, events, position
+        self.created_at, self.key_share = created_at, key_share
 
     def __call__(self, c: Conn) -> None:
         self.write_all(c, [self])
@@ -693,8 +708,12 @@ class _BatchWrite:
         blocks they touched, the checkpoints (each counting its batch once), alarm changes
         and events. A write whose position its partition has passed was committed before
         (retried after a commit whose outcome was unknown): nothing of it is written
-        again, neither its alarm changes nor its events."""
+        again, neither its alarm changes nor its events. A write for a drive record that
+        is gone (deleted, or deleted and created anew under its id) writes nothing but the
+        position."""
         writes = [w for w in writes if w.position is None or _move_position(c, w.position)]
+        if any(w.created_at is not None for w in writes):
+            writes = _of_live_drives(c, writes)
         if not writes:
             return
         c.executemany(_INSERT_HISTORY, [row for w in writes for row in w.history])
@@ -726,6 +745,23 @@ def _settle(fut: WriteFuture, value: Any, err: BaseException | None) -> None:
             fut.set_exception(err)
     except (InvalidStateError, asyncio.InvalidStateError):  # cancelled in between
         pass
+
+
+def _of_live_drives(c: Conn, writes: list[_BatchWrite]) -> list[_BatchWrite]:
+    """The writes whose drive record is still the one they were made for (by its
+    ``created_at``), the drives' rows locked against a delete until the commit."""
+    ids = sorted({w.drive_id for w in writes if w.created_at is not None})
+    rows = c.execute(f"SELECT id, created_at FROM drives WHERE id IN ({', '.join('?' * len(ids))})"
+                     f" ORDER BY id{writes[0].key_share}", ids).fetchall()  # fmt: skip
+    live = {str(r[0]): float(r[1]) for r in rows}
+    kept = []
+    for w in writes:
+        if w.created_at is None or live.get(w.drive_id) == w.created_at:
+            kept.append(w)
+        else:
+            log.warning("drive %s: a batch for its record of %r not written: the drive was "
+                        "deleted or created anew", w.drive_id, w.created_at)  # fmt: skip
+    return kept
 
 
 def _move_position(c: Conn, pos: StreamPosition) -> bool:
