@@ -7,6 +7,7 @@ to now.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -121,3 +122,31 @@ def test_a_calibration_survives_a_restart_even_if_the_record_missed_it(
     with api_client(url) as c:
         authorized(c)
         assert c.get("/api/v1/drives/m1").json()["motor"]["Ra0"] == calibrated != 3.43
+
+
+def test_a_restart_during_the_calibration_window_goes_on_with_it(
+    tmp_path: Path, cold: Simulation
+) -> None:
+    """The service restarts 150 s into the new drive's first run; the gateway goes on
+    where it was acknowledged. The window resumes from the checkpoint, and the drive is
+    calibrated as it is without the restart."""
+    t0 = time.time() - DURATION_S - 30.0
+    half = cold.t.size // 2 // BATCH * BATCH
+    first, rest = (dataclasses.replace(cold, t=cold.t[sl], va=cold.va[sl], ia=cold.ia[sl])
+                   for sl in (slice(0, half), slice(half, None)))  # fmt: skip
+    url = f"sqlite:///{tmp_path / 'cal.db'}"
+    with api_client(url) as c:
+        authorized(c)
+        c.post("/api/v1/drives", json={"id": "m1"})
+        _stream(c, first, t0)
+        assert not _events(c, "calibration")
+    with api_client(url) as c:
+        authorized(c)
+        _stream(c, rest, t0, first_seq=half // BATCH)
+        (event,) = _events(c, "calibration")
+    with api_client(f"sqlite:///{tmp_path / 'straight.db'}") as c:
+        authorized(c)
+        c.post("/api/v1/drives", json={"id": "m1"})
+        _stream(c, cold, t0)
+        (straight,) = _events(c, "calibration")
+    assert event["factor"] == straight["factor"] and event["reason"] == "new drive"

@@ -103,14 +103,72 @@ def test_a_gap_in_the_data_is_not_a_standstill(cold: Simulation) -> None:
     assert _feed(cal, cold, t_offset=end) == []
 
 
-def test_snapshot_keeps_an_armed_calibrator_but_drops_a_window_in_progress(
-    cold: Simulation,
-) -> None:
+def _half_fed(cold: Simulation, batches: int = 150) -> ColdCalibrator:
     cal = ColdCalibrator()
     cal.arm("new drive")
-    assert cal.snapshot()["armed"] == "new drive"
-    cal.note_standstill(cold.t[:1000], cold.ia[:1000], CONFIGURED, 0.1)
-    cal.feed(cold.t[:1000], cold.va[:1000], cold.ia[:1000], CONFIGURED, SETTINGS, 20.0)
+    for lo in range(0, batches * 1000, 1000):
+        s = slice(lo, lo + 1000)
+        cal.note_standstill(cold.t[s], cold.ia[s], CONFIGURED, 0.1)
+        assert cal.feed(cold.t[s], cold.va[s], cold.ia[s], CONFIGURED, SETTINGS, 20.0) is None
+    assert cal.running
+    return cal
+
+
+def _rest(cal: ColdCalibrator, cold: Simulation, start: int = 150) -> list[Outcome]:
+    out = []
+    for lo in range(start * 1000, cold.t.size, 1000):
+        s = slice(lo, lo + 1000)
+        cal.note_standstill(cold.t[s], cold.ia[s], CONFIGURED, 0.1)
+        o = cal.feed(cold.t[s], cold.va[s], cold.ia[s], CONFIGURED, SETTINGS, 20.0)
+        if o is not None:
+            out.append(o)
+    return out
+
+
+def test_a_window_in_progress_survives_the_checkpoint_and_calibrates_the_same(
+    cold: Simulation,
+) -> None:
+    """A restart or a scale-out takeover half way through the window: the window goes
+    on from the checkpoint (through the store's codec), to the same calibration as
+    without the interruption, bit for bit; a copy (a failed batch's undo) is independent."""
+    from dcmonitor.service.store import codec
+
+    (straight,) = _rest(_half_fed(cold), cold)
+    cal = _half_fed(cold)
+    undo = cal.copy()
     resumed = ColdCalibrator()
-    resumed.restore(cal.snapshot())
-    assert resumed.armed_reason is None  # the motor warmed while the service was down
+    resumed.restore(codec.decode(codec.encode(cal.snapshot())), CONFIGURED, SETTINGS)
+    assert resumed.running and resumed.armed_reason == "new drive"
+    (after,) = _rest(resumed, cold)
+    assert after == straight and after.applied
+    (from_copy,) = _rest(cal, cold)  # the original, fed on, is untouched by the copy's
+    (from_undo,) = _rest(undo, cold)
+    assert from_copy == from_undo == straight
+
+
+def test_a_window_restored_for_another_motor_or_of_an_old_checkpoint(cold: Simulation) -> None:
+    """Restored for another motor than the window's (or without one), the arm is dropped:
+    the window's filter is not this motor's. A checkpoint written before windows were
+    kept holds an arm only while no window had begun, and keeps it."""
+    snap = _half_fed(cold).snapshot()
+    other = ColdCalibrator()
+    other.restore(snap, CONFIGURED.model_copy(update={"Ra0": 3.6}), SETTINGS)
+    assert other.armed_reason is None and not other.running
+    bare = ColdCalibrator()
+    bare.restore(snap)
+    assert bare.armed_reason is None
+    old = ColdCalibrator()
+    old.restore({"armed": "declared cold", "standstill_s": 5.0, "end_t": 10.0})
+    assert old.armed_reason == "declared cold" and not old.running
+
+
+def test_a_gap_or_a_reconfiguration_during_the_window_ends_it_refused(cold: Simulation) -> None:
+    cal = _half_fed(cold)
+    s = slice(150_000, 151_000)
+    o = cal.feed(cold.t[s] + 30.0, cold.va[s], cold.ia[s], CONFIGURED, SETTINGS, 20.0)
+    assert o is not None and not o.applied and "gap of 30.0 s" in o.message
+    assert cal.armed_reason is None and not cal.running
+    cal = _half_fed(cold)
+    moved = CONFIGURED.model_copy(update={"Ra0": 3.6})
+    o = cal.feed(cold.t[s], cold.va[s], cold.ia[s], moved, SETTINGS, 20.0)
+    assert o is not None and not o.applied and "reconfigured" in o.message

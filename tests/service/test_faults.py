@@ -176,9 +176,12 @@ def test_thermal_memory_survives_sigkill_and_an_outage(tmp_path: Path, outage_s:
         assert before["temperature_rise_k"] > 10.0
         assert abs(killed["temperature_rise_k"] - kept["temperature_rise_k"]) < 1.0
         assert killed["resumed"] is False and killed["observable"] is True
-        gaps = server.http.get("/api/v1/drives/killed/events").json()
-        assert [g["kind"] for g in gaps] == ["seq_gap", "time_gap"]
-        assert gaps[1]["gap_s"] == pytest.approx(outage_s + rest_dt, abs=0.01)
+        events = server.http.get("/api/v1/drives/killed/events").json()
+        # The new drive's cold calibration had begun with its first run: the outage ends
+        # that window, refused (what the motor did meanwhile is unknown).
+        assert [g["kind"] for g in events] == ["seq_gap", "time_gap", "calibration_refused"]
+        assert events[1]["gap_s"] == pytest.approx(outage_s + rest_dt, abs=0.01)
+        assert "gap of" in events[2]["message"] and events[2]["factor"] is None
     finally:
         server.close()
 

@@ -24,6 +24,7 @@ the tuning half of the plant family (``benchmarks/accuracy.py``): median
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -166,6 +167,111 @@ class ColdCalibration:
     model_rise_k: float  # the model's rise at the end of the window, K
 
 
+def free_settings(settings: EstimatorSettings) -> EstimatorSettings:
+    """``settings`` with the temperature set free, as the calibration's filter runs."""
+    return settings.model_copy(
+        update={"p0_temperature_k2": FREE_P0_K2, "q_temperature_k2_per_s": FREE_Q_K2_PER_S}
+    )
+
+
+def cold_start_index(t: NDArray[np.float64], ia: NDArray[np.float64],
+                     settings: EstimatorSettings,
+                     dt_s: float | None = None) -> int | None:  # fmt: skip
+    """Where the drive starts: the first sample of the first ``CURRENT_MEAN_S`` window
+    with current (:func:`current_flows`); None if current never flows."""
+    on = np.flatnonzero(current_flows(t, ia, settings.observable_current_a, dt_s))
+    if on.size == 0:
+        return None
+    return max(0, int(on[0]) - _window(t, dt_s) + 1)
+
+
+class ColdStartWindow:
+    """:func:`calibrate_cold_start` fed a batch at a time, from the drive's start at
+    ``t0_s`` (s). What it holds is small (the free filter's state and the 1 s rows so
+    far, about 40 bytes a second), so a checkpoint carries it: a window in progress
+    survives a restart or a takeover (:meth:`snapshot`, :meth:`restore`)."""
+
+    def __init__(self, motor: MotorParameters, settings: EstimatorSettings, t0_s: float, *,
+                 ambient_c: float = 20.0, window_s: float = 300.0,
+                 settle_s: float = 30.0) -> None:  # fmt: skip
+        self.motor, self.settings, self.t0_s = motor, settings, float(t0_s)
+        self.ambient_c, self.window_s, self.settle_s = ambient_c, window_s, settle_s
+        self._est = DriveEstimator(motor, free_settings(settings), ambient_c=ambient_c)
+        self._rows: list[NDArray[np.float64]] = []  # (5, n) blocks: t, rms, speed, rise, obs
+        self.last_t_s: float | None = None  # the last sample taken, s
+
+    @property
+    def end_s(self) -> float:
+        """Where the window ends, s."""
+        return self.t0_s + self.window_s
+
+    def feed(self, t: NDArray[np.float64], va: NDArray[np.float64],
+             ia: NDArray[np.float64]) -> bool:  # fmt: skip
+        """Take the batch's samples up to :attr:`end_s`; True once the window is full (a
+        sample at or past its end has come)."""
+        end = int(np.searchsorted(t, self.end_s, side="right"))
+        if end > 0:
+            rows = self._est.process(t[:end], va[:end], ia[:end], every_s=1.0)
+            obs = rows.observable.astype(np.float64)
+            self._rows.append(np.vstack([rows.t_s, rows.ia_rms_a, rows.omega_mean_rad_s,
+                                         rows.theta_k, obs]))  # fmt: skip
+            self.last_t_s = float(t[end - 1])
+        return t.size > 0 and float(t[-1]) >= self.end_s
+
+    def result(self) -> ColdCalibration:
+        """The calibration from the samples taken (see :func:`calibrate_cold_start`)."""
+        if self.last_t_s is None:
+            raise InvalidSamplesError(
+                "window_s: 0 s of observed running; a cold-start calibration needs current"
+            )
+        t, rms, speed, rise, obs = np.hstack(self._rows) if self._rows else np.zeros((5, 0))
+        use = (t - self.t0_s > self.settle_s) & (obs > 0.5)
+        needed = int(0.8 * (self.window_s - self.settle_s))
+        if int(use.sum()) < needed:
+            raise InvalidSamplesError(
+                f"window_s: {int(use.sum())} s of observed running after {self.settle_s:g} s "
+                f"of settling; a cold-start calibration needs {needed} s with current"
+            )
+        m = self.motor.at_ambient(self.ambient_c)
+        try:
+            model = winding_rise_k(m, t, rms, speed, t0_s=self.t0_s)
+        except ValueError as e:
+            raise InvalidSamplesError(f"window_s: {e}") from e
+        ratio = float(np.mean((1.0 + m.alpha * rise[use]) / (1.0 + m.alpha * model[use])))
+        limit = max_correction(self.settings)
+        if abs(ratio - 1.0) > limit:
+            raise CalibrationRefused(
+                f"Ra0: the cold start reads {ratio:.3f} x the configured {self.motor.Ra0} ohm; "
+                f"more than {limit:.0%} off means the motor was not cold or is not this motor",
+                ratio,
+            )
+        corrected = MotorParameters.model_validate({**self.motor.model_dump(),
+                                                    "Ra0": self.motor.Ra0 * ratio})  # fmt: skip
+        return ColdCalibration(ratio, corrected, self.last_t_s - self.t0_s, int(use.sum()),
+                               float(model[-1]))  # fmt: skip
+
+    def snapshot(self) -> dict[str, Any]:
+        """What :meth:`restore` needs besides the motor and settings (arrays as numpy)."""
+        rows = np.hstack(self._rows) if self._rows else np.zeros((5, 0))
+        return {"t0_s": self.t0_s, "ambient_c": self.ambient_c, "window_s": self.window_s,
+                "settle_s": self.settle_s, "last_t_s": self.last_t_s, "rows": rows,
+                "filter": self._est.snapshot(arrays=True)}  # fmt: skip
+
+    @classmethod
+    def restore(cls, motor: MotorParameters, settings: EstimatorSettings,
+                snap: dict[str, Any]) -> ColdStartWindow:  # fmt: skip
+        """The window of :meth:`snapshot`, for the same motor and settings (else the free
+        filter's state is refused: ``ValueError``)."""
+        w = cls(motor, settings, float(snap["t0_s"]), ambient_c=float(snap["ambient_c"]),
+                window_s=float(snap["window_s"]), settle_s=float(snap["settle_s"]))  # fmt: skip
+        w._est.restore(snap["filter"])
+        rows = np.asarray(snap["rows"], dtype=np.float64).reshape(5, -1)
+        w._rows = [rows] if rows.shape[1] else []
+        last = snap["last_t_s"]
+        w.last_t_s = None if last is None else float(last)
+        return w
+
+
 def calibrate_cold_start(
     motor: MotorParameters,
     settings: EstimatorSettings,
@@ -191,6 +297,7 @@ def calibrate_cold_start(
     The window starts at the first sample with current (a drive may stand
     idle after the declared cold start); at least 80 % of the
     ``window_s - settle_s`` seconds after settling must be observed running.
+    The same as feeding the samples to a :class:`ColdStartWindow` batch by batch.
 
     Raises
     ------
@@ -200,46 +307,16 @@ def calibrate_cold_start(
         motor, or the wrong motor).
     """
     ts = np.asarray(t, dtype=np.float64)
+    vs = np.asarray(va, dtype=np.float64)
     cs = np.asarray(ia, dtype=np.float64)
-    # The drive starts where the current's 100 ms mean first exceeds the observability
-    # threshold (a single noisy sample does not count).
-    # The drive starts where the first 100 ms window with current begins.
-    on = np.flatnonzero(current_flows(ts, cs, settings.observable_current_a))
-    width = max(1, int(round(CURRENT_MEAN_S / float(np.median(np.diff(ts)))))) if ts.size > 1 else 1
-    start = max(0, int(on[0]) - width + 1) if on.size else ts.size
-    if ts.size - start < 2:
+    # The winding stays at ambient while the drive stands idle: the model starts where
+    # the drive does.
+    start = cold_start_index(ts, cs, settings)
+    if start is None or ts.size - start < 2:
         raise InvalidSamplesError(
             "window_s: 0 s of observed running; a cold-start calibration needs current"
         )
-    # The winding stays at ambient while the drive stands idle: the model starts there.
-    ts, vs, cs = ts[start:], np.asarray(va, dtype=np.float64)[start:], cs[start:]
-    end = int(np.searchsorted(ts, ts[0] + window_s, side="right"))
-    free = settings.model_copy(
-        update={"p0_temperature_k2": FREE_P0_K2, "q_temperature_k2_per_s": FREE_Q_K2_PER_S}
-    )
-    est = DriveEstimator(motor, free, ambient_c=ambient_c)
-    rows = est.process(ts[:end], vs[:end], cs[:end], every_s=1.0)
-    m = motor.at_ambient(ambient_c)
-    use = (rows.t_s - ts[0] > settle_s) & rows.observable
-    needed = int(0.8 * (window_s - settle_s))
-    if int(use.sum()) < needed:
-        raise InvalidSamplesError(
-            f"window_s: {int(use.sum())} s of observed running after {settle_s:g} s of "
-            f"settling; a cold-start calibration needs {needed} s with current"
-        )
-    try:
-        model = winding_rise_k(m, rows.t_s, rows.ia_rms_a, rows.omega_mean_rad_s,
-                               t0_s=float(ts[0]))  # fmt: skip
-    except ValueError as e:
-        raise InvalidSamplesError(f"window_s: {e}") from e
-    ratio = float(np.mean((1.0 + m.alpha * rows.theta_k[use]) / (1.0 + m.alpha * model[use])))
-    limit = max_correction(settings)
-    if abs(ratio - 1.0) > limit:
-        raise CalibrationRefused(
-            f"Ra0: the cold start reads {ratio:.3f} x the configured {motor.Ra0} ohm; more than "
-            f"{limit:.0%} off means the motor was not cold or is not this motor",
-            ratio,
-        )
-    corrected = MotorParameters.model_validate({**motor.model_dump(), "Ra0": motor.Ra0 * ratio})
-    return ColdCalibration(ratio, corrected, float(ts[end - 1] - ts[0]), int(use.sum()),
-                           float(model[-1]))  # fmt: skip
+    w = ColdStartWindow(motor, settings, float(ts[start]), ambient_c=ambient_c,
+                        window_s=window_s, settle_s=settle_s)  # fmt: skip
+    w.feed(ts[start:], vs[start:], cs[start:])
+    return w.result()

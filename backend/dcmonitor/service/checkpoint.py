@@ -51,7 +51,7 @@ def resume(rt: DriveRuntime, snap: dict[str, Any]) -> None:
         rt.refiner.restore(snap["refinement"])
         rt.apply_refinement()
     if isinstance(snap.get("cold"), dict):
-        rt.cold.restore(snap["cold"])
+        rt.cold.restore(snap["cold"], rt.config.motor, rt.config.estimator)
     mean = snap.get("mean_current_a")  # absent from older checkpoints
     rt.mean_current_a = float(mean) if isinstance(mean, int | float) else None
 

@@ -13,9 +13,14 @@ be cold:
   not a standstill, it is unknown, and restarts the count;
 - when an admin says so (``"declared cold"``).
 
-Armed, the calibrator keeps the samples of the next ``window_s`` of running
-(from the first current) and hands them to
-:func:`dcmonitor.estimation.calibration.calibrate_cold_start`. A factor
+Armed, the calibrator feeds the next ``window_s`` of running (from the first
+current) to a :class:`~dcmonitor.estimation.calibration.ColdStartWindow`, batch by
+batch, the same calculation as
+:func:`~dcmonitor.estimation.calibration.calibrate_cold_start` on the window's
+samples. The window's state is small and goes into the checkpoint, so a restart of the
+service or a scale-out takeover during it goes on where it was, given the batches
+follow on. A gap of more than a second in the samples, or a reconfigured motor, during
+the window ends it refused (what the motor did in between is unknown). A factor
 within ``MAX_CORRECTION`` is applied by the caller; one outside it is
 refused and recorded, never applied (not a cold motor, or not this motor).
 Pure: no I/O; the fleet records the outcome as an event and reconfigures.
@@ -23,18 +28,17 @@ Pure: no I/O; the fleet records the outcome as an event and reconfigures.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from dcmonitor.estimation.calibration import (
-    CURRENT_MEAN_S,
     CalibrationRefused,
-    calibrate_cold_start,
+    ColdStartWindow,
+    cold_start_index,
     current_flow_span,
-    current_flows,
 )
 from dcmonitor.estimation.estimator import InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
@@ -46,6 +50,9 @@ FloatArray = NDArray[np.float64]
 STANDSTILL_TIME_CONSTANTS = 5.0
 #: Running the calibration reads, s (see ``calibrate_cold_start``).
 WINDOW_S = 300.0
+#: A batch that starts later than this after the previous one's end (or two sample
+#: intervals, if more) ends a window in progress, s.
+GAP_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -66,10 +73,8 @@ class ColdCalibrator:
 
     armed_reason: str | None = None
     window_s: float = WINDOW_S
-    _t: list[FloatArray] = field(default_factory=list)
-    _va: list[FloatArray] = field(default_factory=list)
-    _ia: list[FloatArray] = field(default_factory=list)
-    _first_current_t: float | None = None
+    #: The window in progress, from the first current after the arm (None before).
+    _window: ColdStartWindow | None = None
     #: Standstill seen so far (s of received samples without current), and where the
     #: last batch ended (s): a later batch that does not follow on restarts the count.
     _standstill_s: float = 0.0
@@ -77,20 +82,25 @@ class ColdCalibrator:
 
     def copy(self) -> ColdCalibrator:
         """An independent copy (a failed batch goes back to it, window included)."""
-        return ColdCalibrator(self.armed_reason, self.window_s, list(self._t), list(self._va),
-                              list(self._ia), self._first_current_t, self._standstill_s,
+        w = self._window
+        if w is not None:
+            w = ColdStartWindow.restore(w.motor, w.settings, w.snapshot())
+        return ColdCalibrator(self.armed_reason, self.window_s, w, self._standstill_s,
                               self._end_t)  # fmt: skip
+
+    @property
+    def running(self) -> bool:
+        """Whether a window is in progress (the drive has run since the arm)."""
+        return self._window is not None
 
     def arm(self, reason: str) -> None:
         """The motor is at ambient now: calibrate from the next run."""
         self.armed_reason = reason
-        self._t, self._va, self._ia = [], [], []
-        self._first_current_t = None
+        self._window = None
 
     def disarm(self) -> None:
         self.armed_reason = None
-        self._t, self._va, self._ia = [], [], []
-        self._first_current_t = None
+        self._window = None
 
     def note_standstill(self, t: FloatArray, ia: FloatArray, motor: MotorParameters,
                         observable_a: float) -> None:  # fmt: skip
@@ -122,29 +132,33 @@ class ColdCalibrator:
         ambient_c: float,
     ) -> Outcome | None:
         """Take a batch; the outcome once the window is complete (then disarmed)."""
-        if self.armed_reason is None:
-            return None
-        if self._first_current_t is None:
-            dt = float(t[1] - t[0]) if t.size > 1 else 0.0
-            on = np.flatnonzero(current_flows(t, ia, settings.observable_current_a, dt or None))
-            if on.size == 0:
-                return None  # still standing: the motor stays cold
-            # From where the first 100 ms window with current begins.
-            k = max(0, int(on[0]) - max(1, round(CURRENT_MEAN_S / dt))) if dt > 0 else 0
-            t, va, ia = t[k:], va[k:], ia[k:]
-            self._first_current_t = float(t[0])
-        self._t.append(t)
-        self._va.append(va)
-        self._ia.append(ia)
-        span = float(t[-1]) - self._first_current_t
-        if span < self.window_s:
-            return None
         reason = self.armed_reason
-        ts, vs, cs = (np.concatenate(x) for x in (self._t, self._va, self._ia))
+        if reason is None or t.size == 0:
+            return None
+        dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+        w = self._window
+        if w is None:
+            k = cold_start_index(t, ia, settings, dt or None)
+            if k is None:
+                return None  # still standing: the motor stays cold
+            w = ColdStartWindow(motor, settings, float(t[k]), ambient_c=ambient_c,
+                                window_s=self.window_s)  # fmt: skip
+            self._window = w
+            t, va, ia = t[k:], va[k:], ia[k:]
+        elif (w.motor, w.settings, w.ambient_c) != (motor, settings, ambient_c):
+            self.disarm()
+            return Outcome(reason, None, False, "the drive was reconfigured during the "
+                           "calibration window; not calibrated", None)  # fmt: skip
+        elif w.last_t_s is not None and float(t[0]) - w.last_t_s > max(2.0 * dt, GAP_S):
+            self.disarm()
+            gap = float(t[0]) - w.last_t_s
+            return Outcome(reason, None, False, f"a gap of {gap:.1f} s in the samples during "
+                           "the calibration window; not calibrated", None)  # fmt: skip
+        if not w.feed(t, va, ia):
+            return None
         self.disarm()
         try:
-            cal = calibrate_cold_start(motor, settings, ts, vs, cs, ambient_c=ambient_c,
-                                       window_s=self.window_s)  # fmt: skip
+            cal = w.result()
         except CalibrationRefused as e:
             return Outcome(reason, e.ratio, False, str(e), None)
         except InvalidSamplesError as e:  # too little running: the motor warmed meanwhile
@@ -154,15 +168,32 @@ class ColdCalibrator:
                        cal.motor.Ra0)  # fmt: skip
 
     def snapshot(self) -> dict[str, Any]:
-        """What survives a restart: whether armed (a window in progress is dropped, the
-        motor warmed meanwhile) and the standstill counted so far."""
-        armed = self.armed_reason if self._first_current_t is None else None
-        return {"armed": armed, "standstill_s": self._standstill_s, "end_t": self._end_t}
+        """What survives a restart: whether armed, the window in progress, and the
+        standstill counted so far."""
+        w = self._window
+        return {"armed": self.armed_reason, "standstill_s": self._standstill_s,
+                "end_t": self._end_t, "window": None if w is None else w.snapshot()}  # fmt: skip
 
-    def restore(self, snap: dict[str, Any]) -> None:
-        armed = snap.get("armed")
-        end = snap.get("end_t")
+    def restore(self, snap: dict[str, Any], motor: MotorParameters | None = None,
+                settings: EstimatorSettings | None = None) -> None:  # fmt: skip
+        """Back to a :meth:`snapshot`. Its window goes on with ``motor`` and ``settings``
+        (the drive's); without them, or if the window was of another motor (a checkpoint
+        of before a reconfiguration), or of a snapshot written before windows were kept
+        (armed, with current since), the arm is dropped: the motor may have warmed."""
+        armed, end, window = snap.get("armed"), snap.get("end_t"), snap.get("window")
         self.disarm()
-        self.armed_reason = str(armed) if armed is not None else None
         self._standstill_s = float(snap.get("standstill_s") or 0.0)
         self._end_t = float(end) if end is not None else None
+        if armed is None:
+            return
+        if "window" not in snap:  # an older checkpoint: armed only if no window had begun
+            self.armed_reason = str(armed)
+            return
+        if window is not None:
+            if motor is None or settings is None:
+                return
+            try:
+                self._window = ColdStartWindow.restore(motor, settings, window)
+            except (ValueError, KeyError, TypeError):
+                return
+        self.armed_reason = str(armed)
