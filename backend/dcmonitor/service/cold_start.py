@@ -79,28 +79,39 @@ class ColdCalibrator:
     #: last batch ended (s): a later batch that does not follow on restarts the count.
     _standstill_s: float = 0.0
     _end_t: float | None = None
+    #: A copy's window as its motor, settings and snapshot, rebuilt when first used (a
+    #: copy is taken before every batch and used only if the batch fails).
+    _saved: tuple[MotorParameters, EstimatorSettings, dict[str, Any]] | None = None
 
     def copy(self) -> ColdCalibrator:
         """An independent copy (a failed batch goes back to it, window included)."""
+        c = ColdCalibrator(self.armed_reason, self.window_s, None, self._standstill_s,
+                           self._end_t, self._saved)  # fmt: skip
         w = self._window
         if w is not None:
-            w = ColdStartWindow.restore(w.motor, w.settings, w.snapshot())
-        return ColdCalibrator(self.armed_reason, self.window_s, w, self._standstill_s,
-                              self._end_t)  # fmt: skip
+            c._saved = (w.motor, w.settings, w.snapshot())
+        return c
+
+    def _live(self) -> ColdStartWindow | None:
+        """The window in progress (a copy's rebuilt now)."""
+        if self._saved is not None:
+            motor, settings, snap = self._saved
+            self._window, self._saved = ColdStartWindow.restore(motor, settings, snap), None
+        return self._window
 
     @property
     def running(self) -> bool:
         """Whether a window is in progress (the drive has run since the arm)."""
-        return self._window is not None
+        return self._window is not None or self._saved is not None
 
     def arm(self, reason: str) -> None:
         """The motor is at ambient now: calibrate from the next run."""
         self.armed_reason = reason
-        self._window = None
+        self._window, self._saved = None, None
 
     def disarm(self) -> None:
         self.armed_reason = None
-        self._window = None
+        self._window, self._saved = None, None
 
     def note_standstill(self, t: FloatArray, ia: FloatArray, motor: MotorParameters,
                         observable_a: float) -> None:  # fmt: skip
@@ -136,7 +147,7 @@ class ColdCalibrator:
         if reason is None or t.size == 0:
             return None
         dt = float(t[1] - t[0]) if t.size > 1 else 0.0
-        w = self._window
+        w = self._live()
         if w is None:
             k = cold_start_index(t, ia, settings, dt or None)
             if k is None:
@@ -171,8 +182,9 @@ class ColdCalibrator:
         """What survives a restart: whether armed, the window in progress, and the
         standstill counted so far."""
         w = self._window
+        window = self._saved[2] if self._saved is not None else None if w is None else w.snapshot()
         return {"armed": self.armed_reason, "standstill_s": self._standstill_s,
-                "end_t": self._end_t, "window": None if w is None else w.snapshot()}  # fmt: skip
+                "end_t": self._end_t, "window": window}  # fmt: skip
 
     def restore(self, snap: dict[str, Any], motor: MotorParameters | None = None,
                 settings: EstimatorSettings | None = None) -> None:  # fmt: skip
