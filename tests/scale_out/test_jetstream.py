@@ -279,6 +279,54 @@ def test_an_api_node_asks_the_drives_worker_for_its_waveform_and_to_calibrate(
     assert gone.status_code == 503 and "retry" in gone.json()["detail"]
 
 
+def test_a_drive_is_commissioned_from_its_own_samples_through_an_api_node(
+    cluster: Cluster,
+) -> None:
+    """The raw samples live in the drive's worker. An API node asks it which span it
+    holds and fetches a 200 s span of a no-load test in parts (each within NATS's
+    message limit), after a reconfiguration on the node (which the worker follows
+    without losing them); a span it does not hold is a 422 naming the field."""
+    from dcmonitor.simulation import commissioning_tests as ct
+    from dcmonitor.simulation import family
+
+    node = cluster.node()
+    cluster.worker()
+    assert node.http.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+    plant = family.plant(0)
+    nl = ct.no_load(plant, 0)
+    t0 = time.time() - 300.0
+    batches = range(0, nl.sim.t.size, 10_000)
+    for k, lo in enumerate(batches):
+        part = slice(lo, lo + 10_000)
+        r = node.http.post("/api/v1/drives/m1/samples", json={
+            "seq": k, "t0": t0 + float(nl.sim.t[lo]), "dt": 0.001,
+            "va": nl.sim.va[part].tolist(), "ia": nl.sim.ia[part].tolist()})  # fmt: skip
+        assert r.status_code == 200, r.text
+    n = len(batches)
+    cluster.wait_for("the test applied", lambda: (
+        (s := cluster.store.ingest_stats("m1")) is not None and s.batches == n))  # fmt: skip
+    motor = node.http.get("/api/v1/drives/m1").json()["motor"] | {
+        "Ra0": plant.motor.Ra0, "La": plant.motor.La}  # fmt: skip
+    assert node.http.patch("/api/v1/drives/m1", json={"motor": motor}).status_code == 200
+    time.sleep(1.0)  # the worker follows the record (dcm.drives.changed)
+    held = node.http.get("/api/v1/drives/m1/commissioning/raw").json()
+    assert held["start"] == pytest.approx(t0 + 0.001)
+    assert held["end"] == pytest.approx(t0 + 200.0)
+    k = int(np.flatnonzero(np.isfinite(nl.speed_rad_s))[0])
+    reading = {"t": t0 + float(nl.sim.t[k]), "speed_rad_s": float(nl.speed_rad_s[k])}
+    test = {"kind": "no-load", "name": "this morning", "readings": [reading],
+            "span": {"start": held["start"], "end": held["end"]}}  # fmt: skip
+    r = node.http.post("/api/v1/drives/m1/commissioning/proposal", json={"tests": [test]})
+    assert r.status_code == 200, r.text
+    proposed = r.json()["proposed"]["motor"]
+    assert proposed["ke"] == pytest.approx(plant.motor.ke, rel=0.01)
+    assert proposed["J"] == pytest.approx(plant.motor.J, rel=0.1)
+    test["span"] = {"start": t0 - 1000.0, "end": held["end"]}
+    r = node.http.post("/api/v1/drives/m1/commissioning/proposal", json={"tests": [test]})
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["loc"] == ["body", "tests", 0, "span", "start"]
+
+
 def test_batches_acknowledged_before_nats_is_killed_are_applied_after_its_restart(
     cluster: Cluster, run: SyntheticRun
 ) -> None:

@@ -29,6 +29,7 @@ from dcmonitor.service.forecast import ForecastCache
 from dcmonitor.service.heap import settle
 from dcmonitor.service.ingest_asgi import IngestFastPath
 from dcmonitor.service.metrics import Metrics
+from dcmonitor.service.raw_buffer import SpanError
 from dcmonitor.service.refusals import DriveExists, DriveNotFound, TimeWentBack, refusal
 from dcmonitor.service.routes import (
     alarms,
@@ -128,6 +129,8 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
         answer: dict[str, Any] = json.loads(msg.data)
         if answer.get("status") == 404:
             raise DriveNotFound(drive_id)
+        if answer.get("status") == 422 and "field" in answer:
+            raise SpanError(str(answer["field"]), str(answer["error"]))
         if "error" in answer:
             raise StreamUnavailable(f"the drive's worker: {answer['error']}")
         result: dict[str, Any] = answer["result"]
@@ -137,6 +140,8 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
     await _seed_remote(fleet, store, loaded)
     await nc.subscribe(bus.CHANGED, cb=changed)
     fleet.on_change, fleet.command = tell, command
+    # A part of a raw span in one answer, well within the server's message limit.
+    fleet.raw_part_samples = max(1000, int(nc.max_payload * 0.6) // 32)
     return nc, ingestor
 
 

@@ -27,7 +27,7 @@ from dcmonitor.service.batch import Batch
 from dcmonitor.service.commit import Commit, GroupCommitter
 from dcmonitor.service.live import LiveHub
 from dcmonitor.service.metrics import Metrics
-from dcmonitor.service.raw_buffer import RawBuffer
+from dcmonitor.service.raw_buffer import RawBuffer, check_span
 from dcmonitor.service.refusals import DriveExists, DriveNotFound, refusal
 from dcmonitor.service.runtime import DriveRuntime
 from dcmonitor.service.schemas import DriveConfig, Estimate, IngestAck
@@ -38,6 +38,9 @@ log = logging.getLogger("dcmonitor.fleet")
 #: millisecond per thousand samples: less than a hop to a worker thread costs under
 #: load); longer ones on a worker thread, so that no batch holds up the others.
 INLINE_SAMPLES = 20_000
+#: Raw samples in one part of a span a scale-out worker sends (32 bytes each in its
+#: answer: float64 t, va, ia in base64; NATS's default message limit is 1 MB).
+RAW_PART_SAMPLES = 20_000
 
 
 class Fleet:
@@ -84,6 +87,9 @@ class Fleet:
         #: Sends a command about a drive owned elsewhere to its owner (a scale-out worker,
         #: or another process of a sharded service) and returns its answer (else None).
         self.command: Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]] | None = None
+        #: Scale-out: the samples of raw data one answer of a worker may carry (its
+        #: messages are limited in size); a span comes in parts of this many.
+        self.raw_part_samples = RAW_PART_SAMPLES
 
     def _build(self, drive_id: str, config: DriveConfig, created_at: float | None,
                hot: bool = False) -> DriveRuntime:  # fmt: skip
@@ -175,18 +181,26 @@ class Fleet:
                 if self._drives.get(drive_id) is rt:
                     del self._drives[drive_id]
 
-    async def forget_if_changed(self, drive_id: str) -> None:
-        """Drop the drive's runtime if its stored record is not the one it runs with
-        (reconfigured elsewhere, or deleted): it is adopted afresh with its next batch. A
-        change this fleet made itself, such as a calibration it recorded, keeps it."""
+    async def follow_record(self, drive_id: str) -> None:
+        """The drive's record changed elsewhere (a scale-out worker hears it from an API
+        node): a drive reconfigured or commissioned goes on under its new configuration
+        as :meth:`reconfigure` would (the thermal memory and the raw samples stay); a
+        drive deleted, or created anew under its id, is dropped, adopted afresh with its
+        next batch. A change this fleet made itself, such as a calibration it recorded,
+        changes nothing."""
         rt = self._drives.get(drive_id)
         if rt is None:
             return
         rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
-        if (rec is not None and rec.created_at == rt.created_at
-                and DriveConfig.model_validate(rec.config) == rt.config):  # fmt: skip
+        if rec is None or rec.created_at != rt.created_at:
+            await self.forget([drive_id])
             return
-        await self.forget([drive_id])
+        config = DriveConfig.model_validate(rec.config)
+        if config == rt.config:
+            return
+        async with rt.lock:  # after a batch in progress
+            if self._drives.get(drive_id) is rt:
+                self._drives[drive_id] = self._carried_over(rt, config)
 
     def runtime(self, drive_id: str) -> DriveRuntime:
         try:
@@ -236,15 +250,37 @@ class Fleet:
     async def raw_window(self, drive_id: str, start: float, end: float
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         """The drive's raw samples in [start, end], epoch s (copies; :class:`SpanError`)."""
-        if self.route and self.command is not None and not self._mine(drive_id):
-            got = await self.command(drive_id, {"op": "raw", "start": start, "end": end})
-            arrays = codec.decode(got["arrays"])
-            return arrays["t"], arrays["va"], arrays["ia"]
+        if self.command is not None and not self._mine(drive_id):
+            if self.route:  # another process of this service: one answer
+                got = await self.command(drive_id, {"op": "raw", "start": start, "end": end})
+                arrays = codec.decode(got["arrays"])
+                return arrays["t"], arrays["va"], arrays["ia"]
+            return await self._raw_in_parts(drive_id, start, end)
         rt = await self._locked(drive_id)
         try:
             return rt.raw.window(start, end)
         finally:
             rt.lock.release()
+
+    async def _raw_in_parts(self, drive_id: str, start: float, end: float
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """:meth:`raw_window` of a scale-out worker's drive, asked for in parts of
+        :attr:`raw_part_samples` (a message each) and checked whole here."""
+        assert self.command is not None
+        parts: list[dict[str, np.ndarray]] = []
+        got_n = 0
+        while True:
+            got = await self.command(drive_id, {"op": "raw_part", "start": start, "end": end,
+                                                "skip": got_n,
+                                                "limit": self.raw_part_samples})  # fmt: skip
+            part = codec.decode(got["arrays"])
+            parts.append(part)
+            got_n += part["t"].size
+            if part["t"].size < self.raw_part_samples:
+                break
+        t, va, ia = (np.concatenate([p[k] for p in parts]) for k in ("t", "va", "ia"))
+        check_span(t, start, end)
+        return t, va, ia
 
     async def declare_cold(self, drive_id: str) -> None:
         """An admin says the motor is at ambient now: calibrate Ra0 from its next run."""
@@ -287,6 +323,16 @@ class Fleet:
         if op == "raw":
             t, va, ia = await self.raw_window(drive_id, float(request["start"]),
                                               float(request["end"]))  # fmt: skip
+            return {"arrays": codec.encode({"t": t, "va": va, "ia": ia})}
+        if op == "raw_part":
+            start, end = float(request["start"]), float(request["end"])
+            rt = await self._locked(drive_id)
+            try:
+                rt.raw.check_held(start, end)
+                t, va, ia = rt.raw.samples(start, end, int(request["skip"]),
+                                           int(request["limit"]))  # fmt: skip
+            finally:
+                rt.lock.release()
             return {"arrays": codec.encode({"t": t, "va": va, "ia": ia})}
         if op == "reconfigure":
             return _record_out(await self.reconfigure(drive_id, request["patch"]))
@@ -366,7 +412,17 @@ class Fleet:
         config = DriveConfig.model_validate(base | patch)
         rec = DriveRecord(drive_id, config.model_dump(mode="json"), stored.created_at,
                           time.time())  # fmt: skip
-        new = self._build(drive_id, config, stored.created_at)
+        new = self._carried_over(rt, config)
+        await anyio.to_thread.run_sync(self._store.update_drive, rec, events)
+        self._drives[drive_id] = new
+        await self._changed(drive_id)
+        return rec
+
+    def _carried_over(self, rt: DriveRuntime, config: DriveConfig) -> DriveRuntime:
+        """A runtime of ``config`` that goes on from ``rt`` (its lock too): the thermal
+        memory, the cooling detector's learnt model, the refinement (for the same motor),
+        alarms, an armed calibration, the recent and raw samples and the seqs."""
+        new = self._build(rt.drive_id, config, rt.created_at)
         new.alarm_state = rt.alarm_state
         new.recent, new.mean_current_a = rt.recent, rt.mean_current_a
         new.applied = rt.applied
@@ -382,11 +438,9 @@ class Fleet:
         new.cold = rt.cold  # an armed calibration (and its window) stays armed
         new.raw = rt.raw
         new.last_seq = rt.last_seq
-        await anyio.to_thread.run_sync(self._store.update_drive, rec, events)
+        new.ra0_replaced = rt.ra0_replaced
         new.lock = rt.lock
-        self._drives[drive_id] = new
-        await self._changed(drive_id)
-        return rec
+        return new
 
     async def delete(self, drive_id: str) -> None:
         if self.route and self.command is not None and not self._mine(drive_id):
@@ -441,7 +495,7 @@ class Fleet:
         """The span of raw samples the drive's runtime holds (``raw``: [start, end] epoch s,
         or None) and its last sample's time (``last_t``, epoch s, or None); in a sharded
         service its owner's."""
-        if self.route and self.command is not None and not self._mine(drive_id):
+        if self.command is not None and not self._mine(drive_id):
             self.runtime(drive_id)  # an unknown drive: 404 here
             return await self.command(drive_id, {"op": "held"})
         rt = self.runtime(drive_id)

@@ -58,6 +58,13 @@ class RawBuffer:
     def window(self, start: float, end: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Samples with ``start <= t <= end`` as float64 (t, va, ia); the span must be held
         whole and without gaps (a gap would read as a step of the test)."""
+        self.check_held(start, end)
+        t, va, ia = self.samples(start, end)
+        check_span(t, start, end)
+        return t, va, ia
+
+    def check_held(self, start: float, end: float) -> None:
+        """:class:`SpanError` unless ``[start, end]`` (epoch s) is within what is held."""
         if not end > start:
             raise SpanError("end", f"end ({end}) must be after start ({start})")
         held = self.extent()
@@ -72,32 +79,50 @@ class RawBuffer:
                 "start" if start < held[0] else "end",
                 f"the drive holds raw samples from {held[0]:.3f} to {held[1]:.3f} (epoch s) only",
             )
+
+    def samples(self, start: float, end: float, skip: int = 0,
+                limit: int | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:  # fmt: skip
+        """The held samples with ``start <= t <= end`` (t, va, ia as float64), unchecked:
+        from the ``skip``-th of them, at most ``limit`` (a span sent in parts)."""
         ts, vs, cs = [], [], []
+        room = limit if limit is not None else -1
         for t0, dt, va, ia in self._parts:
+            if room == 0:
+                break
             if t0 + dt * (va.size - 1) < start or t0 > end:
                 continue
             tt = t0 + dt * np.arange(va.size)
-            keep = (tt >= start) & (tt <= end)
+            keep = np.flatnonzero((tt >= start) & (tt <= end))
+            if skip >= keep.size:
+                skip -= keep.size
+                continue
+            keep = keep[skip:] if room < 0 else keep[skip : skip + room]
+            skip = 0
+            if room > 0:
+                room -= keep.size
             ts.append(tt[keep])
             vs.append(va[keep].astype(np.float64))
             cs.append(ia[keep].astype(np.float64))
-        if sum(x.size for x in ts) < 2:
-            raise SpanError("span", f"fewer than two samples between {start} and {end} "
-                            "(epoch s)")  # fmt: skip
-        t = np.asarray(np.concatenate(ts), dtype=np.float64)
-        if t.size > 2:
-            step = np.diff(t)
-            dt = float(np.median(step))
-            gap = np.flatnonzero(step > 1.5 * dt)
-            if gap.size:
-                k = int(gap[0])
-                raise SpanError(
-                    "span",
-                    f"a gap of {step[k]:.3f} s in the samples at "
-                    f"{t[k]:.3f} (epoch s): choose a span without one",
-                )
-        return (
-            t,
-            np.asarray(np.concatenate(vs), np.float64),
-            np.asarray(np.concatenate(cs), np.float64),
-        )
+        if not ts:
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        return (np.asarray(np.concatenate(ts), dtype=np.float64),
+                np.asarray(np.concatenate(vs), np.float64),
+                np.asarray(np.concatenate(cs), np.float64))  # fmt: skip
+
+
+def check_span(t: FloatArray, start: float, end: float) -> None:
+    """:class:`SpanError` if the samples at ``t`` (s) are fewer than two or have a gap."""
+    if t.size < 2:
+        raise SpanError("span", f"fewer than two samples between {start} and {end} "
+                        "(epoch s)")  # fmt: skip
+    if t.size > 2:
+        step = np.diff(t)
+        dt = float(np.median(step))
+        gap = np.flatnonzero(step > 1.5 * dt)
+        if gap.size:
+            k = int(gap[0])
+            raise SpanError(
+                "span",
+                f"a gap of {step[k]:.3f} s in the samples at "
+                f"{t[k]:.3f} (epoch s): choose a span without one",
+            )

@@ -48,6 +48,7 @@ from nats.js.kv import KeyValue
 from dcmonitor.service.batch import binary_header, parse_binary
 from dcmonitor.service.fleet import Fleet, outcome
 from dcmonitor.service.jetstream import bus
+from dcmonitor.service.raw_buffer import SpanError
 from dcmonitor.service.refusals import DriveNotFound, refusal
 from dcmonitor.service.settings import Settings
 from dcmonitor.service.store import DataEvent, Fenced, Store, StoreError, StreamPosition
@@ -94,8 +95,8 @@ class Worker:
             await bus.ensure_stream(js, s)
             kv = await bus.leases(js, s.lease_s)
 
-            async def changed(msg: Any) -> None:  # reconfigured elsewhere: adopt it afresh
-                await self.fleet.forget_if_changed(msg.data.decode())
+            async def changed(msg: Any) -> None:  # created, reconfigured, deleted elsewhere
+                await self.fleet.follow_record(msg.data.decode())
 
             async def tell(drive_id: str) -> None:  # a calibration recorded here
                 await nc.publish(bus.CHANGED, drive_id.encode())
@@ -323,6 +324,8 @@ class Worker:
             reply: dict[str, Any] = {"result": await self.fleet.serve_command(drive_id, request)}
         except DriveNotFound as e:
             reply = {"error": str(e), "status": 404}
+        except SpanError as e:  # a raw span the drive does not hold: the node's 422
+            reply = {"error": str(e), "status": 422, "field": e.field}
         except Exception as e:  # noqa: BLE001 (the asking node reports it)
             reply = {"error": f"{type(e).__name__}: {e}", "status": 500}
         try:
