@@ -391,3 +391,48 @@ def test_a_stream_made_anew_after_nats_lost_its_files_is_applied_from_its_start(
     for d in DRIVES:
         stats = cluster.store.ingest_stats(d)
         assert stats is not None and (stats.last_seq, stats.batches) == (7, 8)
+
+
+def _send_retrying(node: Any, run: SyntheticRun, seqs: range) -> None:
+    """As a gateway does: a 503 (NATS reconnecting) is sent again, for up to 30 s."""
+    for seq in seqs:
+        for d in DRIVES:
+            deadline = time.monotonic() + 30.0
+            while True:
+                r = node.http.post(f"/api/v1/drives/{d}/samples", json=run.batch(seq, n=N))
+                if r.status_code == 200 or time.monotonic() > deadline:
+                    break
+                assert r.status_code == 503, r.text
+                time.sleep(0.2)
+            assert r.status_code == 200, r.text
+
+
+def _lose_nats_files(cluster: Cluster) -> None:
+    cluster.nats.kill()
+    shutil.rmtree(cluster.nats.store_dir)
+    cluster.nats.start()
+
+
+def test_running_nodes_and_workers_make_a_lost_stream_anew(
+    cluster: Cluster, run: SyntheticRun
+) -> None:
+    """NATS comes back without its files while the processes keep running. First with no
+    worker up: the node's next publish finds no stream and makes it anew. Then with a
+    worker running through the loss: it makes the lease bucket anew and claims its
+    partitions on the new stream's identity. Every batch acknowledged is applied."""
+    node = cluster.node()
+    _create(node)
+    first = cluster.worker()
+    _send(node, run, range(0, 2))
+    cluster.wait_for("the first batches applied", lambda: _applied(cluster, 2), 90.0)
+    first.stop()
+    _lose_nats_files(cluster)
+    _send_retrying(node, run, range(2, 4))  # only the node can make the stream now
+    cluster.worker()
+    cluster.wait_for("the batches since applied", lambda: _applied(cluster, 4), 90.0)
+    _lose_nats_files(cluster)  # again, the worker running
+    _send_retrying(node, run, range(4, 8))
+    cluster.wait_for("the new stream's batches applied", lambda: _applied(cluster, 8), 90.0)
+    for d in DRIVES:
+        stats = cluster.store.ingest_stats(d)
+        assert stats is not None and (stats.last_seq, stats.batches) == (7, 8)

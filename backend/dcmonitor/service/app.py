@@ -90,7 +90,8 @@ async def _scale_out(settings: Settings, store: Store, fleet: Fleet) -> tuple[An
     assert settings.nats_url is not None
     nc, js = await bus.connect(settings.nats_url, "dcmonitor-api")
     await bus.ensure_stream(js, settings)
-    ingestor = StreamIngest(js, store, settings.partitions, settings.max_batch_samples)
+    ingestor = StreamIngest(js, store, settings.partitions, settings.max_batch_samples,
+                            ensure=lambda: bus.ensure_stream(js, settings))  # fmt: skip
     ingestor.metrics = fleet.metrics
 
     loaded = {d: fleet.runtime(d) for d in fleet.ids()}  # resumed from their checkpoints

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Awaitable, Callable
 
 import anyio.to_thread
 import nats.errors
 from nats.js import JetStreamContext
-from nats.js.errors import APIError
+from nats.js.errors import APIError, NoStreamResponseError
 
 from dcmonitor.service import ingest
 from dcmonitor.service.batch import Batch, encode_binary
@@ -41,8 +42,10 @@ class StreamIngest:
     ingest routes, the WebSocket and MQTT use instead of the fleet)."""
 
     def __init__(self, js: JetStreamContext, store: Store, partitions: int,
-                 max_batch_samples: int) -> None:  # fmt: skip
-        self._js, self._store = js, store
+                 max_batch_samples: int,
+                 ensure: Callable[[], Awaitable[None]] | None = None) -> None:  # fmt: skip
+        """``ensure``: makes the stream (again), for a publish that no stream took."""
+        self._js, self._store, self._ensure = js, store, ensure
         self._partitions, self._max_batch = partitions, max_batch_samples
         #: Drives found in the store: when (monotonic s), and their records' creation time.
         self._known: dict[str, tuple[float, float]] = {}
@@ -113,12 +116,22 @@ class StreamIngest:
         self.check(drive_id, batch)
         headers = {"Nats-Msg-Id": bus.message_id(drive_id, batch.seq, created),
                    bus.DRIVE_HEADER: drive_id, bus.CREATED_HEADER: repr(created)}  # fmt: skip
+        subject = bus.subject(bus.partition_of(drive_id, self._partitions))
+        data = encode_binary(batch)
         try:
-            ack = await self._js.publish(bus.subject(bus.partition_of(drive_id, self._partitions)),
-                                         encode_binary(batch), timeout=PUBLISH_TIMEOUT_S,
-                                         stream=bus.STREAM, headers=headers)  # fmt: skip
-        except (nats.errors.Error, APIError, TimeoutError) as e:
-            self.count_rejected("storage")
+            try:
+                ack = await self._js.publish(subject, data, timeout=PUBLISH_TIMEOUT_S,
+                                             stream=bus.STREAM, headers=headers)  # fmt: skip
+            except NoStreamResponseError:
+                if self._ensure is None:
+                    raise
+                # No stream takes the subject: NATS lost its files and came back empty.
+                # Made anew (the workers claim its partitions afresh), and once more.
+                await self._ensure()
+                ack = await self._js.publish(subject, data, timeout=PUBLISH_TIMEOUT_S,
+                                             stream=bus.STREAM, headers=headers)  # fmt: skip
+        except (nats.errors.Error, APIError, TimeoutError, ValueError) as e:  # (ValueError:
+            self.count_rejected("storage")  # a stream of another partition count there now)
             raise StreamUnavailable(f"stream: {type(e).__name__} {e}".strip()) from e
         if self.metrics is not None:
             self.metrics.ingested(bool(ack.duplicate), batch.size, transport,

@@ -112,6 +112,10 @@ class Worker:
                 except (nats.errors.Error, TimeoutError, KeyWrongLastSequenceError) as e:
                     log.warning("worker %s: lease round failed: %s", self.id, e)
                     try:  # expired, or renewed without our hearing: announce ourselves anew
+                        # (the stream and the bucket made anew if NATS lost its files: the
+                        # partitions are then taken on the new stream's identity)
+                        await bus.ensure_stream(js, s)
+                        kv = await bus.leases(js, s.lease_s)
                         me = await kv.put(f"w-{self.id}", b"1")
                     except (nats.errors.Error, TimeoutError) as again:
                         log.warning("worker %s: not registered: %s", self.id, again)
