@@ -150,3 +150,26 @@ def test_a_restart_during_the_calibration_window_goes_on_with_it(
         _stream(c, cold, t0)
         (straight,) = _events(c, "calibration")
     assert event["factor"] == straight["factor"] and event["reason"] == "new drive"
+
+
+def test_a_declared_cold_start_survives_a_restart_before_the_next_batch(
+    tmp_path: Path, cold: Simulation
+) -> None:
+    """The admin declares the motor cold and the service restarts before any batch: the
+    arm is in the checkpoint already, and the next run calibrates."""
+    url = f"sqlite:///{tmp_path / 'declared.db'}"
+    t0 = time.time() - 2 * DURATION_S - 60.0
+    warm_run = dataclasses.replace(cold, t=cold.t[:BATCH], va=cold.va[:BATCH],
+                                   ia=cold.ia[:BATCH])  # fmt: skip
+    with api_client(url) as c:
+        authorized(c)
+        r = c.post("/api/v1/drives", json={"id": "m1", "cold_at_creation": False})
+        assert r.status_code == 201
+        _stream(c, warm_run, t0)  # no calibration: registered warm
+        assert c.post("/api/v1/drives/m1/cold").status_code == 202
+    with api_client(url) as c:
+        authorized(c)
+        _stream(c, cold, t0 + DURATION_S + 10.0, first_seq=100)
+        events = _events(c, "calibration")
+        assert [e["reason"] for e in events] == ["declared cold"]
+        assert events[0]["factor"] == pytest.approx(1.06, abs=0.006)

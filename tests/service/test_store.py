@@ -708,6 +708,22 @@ def test_postgres_a_delete_waits_for_a_workers_commit_for_the_drive_and_removes_
             store.close()
 
 
+def test_a_snapshot_is_saved_between_batches_only_at_its_seq(backend: Backend) -> None:
+    store = backend.open()
+    try:
+        store.create_drive(DriveRecord("a", {"name": ""}, 1.0, 1.0))
+        assert not store.save_snapshot("a", 0, {"armed": True})  # no checkpoint yet
+        store.commit_batch("a", 3, [_row(T0)], {"seq": 3}, samples=10)
+        assert store.save_snapshot("a", 3, {"seq": 3, "armed": True})
+        assert store.checkpoint("a") == (3, {"seq": 3, "armed": True})
+        assert not store.save_snapshot("a", 2, {"stale": True})  # a batch after it is in
+        assert store.checkpoint("a") == (3, {"seq": 3, "armed": True})
+        stats = store.ingest_stats("a")
+        assert stats is not None and (stats.batches, stats.samples) == (1, 10)  # not counted
+    finally:
+        store.close()
+
+
 def test_a_write_queued_after_close_fails_at_once(backend: Backend) -> None:
     """A write that reaches a closed store (an event loop's group handed over during
     shutdown) is refused, not left waiting for a writer thread that has ended."""

@@ -290,6 +290,14 @@ class Fleet:
         rt = await self._locked(drive_id)
         try:
             rt.cold.arm("declared cold")
+            # In the checkpoint now, not with the next batch: a restart or a takeover
+            # before it keeps the arm (a drive with no batch yet has no checkpoint).
+            if rt.last_seq is not None and not await anyio.to_thread.run_sync(
+                self._store.save_snapshot, drive_id, rt.last_seq, checkpoint.compose(rt)
+            ):
+                log.warning("drive %s: declared cold, not in its checkpoint (a batch of "
+                            "another process is committed after seq %d)", drive_id,
+                            rt.last_seq)  # fmt: skip
         finally:
             rt.lock.release()
 

@@ -218,6 +218,12 @@ class Store(Protocol):
         """(last applied seq, estimator snapshot) of a drive."""
         ...
 
+    def save_snapshot(self, drive_id: str, seq: int, snapshot: dict[str, Any]) -> bool:
+        """Replace the snapshot of the drive's checkpoint where it is still at ``seq`` (a
+        change of the runtime between batches, such as an arm by declare-cold); False if
+        there is none, or a batch after ``seq`` is committed already."""
+        ...
+
     def history(self, drive_id: str, start: float, end: float) -> list[HistoryRow]: ...
     def duty(self, drive_id: str, start: float, end: float) -> tuple[Any, Any, Any]:
         """The history rows' ``t`` (epoch s), ``current_rms_a`` (A) and ``speed_rad_s``

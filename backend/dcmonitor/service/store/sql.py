@@ -545,6 +545,16 @@ class SqlStore(webhooks.WebhookStore):
         )
         return None if row is None else (int(row[0]), codec.decode(row[1]))
 
+    def save_snapshot(self, drive_id: str, seq: int, snapshot: dict[str, Any]) -> bool:
+        text = codec.encode(snapshot)
+
+        def fn(c: Conn) -> bool:
+            cur = c.execute("UPDATE checkpoints SET snapshot = ? WHERE drive_id = ? AND seq = ?",
+                            (text, drive_id, seq))  # fmt: skip
+            return bool(cur.rowcount == 1)
+
+        return self._write(fn)
+
     def history_buckets(
         self, drive_id: str, start: float, end: float, max_points: int
     ) -> dict[str, list[Any]]:
