@@ -367,6 +367,23 @@ def test_a_worker_with_another_partition_count_refuses_to_start(cluster: Cluster
     assert "partitions: 4" in out.stderr and "DCMONITOR_PARTITIONS" in out.stderr
 
 
+def _applying(cluster: Cluster, run: SyntheticRun, batches: int) -> tuple[Any, Any]:
+    """A node and a worker, the drives created and their first ``batches`` applied."""
+    node = cluster.node()
+    _create(node)
+    worker = cluster.worker()
+    _send(node, run, range(0, batches))
+    cluster.wait_for("the first batches applied", lambda: _applied(cluster, batches), 90.0)
+    return node, worker
+
+
+def _lose_nats_files(cluster: Cluster) -> None:
+    """kill -9 and start again without its files (the disk lost)."""
+    cluster.nats.kill()
+    shutil.rmtree(cluster.nats.store_dir)
+    cluster.nats.start()
+
+
 def test_a_stream_made_anew_after_nats_lost_its_files_is_applied_from_its_start(
     cluster: Cluster, run: SyntheticRun
 ) -> None:
@@ -374,16 +391,10 @@ def test_a_stream_made_anew_after_nats_lost_its_files_is_applied_from_its_start(
     number messages and lease revisions from 1 again. The workers must neither skip the new
     stream's batches as applied (PostgreSQL's positions are the old stream's) nor be
     fenced for good by the old epochs."""
-    node = cluster.node()
-    _create(node)
-    worker = cluster.worker()
-    _send(node, run, range(0, 4))
-    cluster.wait_for("the first batches applied", lambda: _applied(cluster, 4), 90.0)
+    node, worker = _applying(cluster, run, 4)
     worker.stop()
     node.stop()
-    cluster.nats.kill()
-    shutil.rmtree(cluster.nats.store_dir)  # the files lost
-    cluster.nats.start()
+    _lose_nats_files(cluster)
     node.start()  # it makes the stream anew
     cluster.worker()
     _send(node, run, range(4, 8))
@@ -407,12 +418,6 @@ def _send_retrying(node: Any, run: SyntheticRun, seqs: range) -> None:
             assert r.status_code == 200, r.text
 
 
-def _lose_nats_files(cluster: Cluster) -> None:
-    cluster.nats.kill()
-    shutil.rmtree(cluster.nats.store_dir)
-    cluster.nats.start()
-
-
 def test_running_nodes_and_workers_make_a_lost_stream_anew(
     cluster: Cluster, run: SyntheticRun
 ) -> None:
@@ -420,11 +425,7 @@ def test_running_nodes_and_workers_make_a_lost_stream_anew(
     worker up: the node's next publish finds no stream and makes it anew. Then with a
     worker running through the loss: it makes the lease bucket anew and claims its
     partitions on the new stream's identity. Every batch acknowledged is applied."""
-    node = cluster.node()
-    _create(node)
-    first = cluster.worker()
-    _send(node, run, range(0, 2))
-    cluster.wait_for("the first batches applied", lambda: _applied(cluster, 2), 90.0)
+    node, first = _applying(cluster, run, 2)
     first.stop()
     _lose_nats_files(cluster)
     _send_retrying(node, run, range(2, 4))  # only the node can make the stream now
