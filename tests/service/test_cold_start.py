@@ -172,3 +172,19 @@ def test_a_gap_or_a_reconfiguration_during_the_window_ends_it_refused(cold: Simu
     moved = CONFIGURED.model_copy(update={"Ra0": 3.6})
     o = cal.feed(cold.t[s], cold.va[s], cold.ia[s], moved, SETTINGS, 20.0)
     assert o is not None and not o.applied and "reconfigured" in o.message
+
+
+def test_the_calibration_does_not_depend_on_the_batch_length(cold: Simulation) -> None:
+    """100 ms batches (a row every tenth) calibrate as 1 s batches do, and the window's
+    state stays one array of 1 s rows, not a block per batch."""
+    (long_batches,) = _feed(ColdCalibrator(armed_reason="new drive"), cold)
+    cal = ColdCalibrator(armed_reason="new drive")
+    outcomes = []
+    for lo in range(0, cold.t.size, 100):
+        s = slice(lo, lo + 100)
+        o = cal.feed(cold.t[s], cold.va[s], cold.ia[s], CONFIGURED, SETTINGS, 20.0)
+        if cal._window is not None:  # the window's own state: its rows in one array
+            assert len(cal._window._rows) <= 1
+        if o is not None:
+            outcomes.append(o)
+    assert outcomes == [long_batches]

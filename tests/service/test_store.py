@@ -487,7 +487,7 @@ def test_a_reconfiguration_and_its_event_land_together(backend: Backend) -> None
     store = backend.open()
     store.create_drive(DriveRecord("a", {"name": "old"}, 1.0, 1.0))
     event = DataEvent(2.0, "commissioned", {"changes": {"Ra0": [3.43, 3.5]}})
-    store.update_drive(DriveRecord("a", {"name": "new"}, 1.0, 2.0), [event])
+    assert store.update_drive(DriveRecord("a", {"name": "new"}, 1.0, 2.0), [event])
     rec = store.get_drive("a")
     assert rec is not None and rec.config == {"name": "new"} and rec.updated_at == 2.0
     assert store.events("a", 0.0, 10.0) == [event]
@@ -665,7 +665,7 @@ def test_a_reconfiguration_read_before_the_drive_was_made_anew_changes_nothing(
         assert store.delete_drive("a")
         store.create_drive(DriveRecord("a", {"name": "new"}, 2.0, 2.0))
         event = DataEvent(3.0, "commissioned", {"changes": {}})
-        store.update_drive(DriveRecord("a", {"name": "stale"}, 1.0, 3.0), [event])
+        assert not store.update_drive(DriveRecord("a", {"name": "stale"}, 1.0, 3.0), [event])
         rec = store.get_drive("a")
         assert rec is not None and rec.config == {"name": "new"} and rec.updated_at == 2.0
         assert store.events("a", 0.0, 10.0) == []

@@ -212,9 +212,11 @@ class ColdStartWindow:
         end = int(np.searchsorted(t, self.end_s, side="right"))
         if end > 0:
             rows = self._est.process(t[:end], va[:end], ia[:end], every_s=1.0)
-            obs = rows.observable.astype(np.float64)
-            self._rows.append(np.vstack([rows.t_s, rows.ia_rms_a, rows.omega_mean_rad_s,
-                                         rows.theta_k, obs]))  # fmt: skip
+            if rows.t_s.size:  # one array kept (a row a second), however short the batches
+                obs = rows.observable.astype(np.float64)
+                new = np.vstack([rows.t_s, rows.ia_rms_a, rows.omega_mean_rad_s,
+                                 rows.theta_k, obs])  # fmt: skip
+                self._rows = [np.hstack([*self._rows, new])]
             self.last_t_s = float(t[end - 1])
         return t.size > 0 and float(t[-1]) >= self.end_s
 

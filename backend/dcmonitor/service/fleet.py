@@ -191,16 +191,22 @@ class Fleet:
         rt = self._drives.get(drive_id)
         if rt is None:
             return
-        rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
-        if rec is None or rec.created_at != rt.created_at:
-            await self.forget([drive_id])
-            return
-        config = DriveConfig.model_validate(rec.config)
-        if config == rt.config:
-            return
-        async with rt.lock:  # after a batch in progress
-            if self._drives.get(drive_id) is rt:
-                self._drives[drive_id] = self._carried_over(rt, config)
+        async with rt.lock:  # after a batch in progress, and its record write
+            if self._drives.get(drive_id) is not rt:
+                return
+            rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
+            if rec is None or rec.created_at != rt.created_at:
+                del self._drives[drive_id]  # adopted afresh with its next batch
+                return
+            config = _keeping_calibration(DriveConfig.model_validate(rec.config), rt)
+            if config == rt.config:
+                return
+            new = self._carried_over(rt, config)
+            # A calibration the record lost (overwritten by a change made from the record
+            # before it): written again after the next batch.
+            new.config_changed = rt.config_changed or config.motor.Ra0 != (
+                DriveConfig.model_validate(rec.config).motor.Ra0)  # fmt: skip
+            self._drives[drive_id] = new
 
     def runtime(self, drive_id: str) -> DriveRuntime:
         try:
@@ -421,7 +427,8 @@ class Fleet:
         rec = DriveRecord(drive_id, config.model_dump(mode="json"), stored.created_at,
                           time.time())  # fmt: skip
         new = self._carried_over(rt, config)
-        await anyio.to_thread.run_sync(self._store.update_drive, rec, events)
+        if not await anyio.to_thread.run_sync(self._store.update_drive, rec, events):
+            raise DriveNotFound(drive_id)  # deleted (or created anew) since it was read
         self._drives[drive_id] = new
         await self._changed(drive_id)
         return rec
@@ -447,6 +454,7 @@ class Fleet:
         new.raw = rt.raw
         new.last_seq = rt.last_seq
         new.ra0_replaced = rt.ra0_replaced
+        new.config_changed = rt.config_changed
         new.lock = rt.lock
         return new
 
@@ -485,6 +493,8 @@ class Fleet:
             return
         cur = self._drives.get(drive_id)
         config = DriveConfig.model_validate(rec.config)
+        if cur is not None and cur.created_at != rec.created_at and self.remote is not None:
+            self.remote.pop(drive_id, None)  # the former drive's estimate
         if cur is None or cur.config != config or cur.created_at != rec.created_at:
             rt = self._build(drive_id, config, rec.created_at)
             if cur is not None:
@@ -606,6 +616,19 @@ class Fleet:
                              estimate=est)  # fmt: skip
         finally:
             rt.lock.release()
+
+
+def _keeping_calibration(config: DriveConfig, rt: DriveRuntime) -> DriveConfig:
+    """``config`` read from the store, with ``rt``'s calibrated Ra0 where the record
+    still holds the Ra0 that calibration replaced (the record was changed from a copy
+    read before the calibration was written; :func:`checkpoint.adopt_ra0`'s rule)."""
+    ra0 = rt.config.motor.Ra0
+    if rt.ra0_replaced is None or config.motor.Ra0 != rt.ra0_replaced or ra0 == rt.ra0_replaced:
+        return config
+    motor = config.motor.model_copy(update={"Ra0": ra0})
+    settings = config.estimator.model_copy(
+        update={"ra0_relative_sd": rt.config.estimator.ra0_relative_sd})  # fmt: skip
+    return config.model_copy(update={"motor": motor, "estimator": settings})
 
 
 def _record_out(rec: DriveRecord) -> dict[str, Any]:

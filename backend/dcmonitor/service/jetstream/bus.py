@@ -36,7 +36,8 @@ COMMANDS = "dcm.cmd"
 #: How long an API node waits for the owner's answer, s.
 COMMAND_TIMEOUT_S = 5.0
 #: A drive created, reconfigured or deleted on some node: its id. API nodes follow the
-#: store's record; workers drop the runtime and adopt it afresh with its next batch.
+#: store's record; workers go on under the new configuration (a drive deleted or
+#: created anew: its runtime dropped, adopted afresh with its next batch).
 CHANGED = "dcm.drives.changed"
 DRIVE_HEADER = "dcm-drive"
 #: The creation time (epoch s, ``repr`` of the float) of the drive record a batch was

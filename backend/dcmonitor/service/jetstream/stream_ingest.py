@@ -51,6 +51,7 @@ class StreamIngest:
         self._known: dict[str, tuple[float, float]] = {}
         self._looking: dict[str, asyncio.Future[float | None]] = {}
         self._changes: dict[str, int] = {}  # forget()s per drive: a lookup begun before one
+        self._ensuring, self._ensured = asyncio.Lock(), 0
         self.metrics: Metrics | None = None
 
     async def exists(self, drive_id: str) -> bool:
@@ -68,29 +69,35 @@ class StreamIngest:
         if pending is None:
             pending = asyncio.ensure_future(self._look_up(drive_id))
             self._looking[drive_id] = pending
-            pending.add_done_callback(lambda f: self._looked_up(drive_id, f))
+            pending.add_done_callback(lambda _: self._looking.pop(drive_id, None))
         return await asyncio.shield(pending)
 
     async def _look_up(self, drive_id: str) -> float | None:
-        mark = self._changes.get(drive_id, 0)
-        rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
-        if mark != self._changes.get(drive_id, 0):  # changed meanwhile: may be stale
-            return await self._created_at(drive_id)
+        while True:  # read again if it changed meanwhile (the read may be stale)
+            mark = self._changes.get(drive_id, 0)
+            rec = await anyio.to_thread.run_sync(self._store.get_drive, drive_id)
+            if mark == self._changes.get(drive_id, 0):
+                break
         if rec is None:
             self._known.pop(drive_id, None)
             return None
         self._known[drive_id] = (time.monotonic(), rec.created_at)
         return rec.created_at
 
-    def _looked_up(self, drive_id: str, fut: asyncio.Future[float | None]) -> None:
-        if self._looking.get(drive_id) is fut:  # not a lookup begun after a forget()
-            del self._looking[drive_id]
+    async def _ensure_once(self) -> None:
+        """The stream made anew, once for the publishes in flight (they wait for it)."""
+        assert self._ensure is not None
+        seen = self._ensured
+        async with self._ensuring:
+            if self._ensured == seen:  # not made by another while this one waited
+                await self._ensure()
+                self._ensured += 1
 
     def forget(self, drive_id: str) -> None:
-        """The drive was created, reconfigured or deleted somewhere: look it up again."""
+        """The drive was created, reconfigured or deleted somewhere: look it up again (a
+        lookup under way reads again, its waiters kept in their order)."""
         self._changes[drive_id] = self._changes.get(drive_id, 0) + 1
         self._known.pop(drive_id, None)
-        self._looking.pop(drive_id, None)
 
     def check(self, drive_id: str, batch: Batch, after_t: float | None = None) -> None:
         ingest.check_stateless(batch, self._max_batch, after_t)
@@ -127,7 +134,7 @@ class StreamIngest:
                     raise
                 # No stream takes the subject: NATS lost its files and came back empty.
                 # Made anew (the workers claim its partitions afresh), and once more.
-                await self._ensure()
+                await self._ensure_once()
                 ack = await self._js.publish(subject, data, timeout=PUBLISH_TIMEOUT_S,
                                              stream=bus.STREAM, headers=headers)  # fmt: skip
         except (nats.errors.Error, APIError, TimeoutError, ValueError) as e:  # (ValueError:

@@ -17,10 +17,10 @@ their batches in stream order, exactly once.
   by its identity (:func:`bus.stream_identity`), and a partition recorded for another
   starts afresh at position and epoch 0 when taken: nothing of the new stream skipped,
   no claim fenced for good. Commits are fenced by the identity with the epoch, since the
-  new bucket's revisions repeat the old one's. Running processes do not make the stream
-  anew: restart the nodes and workers after NATS lost its files. Batches the old stream
-  held and no worker had applied are lost with its files (their ack meant "durable in
-  the stream").
+  new bucket's revisions repeat the old one's. Running workers make the stream and the
+  bucket anew at a failed lease round (and nodes at a publish no stream takes). Batches
+  the old stream held and no worker had applied are lost with its files (their ack
+  meant "durable in the stream").
 - **Order.** A partition's batches are applied one after another in stream order;
   partitions run concurrently, their commits grouped.
 """
@@ -292,14 +292,18 @@ class Worker:
 
     async def _same_drive(self, drive_id: str, created_at: float | None) -> bool:
         """Whether the drive's record is the one a batch was published for, its runtime
-        adopted for that record. A batch for an earlier record is a former drive's; a
-        runtime older than the batch's record is dropped and the record read again (the
-        notice of the change may not have come yet). :class:`DriveNotFound` if there is
+        adopted for that record. On a mismatch the store decides (the notice of a change
+        may have been missed, and the creation times come from the nodes' clocks): a
+        runtime of another record is dropped and the record adopted; a batch for another
+        record than the store's is a former drive's. :class:`DriveNotFound` if there is
         none."""
         rt = await self.fleet.adopt(drive_id)
         if created_at is None or rt.created_at == created_at:
             return True
-        if rt.created_at is not None and created_at < rt.created_at:
+        rec = await anyio.to_thread.run_sync(self.store.get_drive, drive_id)
+        if rec is None:
+            raise DriveNotFound(drive_id)
+        if rec.created_at != created_at:
             return False
         await self.fleet.forget([drive_id])
         return (await self.fleet.adopt(drive_id)).created_at == created_at

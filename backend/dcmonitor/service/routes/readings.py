@@ -14,6 +14,7 @@ from dcmonitor.service.deps import FleetDep, ForecastWindowS, ReadableDriveDep, 
 from dcmonitor.service.forecast import duty_forecast, forecast_motor
 from dcmonitor.service.history import to_csv, with_limits
 from dcmonitor.service.schemas import Estimate
+from dcmonitor.service.store import StoreError
 
 router = APIRouter(prefix="/api/v1/drives/{drive_id}", tags=["readings"])
 
@@ -122,9 +123,14 @@ async def get_ingest(drive: ReadableDriveDep, store: StoreDep, fleet: FleetDep) 
     """What was applied: ``last_seq``, ``batches`` and ``samples`` (each batch exactly once,
     counted in the same commit as its effect), and the last sample's time ``last_t`` (epoch s)."""
     stats = await anyio.to_thread.run_sync(store.ingest_stats, drive.drive_id)
+    try:
+        last_t = (await fleet.held(drive.drive_id))["last_t"]
+    except StoreError:  # scale-out, the drive's worker not answering (a takeover)
+        est = fleet.estimate(drive.drive_id)  # the newest it published
+        last_t = None if est is None else est.t
     return {"drive_id": drive.drive_id, "last_seq": stats.last_seq if stats else None,
             "batches": stats.batches if stats else 0, "samples": stats.samples if stats else 0,
-            "last_t": (await fleet.held(drive.drive_id))["last_t"]}  # fmt: skip
+            "last_t": last_t}  # fmt: skip
 
 
 @router.get("/events")

@@ -130,10 +130,10 @@ class Store(Protocol):
 
     def get_drive(self, drive_id: str) -> DriveRecord | None: ...
     def list_drives(self) -> list[DriveRecord]: ...
-    def update_drive(self, record: DriveRecord, events: list[DataEvent] | None = None) -> None:
+    def update_drive(self, record: DriveRecord, events: list[DataEvent] | None = None) -> bool:
         """Replace the drive's configuration and record ``events`` with it, atomically;
-        only where the stored record has ``record.created_at`` (a drive created anew
-        under the id since it was read is left alone)."""
+        only where the stored record has ``record.created_at`` (a drive deleted, or
+        created anew under the id, since it was read: nothing changes, False)."""
         ...
 
     def delete_drive(self, drive_id: str) -> bool: ...

@@ -20,7 +20,9 @@ from dcmonitor.service.store.sql import Conn, Dialect, SqlStore
 
 POSTGRES = Dialect("postgresql", (psycopg.Error,), begin="BEGIN", least="LEAST",
                    greatest="GREATEST", double="DOUBLE PRECISION",
-                   key_share=" FOR KEY SHARE")  # fmt: skip
+                   share_drives="SELECT pg_advisory_xact_lock_shared(724652,"
+                   " hashtext(id)) FROM unnest(?::text[]) AS u(id) ORDER BY id",
+                   lock_drive="SELECT pg_advisory_xact_lock(724652, hashtext(?))")  # fmt: skip
 SCHEMA_VERSION = 7
 MIGRATION_TRIES = 5
 _F = "DOUBLE PRECISION"

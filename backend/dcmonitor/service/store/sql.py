@@ -93,10 +93,13 @@ class Dialect:
     least: str  # scalar minimum of two values
     greatest: str  # scalar maximum of two values
     double: str  # the 64-bit float type, for casts
-    #: Appended to a SELECT of drive rows in a batch's transaction: a lock that a
-    #: concurrent delete of the drive waits for (PostgreSQL's FOR KEY SHARE; SQLite's
-    #: transactions are serial already).
-    key_share: str = ""
+    #: A batch's transaction takes these shared locks of its drives (one parameter:
+    #: the ids), and a delete of a drive the exclusive one (its id), so that the delete
+    #: waits for the commits under way for it. PostgreSQL's advisory locks (in memory:
+    #: a row lock would be written to the drive's row in every commit); "" for SQLite,
+    #: whose transactions are serial already.
+    share_drives: str = ""
+    lock_drive: str = ""
 
     def floor_int(self, expr: str) -> str:
         """``expr`` (>= 0 where used) down to an integer."""
@@ -376,27 +379,38 @@ class SqlStore(webhooks.WebhookStore):
         rows = self._reader().execute("SELECT * FROM drives ORDER BY id").fetchall()
         return [DriveRecord(r[0], json.loads(r[1]), r[2], r[3]) for r in rows]
 
-    def update_drive(self, record: DriveRecord, events: list[DataEvent] | None = None) -> None:
-        def fn(c: Conn) -> None:
+    def update_drive(self, record: DriveRecord, events: list[DataEvent] | None = None) -> bool:
+        def fn(c: Conn) -> bool:
             # Only the record it was read as: not a drive created anew under its id since.
             cur = c.execute("UPDATE drives SET config = ?, updated_at = ? WHERE id = ?"
                             " AND created_at = ?", (json.dumps(record.config),
                             record.updated_at, record.id, record.created_at))  # fmt: skip
-            if cur.rowcount == 1:
-                c.executemany(_INSERT_EVENT, _event_rows(record.id, events))
-
-        self._write(fn)
-
-    def delete_drive(self, drive_id: str) -> bool:
-        def fn(c: Conn) -> bool:
-            # The drive's row first: a scale-out worker's commit for the drive holds it
-            # (FOR KEY SHARE) and this waits for it, so its rows are deleted below too.
-            gone = c.execute("DELETE FROM drives WHERE id = ?", (drive_id,)).rowcount == 1
-            for table in _TABLES:
-                c.execute(f"DELETE FROM {table} WHERE drive_id = ?", (drive_id,))
-            return bool(gone)
+            if cur.rowcount != 1:
+                return False
+            c.executemany(_INSERT_EVENT, _event_rows(record.id, events))
+            return True
 
         return self._write(fn)
+
+    def delete_drive(self, drive_id: str) -> bool:
+        """The drive's record, then its data in a second transaction: a scale-out
+        worker's commit under way for the drive finishes first (the lock) and its rows go
+        with the rest, and the long delete of the data holds up no commit. Rows of a
+        drive created anew under the id meanwhile are kept."""
+
+        def drop(c: Conn) -> bool:
+            if self.dialect.lock_drive:
+                c.execute(self.dialect.lock_drive, (drive_id,))
+            return bool(c.execute("DELETE FROM drives WHERE id = ?", (drive_id,)).rowcount == 1)
+
+        def purge(c: Conn) -> None:
+            for table in _TABLES:
+                c.execute(f"DELETE FROM {table} WHERE drive_id = ? AND NOT EXISTS"
+                          " (SELECT 1 FROM drives WHERE id = ?)", (drive_id, drive_id))  # fmt: skip
+
+        gone = self._write(drop)
+        self._write(purge)
+        return gone
 
     # -- batches -----------------------------------------------------------------------
     def commit_batch(
@@ -440,7 +454,7 @@ class SqlStore(webhooks.WebhookStore):
         return _BatchWrite(self._rollup_sql, drive_id, data, rollup,
                            (drive_id, seq, codec.encode(checkpoint), samples), alarms or [],
                            _event_rows(drive_id, events), position, created_at,
-                           self.dialect.key_share)  # fmt: skip
+                           self.dialect.share_drives)  # fmt: skip
 
     def position_write(
         self, position: StreamPosition, drive_id: str | None = None,
@@ -697,17 +711,17 @@ class _BatchWrite:
     commit rather than a few times per batch, while the event loop fills the next group."""
 
     __slots__ = ("rollup_sql", "drive_id", "history", "rollup", "checkpoint", "alarms",
-                 "events", "position", "created_at", "key_share")  # fmt: skip
+                 "events", "position", "created_at", "share_drives")  # fmt: skip
 
     def __init__(self, rollup_sql: str, drive_id: str, history: list[tuple[Any, ...]],
                  rollup: tuple[str, float, float] | None, checkpoint: tuple[Any, ...],
                  alarms: list[AlarmUpdate], events: list[tuple[Any, ...]],
                  position: StreamPosition | None = None, created_at: float | None = None,
-                 key_share: str = "") -> None:  # fmt: skip
+                 share_drives: str = "") -> None:  # fmt: skip
         self.rollup_sql, self.drive_id = rollup_sql, drive_id
         self.history, self.rollup, self.checkpoint = history, rollup, checkpoint
         self.alarms, self.events, self.position = alarms, events, position
-        self.created_at, self.key_share = created_at, key_share
+        self.created_at, self.share_drives = created_at, share_drives
 
     def __call__(self, c: Conn) -> None:
         self.write_all(c, [self])
@@ -759,10 +773,12 @@ def _settle(fut: WriteFuture, value: Any, err: BaseException | None) -> None:
 
 def _of_live_drives(c: Conn, writes: list[_BatchWrite]) -> list[_BatchWrite]:
     """The writes whose drive record is still the one they were made for (by its
-    ``created_at``), the drives' rows locked against a delete until the commit."""
+    ``created_at``), the drives locked against a delete until the commit."""
     ids = sorted({w.drive_id for w in writes if w.created_at is not None})
-    rows = c.execute(f"SELECT id, created_at FROM drives WHERE id IN ({', '.join('?' * len(ids))})"
-                     f" ORDER BY id{writes[0].key_share}", ids).fetchall()  # fmt: skip
+    if writes[0].share_drives:
+        c.execute(writes[0].share_drives, (ids,))
+    rows = c.execute(f"SELECT id, created_at FROM drives WHERE id IN ({', '.join('?' * len(ids))})",
+                     ids).fetchall()  # fmt: skip
     live = {str(r[0]): float(r[1]) for r in rows}
     kept = []
     for w in writes:

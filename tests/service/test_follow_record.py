@@ -1,0 +1,84 @@
+"""A scale-out worker follows a drive's record changed on an API node (``Fleet.follow_record``),
+on a real SQLite store: the runtime goes on under the new configuration with what only it
+holds, and a calibration the record lost on the way is kept."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import numpy as np
+
+from dcmonitor.physics.parameters import MotorParameters
+from dcmonitor.service.batch import Batch
+from dcmonitor.service.fleet import Fleet
+from dcmonitor.service.schemas import DriveConfig
+from dcmonitor.service.store import DriveRecord, open_store
+from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, synthetic_run
+
+
+def _fleet(tmp_path: Path) -> Fleet:
+    return Fleet(open_store(f"sqlite:///{tmp_path / 'f.db'}"), 1.0, raw_buffer_s=60.0)
+
+
+def test_a_reconfiguration_elsewhere_keeps_the_runtime_and_its_raw_samples(
+    tmp_path: Path,
+) -> None:
+    async def main() -> None:
+        fleet = _fleet(tmp_path)
+        rec = await fleet.create("m1", DriveConfig(cold_at_creation=False))
+        run = synthetic_run(MotorParameters(), 2.0, noise_seed=3)
+        for seq in range(2):
+            b = run.batch(seq, n=1000)
+            await fleet.ingest("m1", Batch(seq, float(b["t0"]), float(b["dt"]),
+                                           np.array(b["va"]), np.array(b["ia"])))  # fmt: skip
+        before = fleet.runtime("m1")
+        held = before.raw.extent()
+        assert held is not None
+        # An API node renames the drive and sets a new ambient: the record changes.
+        config = before.config.model_copy(update={"name": "mill 1", "ambient_c": 25.0})
+        fleet._store.update_drive(DriveRecord("m1", config.model_dump(mode="json"),
+                                              rec.created_at, rec.updated_at + 1))  # fmt: skip
+        await fleet.follow_record("m1")
+        after = fleet.runtime("m1")
+        assert after is not before and after.config == config
+        assert after.raw.extent() == held and after.last_seq == 1
+        assert float(after.estimator.state[2]) == float(before.estimator.state[2])
+        # Deleted there: dropped here.
+        fleet._store.delete_drive("m1")
+        await fleet.follow_record("m1")
+        assert not fleet.has("m1")
+        fleet._store.close()
+
+    asyncio.run(main())
+
+
+def test_a_calibration_the_record_lost_is_kept_and_written_again(tmp_path: Path) -> None:
+    """The worker calibrated Ra0 (3.43 to 3.6 ohm); a node then wrote the record from a
+    copy read before the calibration's record write (its Ra0 the replaced 3.43). The
+    runtime keeps 3.6 and writes the record again after its next batch."""
+
+    async def main() -> None:
+        fleet = _fleet(tmp_path)
+        rec = await fleet.create("m1", DriveConfig(cold_at_creation=False))
+        rt = fleet.runtime("m1")
+        calibrated = rt.config.motor.model_copy(update={"Ra0": 3.6})
+        rt.config = rt.config.model_copy(update={"motor": calibrated})
+        rt.ra0_replaced = 3.43
+        stale = DriveConfig(cold_at_creation=False, name="renamed")
+        fleet._store.update_drive(DriveRecord("m1", stale.model_dump(mode="json"),
+                                              rec.created_at, rec.updated_at + 1))  # fmt: skip
+        await fleet.follow_record("m1")
+        after = fleet.runtime("m1")
+        assert after.config.name == "renamed" and after.config.motor.Ra0 == 3.6
+        assert after.config_changed  # the record is written again after the next batch
+        run = synthetic_run(MotorParameters(), 1.0, noise_seed=4)
+        b = run.batch(0, n=1000, t0_s=RECENT_EPOCH_S)
+        await fleet.ingest("m1", Batch(0, float(b["t0"]), float(b["dt"]), np.array(b["va"]),
+                                       np.array(b["ia"])))  # fmt: skip
+        stored = fleet._store.get_drive("m1")
+        assert stored is not None and stored.config["motor"]["Ra0"] == 3.6
+        assert stored.config["name"] == "renamed"
+        fleet._store.close()
+
+    asyncio.run(main())
