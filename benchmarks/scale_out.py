@@ -17,6 +17,7 @@ what each role costs, not what a cluster of machines would reach.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -69,8 +70,10 @@ def one_run(n_drives: int, n_workers: int, seconds: float, conns: int) -> dict[s
         c.execute(f"CREATE SCHEMA {schema}")
     pg_url = f"{PG_URL}?options=-csearch_path%3D{schema}"
     procs: list[subprocess.Popen[bytes]] = []
+    # Removed after the processes stop: nats-server writes its files until then.
+    store_dir = tempfile.TemporaryDirectory()
     try:
-        with tempfile.TemporaryDirectory() as tmp:
+        with contextlib.nullcontext(store_dir.name) as tmp:
             nats_port, port = _free_port(), _free_port()
             nats = subprocess.Popen([NATS_SERVER, "-a", "127.0.0.1", "-p", str(nats_port), "-js",
                                      "-sd", tmp], stdout=subprocess.DEVNULL,
@@ -138,6 +141,8 @@ def one_run(n_drives: int, n_workers: int, seconds: float, conns: int) -> dict[s
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
+                p.wait(timeout=20)
+        store_dir.cleanup()
         with psycopg.connect(PG_URL, autocommit=True) as c:
             c.execute(f"DROP SCHEMA {schema} CASCADE")
 
