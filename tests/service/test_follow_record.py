@@ -5,7 +5,10 @@ holds, and a calibration the record lost on the way is kept."""
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable, Coroutine
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -15,6 +18,13 @@ from dcmonitor.service.fleet import Fleet
 from dcmonitor.service.schemas import DriveConfig
 from dcmonitor.service.store import DriveRecord, open_store
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S, synthetic_run
+
+
+def _run(main: Callable[[], Coroutine[Any, Any, None]]) -> None:
+    """``main()`` on an event loop of its own thread (a browser test's loop may be running
+    on this one)."""
+    with ThreadPoolExecutor(1) as ex:
+        ex.submit(asyncio.run, main()).result()
 
 
 def _fleet(tmp_path: Path) -> Fleet:
@@ -50,7 +60,7 @@ def test_a_reconfiguration_elsewhere_keeps_the_runtime_and_its_raw_samples(
         assert not fleet.has("m1")
         fleet._store.close()
 
-    asyncio.run(main())
+    _run(main)
 
 
 def test_a_calibration_the_record_lost_is_kept_and_written_again(tmp_path: Path) -> None:
@@ -81,4 +91,4 @@ def test_a_calibration_the_record_lost_is_kept_and_written_again(tmp_path: Path)
         assert stored.config["name"] == "renamed"
         fleet._store.close()
 
-    asyncio.run(main())
+    _run(main)
