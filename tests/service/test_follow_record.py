@@ -92,3 +92,28 @@ def test_a_calibration_the_record_lost_is_kept_and_written_again(tmp_path: Path)
         fleet._store.close()
 
     _run(main)
+
+
+def test_a_worker_asks_the_store_which_record_a_batch_is_for(tmp_path: Path) -> None:
+    """The nodes' clocks need not agree: a drive created anew on a node whose clock is
+    behind has an earlier creation time than the former one. A worker that missed the
+    notice still runs the former drive; the new drive's batches are applied to the new
+    record (adopted), and a batch for the former record is refused."""
+    from dcmonitor.service.jetstream.worker import Worker
+    from dcmonitor.service.settings import Settings
+
+    async def main() -> None:
+        store = open_store(f"sqlite:///{tmp_path / 'w.db'}")
+        worker = Worker(Settings(), store, "w-test")
+        config = DriveConfig(cold_at_creation=False).model_dump(mode="json")
+        store.create_drive(DriveRecord("m1", config, 1000.0, 1000.0))
+        assert (await worker.fleet.adopt("m1")).created_at == 1000.0
+        store.delete_drive("m1")  # on a node; the worker does not hear of it
+        store.create_drive(DriveRecord("m1", config, 996.0, 996.0))  # a clock 4 s behind
+        assert await worker._same_drive("m1", 996.0)
+        assert worker.fleet.runtime("m1").created_at == 996.0
+        assert not await worker._same_drive("m1", 1000.0)  # the former drive's batch
+        assert worker.fleet.runtime("m1").created_at == 996.0
+        store.close()
+
+    _run(main)
