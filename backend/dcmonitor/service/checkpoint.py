@@ -9,6 +9,7 @@ from dcmonitor.estimation.estimator import DriveEstimator
 
 if TYPE_CHECKING:
     from dcmonitor.service.runtime import DriveRuntime
+    from dcmonitor.service.schemas import DriveConfig
 
 
 def compose(rt: DriveRuntime) -> dict[str, Any]:
@@ -56,18 +57,31 @@ def resume(rt: DriveRuntime, snap: dict[str, Any]) -> None:
     rt.mean_current_a = float(mean) if isinstance(mean, int | float) else None
 
 
+def with_calibration(config: DriveConfig, ra0_ohm: float, ra0_relative_sd: float,
+                     replaced_ohm: float | None) -> DriveConfig | None:  # fmt: skip
+    """``config`` with a calibration's Ra0 (ohm) and its ``ra0_relative_sd``, where it
+    still holds the Ra0 the calibration replaced (the record missed the calibration, or
+    was changed from a copy read before it); None where it holds another Ra0 (changed
+    on purpose since, a PATCH) or the calibrated one already."""
+    if replaced_ohm is None or config.motor.Ra0 != replaced_ohm or ra0_ohm == replaced_ohm:
+        return None
+    motor = config.motor.model_copy(update={"Ra0": ra0_ohm})
+    settings = config.estimator.model_copy(update={"ra0_relative_sd": ra0_relative_sd})
+    return config.model_copy(update={"motor": motor, "estimator": settings})
+
+
 def adopt_ra0(rt: DriveRuntime, snap: dict[str, Any]) -> bool:
     """A checkpoint with another Ra0 than the record (a calibration whose record update
     was lost): take the checkpoint's. True if the configuration changed."""
     ra0 = snap.get("ra0")
-    if not isinstance(ra0, dict) or float(ra0["Ra0"]) == rt.config.motor.Ra0:
+    if not isinstance(ra0, dict):
         return False
-    if ra0.get("replaced") is None or float(ra0["replaced"]) != rt.config.motor.Ra0:
-        return False  # the record was changed on purpose (a PATCH) since
-    motor = rt.config.motor.model_copy(update={"Ra0": float(ra0["Ra0"])})
-    settings = rt.config.estimator.model_copy(
-        update={"ra0_relative_sd": float(ra0["ra0_relative_sd"])})  # fmt: skip
-    rt.config = rt.config.model_copy(update={"motor": motor, "estimator": settings})
-    rt.estimator = DriveEstimator(motor, settings, ambient_c=rt.config.ambient_c)
+    replaced = ra0.get("replaced")
+    config = with_calibration(rt.config, float(ra0["Ra0"]), float(ra0["ra0_relative_sd"]),
+                              None if replaced is None else float(replaced))  # fmt: skip
+    if config is None:
+        return False
+    rt.config = config
+    rt.estimator = DriveEstimator(config.motor, config.estimator, ambient_c=config.ambient_c)
     rt.follow_motor()
     return True

@@ -87,8 +87,8 @@ class Fleet:
         #: Sends a command about a drive owned elsewhere to its owner (a scale-out worker,
         #: or another process of a sharded service) and returns its answer (else None).
         self.command: Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]] | None = None
-        #: Scale-out: the samples of raw data one answer of a worker may carry (its
-        #: messages are limited in size); a span comes in parts of this many.
+        #: The samples of raw data one answer of a drive's owner carries (a scale-out
+        #: worker's messages are limited in size); a span comes in parts of this many.
         self.raw_part_samples = RAW_PART_SAMPLES
 
     def _build(self, drive_id: str, config: DriveConfig, created_at: float | None,
@@ -198,14 +198,17 @@ class Fleet:
             if rec is None or rec.created_at != rt.created_at:
                 del self._drives[drive_id]  # adopted afresh with its next batch
                 return
-            config = _keeping_calibration(DriveConfig.model_validate(rec.config), rt)
+            stored = DriveConfig.model_validate(rec.config)
+            # A calibration the record lost (overwritten by a change made from the record
+            # before it) is kept, and written again after the next batch.
+            kept = checkpoint.with_calibration(stored, rt.config.motor.Ra0,
+                                               rt.config.estimator.ra0_relative_sd,
+                                               rt.ra0_replaced)  # fmt: skip
+            config = stored if kept is None else kept
             if config == rt.config:
                 return
             new = self._carried_over(rt, config)
-            # A calibration the record lost (overwritten by a change made from the record
-            # before it): written again after the next batch.
-            new.config_changed = rt.config_changed or config.motor.Ra0 != (
-                DriveConfig.model_validate(rec.config).motor.Ra0)  # fmt: skip
+            new.config_changed = rt.config_changed or kept is not None
             self._drives[drive_id] = new
 
     def runtime(self, drive_id: str) -> DriveRuntime:
@@ -257,10 +260,6 @@ class Fleet:
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         """The drive's raw samples in [start, end], epoch s (copies; :class:`SpanError`)."""
         if self.command is not None and not self._mine(drive_id):
-            if self.route:  # another process of this service: one answer
-                got = await self.command(drive_id, {"op": "raw", "start": start, "end": end})
-                arrays = codec.decode(got["arrays"])
-                return arrays["t"], arrays["va"], arrays["ia"]
             return await self._raw_in_parts(drive_id, start, end)
         rt = await self._locked(drive_id)
         try:
@@ -270,8 +269,9 @@ class Fleet:
 
     async def _raw_in_parts(self, drive_id: str, start: float, end: float
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-        """:meth:`raw_window` of a scale-out worker's drive, asked for in parts of
-        :attr:`raw_part_samples` (a message each) and checked whole here."""
+        """:meth:`raw_window` of a drive owned elsewhere (a scale-out worker, another
+        process of a sharded service), asked for in parts of :attr:`raw_part_samples` (a
+        message each) and checked whole here."""
         assert self.command is not None
         parts: list[dict[str, np.ndarray]] = []
         got_n = 0
@@ -334,10 +334,6 @@ class Fleet:
             return {"estimate": None if est is None else est.model_dump_json()}
         if op == "held":
             return await self.held(drive_id)
-        if op == "raw":
-            t, va, ia = await self.raw_window(drive_id, float(request["start"]),
-                                              float(request["end"]))  # fmt: skip
-            return {"arrays": codec.encode({"t": t, "va": va, "ia": ia})}
         if op == "raw_part":
             start, end = float(request["start"]), float(request["end"])
             rt = await self._locked(drive_id)
@@ -616,19 +612,6 @@ class Fleet:
                              estimate=est)  # fmt: skip
         finally:
             rt.lock.release()
-
-
-def _keeping_calibration(config: DriveConfig, rt: DriveRuntime) -> DriveConfig:
-    """``config`` read from the store, with ``rt``'s calibrated Ra0 where the record
-    still holds the Ra0 that calibration replaced (the record was changed from a copy
-    read before the calibration was written; :func:`checkpoint.adopt_ra0`'s rule)."""
-    ra0 = rt.config.motor.Ra0
-    if rt.ra0_replaced is None or config.motor.Ra0 != rt.ra0_replaced or ra0 == rt.ra0_replaced:
-        return config
-    motor = config.motor.model_copy(update={"Ra0": ra0})
-    settings = config.estimator.model_copy(
-        update={"ra0_relative_sd": rt.config.estimator.ra0_relative_sd})  # fmt: skip
-    return config.model_copy(update={"motor": motor, "estimator": settings})
 
 
 def _record_out(rec: DriveRecord) -> dict[str, Any]:
