@@ -188,3 +188,36 @@ def test_the_calibration_does_not_depend_on_the_batch_length(cold: Simulation) -
         if o is not None:
             outcomes.append(o)
     assert outcomes == [long_batches]
+
+
+def test_a_batch_undone_during_the_window_leaves_the_calibration_as_without_it(
+    cold: Simulation,
+) -> None:
+    """The fleet saves a drive's runtime before each batch and restores it when the
+    batch's commit fails; the gateway then sends the batch again. Half way through the
+    window one batch is applied, undone and applied again: the drive calibrates as it
+    does without that, bit for bit (the window's state is in the undo, taken once)."""
+    from dcmonitor.service.batch import Batch
+    from dcmonitor.service.runtime import DriveRuntime
+    from dcmonitor.service.schemas import DriveConfig
+
+    def run(undo_at: int | None) -> list[dict[str, object]]:
+        rt = DriveRuntime.build("m", DriveConfig())
+        rt.cold.arm("new drive")  # as the fleet does for a drive created cold
+        events = []
+        for k, lo in enumerate(range(0, cold.t.size, 1000)):
+            s = slice(lo, lo + 1000)
+            batch = Batch(k, float(cold.t[lo]), 0.001, cold.va[s], cold.ia[s])
+            saved = rt.save()
+            if k == undo_at:
+                assert rt.cold.running
+                rt.apply(batch, 1.0, saved[0])
+                rt.restore(saved)
+                saved = rt.save()
+            events += [e.detail for e in rt.apply(batch, 1.0, saved[0])[2]
+                       if e.kind.startswith("calibration")]  # fmt: skip
+        return events
+
+    straight = run(None)
+    assert [e["reason"] for e in straight] == ["new drive"]
+    assert run(150) == straight

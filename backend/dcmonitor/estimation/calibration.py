@@ -206,12 +206,15 @@ class ColdStartWindow:
         return self.t0_s + self.window_s
 
     def feed(self, t: NDArray[np.float64], va: NDArray[np.float64],
-             ia: NDArray[np.float64]) -> bool:  # fmt: skip
+             ia: NDArray[np.float64], dt_s: float | None = None) -> bool:  # fmt: skip
         """Take the batch's samples up to :attr:`end_s`; True once the window is full (a
-        sample at or past its end has come)."""
+        sample at or past its end has come). ``dt_s``: the batch's sample interval where
+        its header states it, s (else the filter takes the median step of ``t``, which
+        costs a batch of 1000 samples as much as its filtering)."""
         end = int(np.searchsorted(t, self.end_s, side="right"))
         if end > 0:
-            rows = self._est.process(t[:end], va[:end], ia[:end], every_s=1.0)
+            rows = self._est.process(t[:end], va[:end], ia[:end], every_s=1.0,
+                                     sample_interval_s=dt_s)  # fmt: skip
             if rows.t_s.size:  # one array kept (a row a second), however short the batches
                 obs = rows.observable.astype(np.float64)
                 new = np.vstack([rows.t_s, rows.ia_rms_a, rows.omega_mean_rad_s,

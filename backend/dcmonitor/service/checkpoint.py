@@ -12,17 +12,19 @@ if TYPE_CHECKING:
     from dcmonitor.service.schemas import DriveConfig
 
 
-def compose(rt: DriveRuntime) -> dict[str, Any]:
+def compose(rt: DriveRuntime, cold: bool = True) -> dict[str, Any]:
     """The estimator's snapshot (its state vectors as numpy copies) with the cooling
-    detector's (``"cooling"``), the cold calibrator's (``"cold"``), the Ra0 in use
-    (``"ra0"``: a calibration is committed with the batch that made it, even if the
-    drive's record is not updated yet) and the estimate's mean current."""
+    detector's (``"cooling"``), the cold calibrator's (``"cold"``; not with ``cold``
+    False, for a caller that copies the calibrator itself), the Ra0 in use (``"ra0"``: a
+    calibration is committed with the batch that made it, even if the drive's record is
+    not updated yet) and the estimate's mean current."""
     snap = rt.estimator.snapshot(arrays=True)
     if rt.cooling is not None:
         snap["cooling"] = rt.cooling.snapshot()
     if rt.refiner is not None:
         snap["refinement"] = rt.refiner.snapshot()
-    snap["cold"] = rt.cold.snapshot()
+    if cold:
+        snap["cold"] = rt.cold.snapshot()
     snap["ra0"] = {"Ra0": rt.config.motor.Ra0,
                    "ra0_relative_sd": rt.config.estimator.ra0_relative_sd,
                    "replaced": rt.ra0_replaced}  # fmt: skip

@@ -165,7 +165,7 @@ class ColdCalibrator:
             gap = float(t[0]) - w.last_t_s
             return Outcome(reason, None, False, f"a gap of {gap:.1f} s in the samples during "
                            "the calibration window; not calibrated", None)  # fmt: skip
-        if not w.feed(t, va, ia):
+        if not w.feed(t, va, ia, dt or None):
             return None
         self.disarm()
         try:

@@ -96,8 +96,10 @@ class DriveRuntime:
         self.applied.append(seq)
 
     def save(self) -> tuple[Any, ...]:
-        return (checkpoint.compose(self), list(self.recent), self.resumed, self.config,
-                self.estimator, self.cold.copy())  # fmt: skip
+        """What :meth:`restore` needs to undo a batch (the calibrator copied once: its
+        window's snapshot is the dearest part of a checkpoint)."""
+        return (checkpoint.compose(self, cold=False), list(self.recent), self.resumed,
+                self.config, self.estimator, self.cold.copy())  # fmt: skip
 
     def restore(self, saved: tuple[Any, ...]) -> None:
         """Back to :meth:`save`'s state (a batch failed: its calibration is undone too)."""
