@@ -6,6 +6,13 @@ change. Here the service at ``BASELINE`` (checked out from this repository's his
 into a temporary worktree) and the service of this tree take the same load in turns,
 three times each: 1000 drives, 1 s JSON batches of 1000 samples, one drive per
 request, 16 connections, on SQLite. The load generator is this tree's in both.
+
+The drives are registered warm (``cold_at_creation`` false), as a plant's running fleet
+is: out of a cold-start calibration window. In one, the two trees do different work in a
+run of seconds: this tree runs the window's second filter batch by batch (so that a
+checkpoint can carry it), where the baseline only kept the samples and filtered all
+300 s of them in one call at the window's end, after the run (``service/cold_start.py``).
+``benchmarks/ingest_wrk.py`` measures this tree in the window too.
 """
 
 from __future__ import annotations
@@ -46,7 +53,8 @@ def _measure(tree: Path, db: Path, seconds: float = SECONDS) -> dict[str, float]
         drives = [f"m{k:04d}" for k in range(DRIVES)]
         with ingest.httpx.Client(base_url=server.url, headers=server.headers) as c:
             for d in drives:
-                assert c.post("/api/v1/drives", json={"id": d}).status_code == 201
+                r = c.post("/api/v1/drives", json={"id": d, "cold_at_creation": False})
+                assert r.status_code == 201, r.text
         cpu0 = ingest.cpu_seconds(server.proc.pid)
         r = _load(server, drives, seconds)
         cpu = ingest.cpu_seconds(server.proc.pid) - cpu0

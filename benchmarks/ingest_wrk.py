@@ -8,6 +8,12 @@ several times that: the server's figure is not capped by its load. The service w
 defaults (a process per core) and with ``DCMONITOR_WORKERS=1`` take the load in turns,
 ``ROUNDS`` each, on a fresh SQLite file each time; each run must end with no refusal and
 the service's own count of applied batches equal to wrk's.
+
+The drives are new, so each one's first 300 s of running are its cold-start calibration
+window, which runs a second filter (``service/cold_start.py``): every batch of these runs
+is in it, the dearest case. The defaults also take the load on drives registered warm
+(``cold_at_creation`` false), the steady state of a plant's fleet, whose drives are in a
+window only after a cold start.
 """
 
 from __future__ import annotations
@@ -27,6 +33,9 @@ SCRIPT = Path(__file__).with_name("wrk_ingest.lua")
 ROUNDS, SECONDS, DRIVES, CONNS, THREADS = 3, 15, 1000, 32, 2
 #: Warm-up on other drives first, s: the figures are of a running service.
 WARM_S = 3
+#: (label, DCMONITOR_WORKERS or None for the defaults, drives created cold), in turns.
+CONFIGURATIONS = (("defaults", None, True), ("DCMONITOR_WORKERS=1", "1", True),
+                  ("defaults, drives out of the window", None, False))  # fmt: skip
 
 
 def _wrk(server: ingest.Server, tmp: Path, prefix: str, seconds: int) -> subprocess.Popen[str]:
@@ -57,8 +66,9 @@ def _applied(server: ingest.Server) -> int:
                      if line.startswith("dcmonitor_batches_ingested_total")))  # fmt: skip
 
 
-def measure(tmp: Path, workers: str | None) -> dict[str, float]:
-    """One run: a fresh service (``workers`` None: its defaults), its drives created, a
+def measure(tmp: Path, workers: str | None, cold: bool = True) -> dict[str, float]:
+    """One run: a fresh service (``workers`` None: its defaults), its drives created (in
+    their calibration window, or with ``cold`` False registered warm, out of it), a
     warm-up on others, then ``SECONDS`` of load."""
     env = {} if workers is None else {"DCMONITOR_WORKERS": workers}
     db = tmp / f"wrk-{workers}-{time.monotonic_ns()}.db"
@@ -67,7 +77,8 @@ def measure(tmp: Path, workers: str | None) -> dict[str, float]:
         with ingest.httpx.Client(base_url=server.url, headers=server.headers) as c:
             for p in ("w", "d"):
                 for k in range(DRIVES):
-                    r = c.post("/api/v1/drives", json={"id": f"{p}{k:04d}"})
+                    r = c.post("/api/v1/drives",
+                               json={"id": f"{p}{k:04d}", "cold_at_creation": cold})  # fmt: skip
                     assert r.status_code == 201, r.text
         _result(_wrk(server, tmp, "w", WARM_S))
         before = _applied(server)
@@ -114,8 +125,8 @@ def main() -> None:
         (tmp / "va.json").write_bytes(va)
         (tmp / "ia.json").write_bytes(ia)
         for k in range(ROUNDS):
-            for label, workers in (("defaults", None), ("DCMONITOR_WORKERS=1", "1")):
-                rows.append((label, measure(tmp, workers)))
+            for label, workers, cold in CONFIGURATIONS:
+                rows.append((label, measure(tmp, workers, cold)))
                 r = rows[-1][1]
                 print(f"  round {k + 1}, {label:20s} {r['samples_per_s']:12,.0f} samples/s  "
                       f"p99 {r['p99_ms']:6.1f} ms", flush=True)  # fmt: skip
@@ -123,17 +134,20 @@ def main() -> None:
           f"{SECONDS} s, {ROUNDS} rounds in turns")  # fmt: skip
     print(f"  {'service':34s} {'samples/s':>19s} {'p99 ack ms':>13s} {'server cores':>13s}"
           f" {'per server CPU-s':>19s} {'wrk cores':>10s}")  # fmt: skip
-    for label in ("defaults", "DCMONITOR_WORKERS=1"):
+    for label, _, cold in CONFIGURATIONS:
         rs = [r for lab, r in rows if lab == label]
         n = int(rs[0]["processes"])
-        name = f"{label} ({n} process{'es' if n > 1 else ''})"
+        name = f"{label} ({n} process{'es' if n > 1 else ''})" if cold else label
 
         print(
             f"  {name:34s} {_span(rs, 'samples_per_s', 1e6) + ' M':>19s}"
             f" {_span(rs, 'p99_ms', 1, '.0f'):>13s} {_span(rs, 'server_cores'):>13s}"
             f" {_span(rs, 'per_cpu_s', 1e6) + ' M':>19s} {_span(rs, 'wrk_cores'):>10s}"
         )
-    print("  (goal: 2,000,000 samples/s with p99 <= 50 ms with the defaults, wrk beside it)")
+    print(
+        "  (goal: 2,000,000 samples/s with p99 <= 50 ms with the defaults, wrk beside it;"
+        " the first two rows on new drives, each batch in its cold calibration window)"
+    )
 
 
 if __name__ == "__main__":
