@@ -173,3 +173,49 @@ def test_a_declared_cold_start_survives_a_restart_before_the_next_batch(
         events = _events(c, "calibration")
         assert [e["reason"] for e in events] == ["declared cold"]
         assert events[0]["factor"] == pytest.approx(1.06, abs=0.006)
+
+
+def test_a_drive_restarted_before_its_first_batch_starts_as_a_new_one(
+    tmp_path: Path, cold: Simulation
+) -> None:
+    """Drives registered, the service restarted (an update, a reboot), then the gateways
+    connect: each drive starts as it would have without the restart, at ambient and
+    calibrating from its first run, not hot (its history is not unknown: it has none).
+    One registered warm and declared cold before the restart calibrates too, for the
+    reason given, and the declaration is in its events."""
+    url = f"sqlite:///{tmp_path / 'registered.db'}"
+    t0 = time.time() - DURATION_S - 30.0
+    first = {"seq": 0, "t0": t0, "dt": 0.001, "va": cold.va[:BATCH].tolist(),
+             "ia": cold.ia[:BATCH].tolist()}  # fmt: skip
+    with api_client(f"sqlite:///{tmp_path / 'straight.db'}") as c:
+        authorized(c)
+        c.post("/api/v1/drives", json={"id": "m1"})
+        straight = c.post("/api/v1/drives/m1/samples", json=first).json()["estimate"]
+    with api_client(url) as c:
+        authorized(c)
+        assert c.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+        r = c.post("/api/v1/drives", json={"id": "m2", "cold_at_creation": False})
+        assert r.status_code == 201
+        assert c.post("/api/v1/drives/m2/cold").status_code == 202
+    with api_client(url) as c:
+        authorized(c)
+        r = c.post("/api/v1/drives/m1/samples", json=first)
+        assert r.status_code == 200, r.text
+        est = r.json()["estimate"]
+        assert est["start"] == "new" == straight["start"]
+        assert est["temperature_rise_k"] == straight["temperature_rise_k"]  # not 30 K hot
+        rest = dataclasses.replace(cold, t=cold.t[BATCH:], va=cold.va[BATCH:],
+                                   ia=cold.ia[BATCH:])  # fmt: skip
+        _stream(c, rest, t0, first_seq=1)
+        (event,) = _events(c, "calibration")
+        assert event["reason"] == "new drive"
+        assert event["factor"] == pytest.approx(1.06, abs=0.006)
+        for k, lo in enumerate(range(0, cold.t.size, BATCH)):
+            part = slice(lo, lo + BATCH)
+            batch = {"seq": k, "t0": t0 + float(cold.t[lo]), "dt": 0.001,
+                     "va": cold.va[part].tolist(), "ia": cold.ia[part].tolist()}  # fmt: skip
+            assert c.post("/api/v1/drives/m2/samples", json=batch).status_code == 200
+        now = time.time()
+        r = c.get("/api/v1/drives/m2/events", params={"start": now - 86400, "end": now + 60})
+        kinds = [(e["kind"], e.get("reason")) for e in r.json()]
+        assert ("cold_declared", None) in kinds and ("calibration", "declared cold") in kinds

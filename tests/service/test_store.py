@@ -4,6 +4,7 @@ durability, isolation, history buckets and the rollup."""
 
 from __future__ import annotations
 
+import math
 import sqlite3
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -12,7 +13,14 @@ from typing import Any
 
 import pytest
 
-from dcmonitor.service.store import DriveRecord, HistoryRow, SqliteStore, Store, open_store
+from dcmonitor.service.store import (
+    DataEvent,
+    DriveRecord,
+    HistoryRow,
+    SqliteStore,
+    Store,
+    open_store,
+)
 from dcmonitor.service.store.postgres import SCHEMA_VERSION as PG_SCHEMA_VERSION
 from dcmonitor.service.store.sqlite import SCHEMA_VERSION as SQLITE_SCHEMA_VERSION
 from dcmonitor.simulation.ripple_plant import RECENT_EPOCH_S
@@ -720,6 +728,24 @@ def test_a_snapshot_is_saved_between_batches_only_at_its_seq(backend: Backend) -
         assert store.checkpoint("a") == (3, {"seq": 3, "armed": True})
         stats = store.ingest_stats("a")
         assert stats is not None and (stats.batches, stats.samples) == (1, 10)  # not counted
+    finally:
+        store.close()
+
+
+def test_events_are_recorded_only_for_the_record_they_were_made_for(backend: Backend) -> None:
+    """An event of a drive with no batch yet (a declared cold start): recorded where the
+    record is still the one with that creation time, not for a drive deleted or created
+    anew under its id."""
+    store = backend.open()
+    try:
+        store.create_drive(DriveRecord("a", {"name": ""}, 1.0, 1.0))
+        ev = DataEvent(T0, "cold_declared", {"n": 1})
+        assert store.record_events("a", 1.0, [ev])
+        assert not store.record_events("a", 2.0, [DataEvent(T0 + 1, "cold_declared", {})])
+        assert not store.record_events("b", 1.0, [DataEvent(T0 + 2, "cold_declared", {})])
+        assert store.events("a", 0.0, math.inf) == [ev]
+        assert store.delete_drive("a")
+        assert not store.record_events("a", 1.0, [ev]) and store.events("a", 0.0, math.inf) == []
     finally:
         store.close()
 

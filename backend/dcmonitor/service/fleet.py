@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -110,7 +111,7 @@ class Fleet:
         owned by another process: its configuration only)."""
         for rec in self._store.list_drives():
             if self._mine(rec.id):
-                self._drives[rec.id] = self._restore(rec)
+                self._drives[rec.id] = self._restore(rec, first=True)
             else:
                 config = DriveConfig.model_validate(rec.config)
                 self._drives[rec.id] = self._build(rec.id, config, rec.created_at)
@@ -120,14 +121,19 @@ class Fleet:
 
         Without a usable checkpoint (none, or corrupt) a drive starts hot, never cold:
         its history is unknown, so it is assumed as warm as its warning threshold. With
-        ``first``, a drive that never had a batch starts as a new one (at ambient, its
-        first run calibrating Ra0 if configured cold at creation).
+        ``first`` (the runtime this process goes on with), a drive that never had a batch
+        starts as it was created, as a new one: at ambient, its first run calibrating Ra0
+        if configured cold at creation or declared cold since (its ``cold_declared``
+        event).
         """
         config = DriveConfig.model_validate(rec.config)
         rt = self._build(rec.id, config, rec.created_at)
         stats = self._store.ingest_stats(rec.id)  # the seq, even if the snapshot is bad
         if first and stats is None:  # no checkpoint either: it never had a batch
-            if config.cold_at_creation:
+            events = self._store.events(rec.id, rec.created_at, math.inf)
+            if any(e.kind == "cold_declared" for e in events):
+                rt.cold.arm("declared cold")
+            elif config.cold_at_creation:
                 rt.cold.arm("new drive")
             return rt
         try:
@@ -296,8 +302,13 @@ class Fleet:
         rt = await self._locked(drive_id)
         try:
             rt.cold.arm("declared cold")
-            # In the checkpoint now, not with the next batch: a restart or a takeover
-            # before it keeps the arm (a drive with no batch yet has no checkpoint).
+            # Stored now, not with the next batch: a restart or a takeover before it keeps
+            # the arm. A `cold_declared` event says when; a drive with no batch yet has no
+            # checkpoint, and its restore reads the event (:meth:`_restore`).
+            event = DataEvent(time.time(), "cold_declared", {})
+            if rt.created_at is not None:
+                await anyio.to_thread.run_sync(self._store.record_events, drive_id,
+                                               rt.created_at, [event])  # fmt: skip
             if rt.last_seq is not None and not await anyio.to_thread.run_sync(
                 self._store.save_snapshot, drive_id, rt.last_seq, checkpoint.compose(rt)
             ):

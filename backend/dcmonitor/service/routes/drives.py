@@ -58,8 +58,9 @@ async def patch_drive(drive: ConfigurableDriveDep, body: DrivePatch, fleet: Flee
 @router.post("/{drive_id}/cold", status_code=status.HTTP_202_ACCEPTED)
 async def declare_cold(drive: ConfigurableDriveDep, fleet: FleetDep) -> dict[str, str]:
     """The motor is at ambient now (an admin's word): its next 300 s of running calibrate
-    the cold resistance Ra0. The outcome is an event (``calibration`` with its factor, or
-    ``calibration_refused`` beyond 15 %, never applied) in ``/drives/{id}/events``."""
+    the cold resistance Ra0. The declaration is a ``cold_declared`` event, and the outcome
+    another (``calibration`` with its factor, or ``calibration_refused`` beyond 15 %,
+    never applied) in ``/drives/{id}/events``."""
     await fleet.declare_cold(drive.drive_id)
     return {"drive_id": drive.drive_id, "calibration": "armed"}
 

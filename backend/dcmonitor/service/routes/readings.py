@@ -147,8 +147,9 @@ async def get_events(
     ``data_plausible`` (they became plausible again: the same, and ``duration_s``),
     ``calibration`` (the cold resistance was calibrated and applied: ``reason`` why the
     motor was taken to be cold, ``factor`` Ra0 found / configured (1), ``ra0_before_ohm``
-    and ``ra0_ohm``) and ``calibration_refused`` (a factor beyond 15 %, or too little
-    running: recorded, never applied; ``ra0_ohm`` null)."""
+    and ``ra0_ohm``), ``calibration_refused`` (a factor beyond 15 %, or too little
+    running: recorded, never applied; ``ra0_ohm`` null) and ``cold_declared`` (an admin
+    said the motor is at ambient: ``POST /drives/{id}/cold``)."""
     t_end = _epoch("end", end, time.time())
     t_start = _epoch("start", start, 0.0)
     events = await anyio.to_thread.run_sync(store.events, drive.drive_id, t_start, t_end)

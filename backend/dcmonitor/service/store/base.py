@@ -207,6 +207,10 @@ class Store(Protocol):
         ...
 
     def events(self, drive_id: str, start: float, end: float) -> list[DataEvent]: ...
+    def record_events(self, drive_id: str, created_at: float, events: list[DataEvent]) -> bool:
+        """Record ``events`` of the drive whose record has ``created_at`` (epoch s); False,
+        recording nothing, if there is no such record (deleted, or created anew since)."""
+        ...
 
     def alarms(
         self, active: bool | None = None, drive_id: str | None = None

@@ -559,6 +559,19 @@ class SqlStore(webhooks.WebhookStore):
         )
         return None if row is None else (int(row[0]), codec.decode(row[1]))
 
+    def record_events(self, drive_id: str, created_at: float, events: list[DataEvent]) -> bool:
+        def fn(c: Conn) -> bool:
+            if self.dialect.share_drives:  # a delete under way finishes first (its lock)
+                c.execute(self.dialect.share_drives, ([drive_id],))
+            found = c.execute("SELECT 1 FROM drives WHERE id = ? AND created_at = ?",
+                              (drive_id, created_at)).fetchone()  # fmt: skip
+            if found is None:
+                return False
+            c.executemany(_INSERT_EVENT, _event_rows(drive_id, events))
+            return True
+
+        return self._write(fn)
+
     def save_snapshot(self, drive_id: str, seq: int, snapshot: dict[str, Any]) -> bool:
         text = codec.encode(snapshot)
 
