@@ -219,3 +219,24 @@ def test_a_drive_restarted_before_its_first_batch_starts_as_a_new_one(
         r = c.get("/api/v1/drives/m2/events", params={"start": now - 86400, "end": now + 60})
         kinds = [(e["kind"], e.get("reason")) for e in r.json()]
         assert ("cold_declared", None) in kinds and ("calibration", "declared cold") in kinds
+
+
+def test_a_declared_cold_start_not_stored_is_a_503_and_not_armed(client: TestClient) -> None:
+    """A scale-out worker whose partition moved on holds a stale runtime: a batch after its
+    last one is committed by the new owner. Declaring the drive cold there cannot be
+    stored; the admin gets a 503 to retry (not "armed"), and nothing is armed or recorded.
+    Here the later commit is made on the store directly."""
+    r = client.post("/api/v1/drives", json={"id": "m1", "cold_at_creation": False})
+    assert r.status_code == 201
+    sim = _run(0.0)
+    part = slice(0, BATCH)
+    batch = {"seq": 0, "t0": time.time() - 60.0, "dt": 0.001, "va": sim.va[part].tolist(),
+             "ia": sim.ia[part].tolist()}  # fmt: skip
+    assert client.post("/api/v1/drives/m1/samples", json=batch).status_code == 200
+    store = client.app.state.store  # type: ignore[attr-defined]
+    _, snap = store.checkpoint("m1")
+    store.commit_batch("m1", 1, [], snap)  # another process's commit of seq 1
+    r = client.post("/api/v1/drives/m1/cold")
+    assert r.status_code == 503 and "declare it cold again" in r.text
+    assert client.app.state.fleet.runtime("m1").cold.armed_reason is None  # type: ignore[attr-defined]
+    assert not _events(client, "cold_declared")

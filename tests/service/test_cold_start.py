@@ -209,6 +209,7 @@ def test_a_batch_undone_during_the_window_leaves_the_calibration_as_without_it(
             s = slice(lo, lo + 1000)
             batch = Batch(k, float(cold.t[lo]), 0.001, cold.va[s], cold.ia[s])
             saved = rt.save()
+            assert "cold" not in saved[0]  # the window is copied once, in saved[5]
             if k == undo_at:
                 assert rt.cold.running
                 rt.apply(batch, 1.0, saved[0])

@@ -750,6 +750,25 @@ def test_events_are_recorded_only_for_the_record_they_were_made_for(backend: Bac
         store.close()
 
 
+def test_retention_keeps_a_declared_cold_start_only_while_the_drive_has_no_batch(
+    backend: Backend,
+) -> None:
+    """The declaration is all a drive with no batch has of its arm: the retention purge
+    keeps it, and purges it like any event once a checkpoint holds the arm."""
+    store = backend.open()
+    try:
+        store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+        old = [DataEvent(100.0, "cold_declared", {}), DataEvent(101.0, "time_gap", {})]
+        assert store.record_events("a", 1.0, old)
+        store.purge(history_before=2000.0, rollup_before=0.0)
+        assert [e.kind for e in store.events("a", 0.0, math.inf)] == ["cold_declared"]
+        store.commit_batch("a", 0, [_row(3000.0)], {"seq": 0})
+        store.purge(history_before=2000.0, rollup_before=0.0)
+        assert store.events("a", 0.0, math.inf) == []
+    finally:
+        store.close()
+
+
 def test_a_write_queued_after_close_fails_at_once(backend: Backend) -> None:
     """A write that reaches a closed store (an event loop's group handed over during
     shutdown) is refused, not left waiting for a writer thread that has ended."""

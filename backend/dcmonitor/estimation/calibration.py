@@ -208,9 +208,9 @@ class ColdStartWindow:
     def feed(self, t: NDArray[np.float64], va: NDArray[np.float64],
              ia: NDArray[np.float64], dt_s: float | None = None) -> bool:  # fmt: skip
         """Take the batch's samples up to :attr:`end_s`; True once the window is full (a
-        sample at or past its end has come). ``dt_s``: the batch's sample interval where
-        its header states it, s (else the filter takes the median step of ``t``, which
-        costs a batch of 1000 samples as much as its filtering)."""
+        sample at or past its end has come). ``dt_s``: the batch's sample interval, s, where
+        the caller knows it (else the filter takes the median step of ``t`` for its
+        warnings, which costs a batch of 1000 samples as much as its filtering)."""
         end = int(np.searchsorted(t, self.end_s, side="right"))
         if end > 0:
             rows = self._est.process(t[:end], va[:end], ia[:end], every_s=1.0,

@@ -32,7 +32,14 @@ from dcmonitor.service.raw_buffer import RawBuffer, check_span
 from dcmonitor.service.refusals import DriveExists, DriveNotFound, refusal
 from dcmonitor.service.runtime import DriveRuntime
 from dcmonitor.service.schemas import DriveConfig, Estimate, IngestAck
-from dcmonitor.service.store import DataEvent, DriveRecord, Store, StreamPosition, codec
+from dcmonitor.service.store import (
+    DataEvent,
+    DriveRecord,
+    Store,
+    StoreError,
+    StreamPosition,
+    codec,
+)
 
 log = logging.getLogger("dcmonitor.fleet")
 #: Batches up to this many samples are filtered on the event loop (well under a
@@ -130,7 +137,10 @@ class Fleet:
         rt = self._build(rec.id, config, rec.created_at)
         stats = self._store.ingest_stats(rec.id)  # the seq, even if the snapshot is bad
         if first and stats is None:  # no checkpoint either: it never had a batch
-            events = self._store.events(rec.id, rec.created_at, math.inf)
+            # From 0, not the record's creation: a scale-out worker stamps the event, an
+            # API node the record (their clocks may differ); a former drive's events went
+            # with it (create_drive).
+            events = self._store.events(rec.id, 0.0, math.inf)
             if any(e.kind == "cold_declared" for e in events):
                 rt.cold.arm("declared cold")
             elif config.cold_at_creation:
@@ -301,22 +311,38 @@ class Fleet:
             return
         rt = await self._locked(drive_id)
         try:
+            before = rt.cold.copy()
             rt.cold.arm("declared cold")
-            # Stored now, not with the next batch: a restart or a takeover before it keeps
-            # the arm. A `cold_declared` event says when; a drive with no batch yet has no
-            # checkpoint, and its restore reads the event (:meth:`_restore`).
-            event = DataEvent(time.time(), "cold_declared", {})
-            if rt.created_at is not None:
-                await anyio.to_thread.run_sync(self._store.record_events, drive_id,
-                                               rt.created_at, [event])  # fmt: skip
-            if rt.last_seq is not None and not await anyio.to_thread.run_sync(
-                self._store.save_snapshot, drive_id, rt.last_seq, checkpoint.compose(rt)
-            ):
-                log.warning("drive %s: declared cold, not in its checkpoint (a batch of "
-                            "another process is committed after seq %d)", drive_id,
-                            rt.last_seq)  # fmt: skip
+            try:
+                await self._store_cold_declared(rt)
+            except BaseException:
+                rt.cold = before  # not stored: not armed, the caller told
+                raise
         finally:
             rt.lock.release()
+
+    async def _store_cold_declared(self, rt: DriveRuntime) -> None:
+        """Store an arm by declare-cold now, not with the next batch, so that a restart or
+        a takeover before it keeps it: in the checkpoint, and as a ``cold_declared`` event
+        (a drive with no batch yet has no checkpoint; its restore reads the event,
+        :meth:`_restore`). A drive deleted or created anew meanwhile is a
+        :class:`DriveNotFound`; a checkpoint a later batch replaced (a scale-out worker
+        whose partition moved on) a :class:`StoreError`, to retry."""
+        drive_id = rt.drive_id
+        if rt.last_seq is not None and not await anyio.to_thread.run_sync(
+            self._store.save_snapshot, drive_id, rt.last_seq, checkpoint.compose(rt)
+        ):
+            raise StoreError(
+                f"drive {drive_id}: a batch after seq {rt.last_seq} was committed "
+                "by another process (its partition moving); declare it cold again"
+            )
+        if rt.created_at is not None and not await anyio.to_thread.run_sync(
+            self._store.record_events,
+            drive_id,
+            rt.created_at,
+            [DataEvent(time.time(), "cold_declared", {})],
+        ):
+            raise DriveNotFound(drive_id)
 
     async def waveform(self, drive_id: str) -> dict[str, Any]:
         """The last ``waveform_s`` of raw ``va`` (V), ``ia`` (A) and the filter's ``ia_hat``

@@ -148,8 +148,11 @@ async def get_events(
     ``calibration`` (the cold resistance was calibrated and applied: ``reason`` why the
     motor was taken to be cold, ``factor`` Ra0 found / configured (1), ``ra0_before_ohm``
     and ``ra0_ohm``), ``calibration_refused`` (a factor beyond 15 %, or too little
-    running: recorded, never applied; ``ra0_ohm`` null) and ``cold_declared`` (an admin
-    said the motor is at ambient: ``POST /drives/{id}/cold``)."""
+    running: recorded, never applied; ``ra0_ohm`` null), ``commissioned`` (a proposal
+    applied: ``changes`` as ``{field: [old, new]}``, ``uncertainty``, ``note``, ``by``),
+    ``cold_declared`` (an admin said the motor is at ambient: ``POST /drives/{id}/cold``)
+    and in scale-out ``batch_refused`` (a batch the stream acknowledged and the worker
+    refused: ``seq``, ``status``, ``message``, ``stream_seq``)."""
     t_end = _epoch("end", end, time.time())
     t_start = _epoch("start", start, 0.0)
     events = await anyio.to_thread.run_sync(store.events, drive.drive_id, t_start, t_end)

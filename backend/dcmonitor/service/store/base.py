@@ -94,9 +94,9 @@ class AlarmUpdate:
 class DataEvent:
     """Something about a drive's data stream, e.g. a gap: ``kind`` and JSON-able ``detail``."""
 
-    t: float  # epoch s (drive time)
+    t: float  # epoch s (the drive's samples' time; the server's for an admin's action)
     kind: str  # "seq_gap" | "time_gap" | "data_implausible" | "data_plausible" | "calibration"
-    # | "calibration_refused"
+    # | "calibration_refused" | "commissioned" | "cold_declared" | "batch_refused"
     detail: dict[str, Any]
 
 

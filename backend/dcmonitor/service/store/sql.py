@@ -518,7 +518,9 @@ class SqlStore(webhooks.WebhookStore):
 
     def purge(self, history_before: float, rollup_before: float) -> tuple[int, int]:
         """Per drive, by its (drive, time) key, one short transaction each: the writer is
-        not held for a scan of the whole history. Data events age with the history."""
+        not held for a scan of the whole history. Data events age with the history, but
+        for a ``cold_declared`` of a drive with no batch yet (no checkpoint to hold the
+        arm: its restore reads the event)."""
         last_block = math.floor(rollup_before / ROLLUP_S) - 1  # blocks ending by then
         rows = blocks = 0
         for (drive_id,) in self._reader().execute("SELECT id FROM drives").fetchall():
@@ -526,7 +528,9 @@ class SqlStore(webhooks.WebhookStore):
             def fn(c: Conn, d: str = drive_id) -> tuple[int, int]:
                 n = c.execute("DELETE FROM history WHERE drive_id = ? AND t < ?",
                               (d, history_before)).rowcount  # fmt: skip
-                c.execute("DELETE FROM events WHERE drive_id = ? AND t < ?", (d, history_before))
+                c.execute("DELETE FROM events WHERE drive_id = ? AND t < ? AND NOT (kind ="
+                          " 'cold_declared' AND NOT EXISTS (SELECT 1 FROM checkpoints WHERE"
+                          " drive_id = ?))", (d, history_before, d))  # fmt: skip
                 m = c.execute("DELETE FROM history_rollup WHERE drive_id = ? AND b <= ?",
                               (d, last_block)).rowcount  # fmt: skip
                 return int(n), int(m)
