@@ -184,7 +184,7 @@ def test_the_calibration_does_not_depend_on_the_batch_length(cold: Simulation) -
         s = slice(lo, lo + 100)
         o = cal.feed(cold.t[s], cold.va[s], cold.ia[s], CONFIGURED, SETTINGS, 20.0)
         if cal._window is not None:  # the window's own state: its rows in one array
-            assert len(cal._window._rows) <= 1
+            assert cal._window._rows.shape[0] == 5  # (5, n): no block per batch
         if o is not None:
             outcomes.append(o)
     assert outcomes == [long_batches]

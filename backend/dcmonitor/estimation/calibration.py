@@ -197,7 +197,7 @@ class ColdStartWindow:
         self.motor, self.settings, self.t0_s = motor, settings, float(t0_s)
         self.ambient_c, self.window_s, self.settle_s = ambient_c, window_s, settle_s
         self._est = DriveEstimator(motor, free_settings(settings), ambient_c=ambient_c)
-        self._rows: list[NDArray[np.float64]] = []  # (5, n) blocks: t, rms, speed, rise, obs
+        self._rows = np.zeros((5, 0))  # (5, n), a row a second: t, rms, speed, rise, obs
         self.last_t_s: float | None = None  # the last sample taken, s
 
     @property
@@ -219,7 +219,7 @@ class ColdStartWindow:
                 obs = rows.observable.astype(np.float64)
                 new = np.vstack([rows.t_s, rows.ia_rms_a, rows.omega_mean_rad_s,
                                  rows.theta_k, obs])  # fmt: skip
-                self._rows = [np.hstack([*self._rows, new])]
+                self._rows = np.hstack([self._rows, new])
             self.last_t_s = float(t[end - 1])
         return t.size > 0 and float(t[-1]) >= self.end_s
 
@@ -229,7 +229,7 @@ class ColdStartWindow:
             raise InvalidSamplesError(
                 "window_s: 0 s of observed running; a cold-start calibration needs current"
             )
-        t, rms, speed, rise, obs = np.hstack(self._rows) if self._rows else np.zeros((5, 0))
+        t, rms, speed, rise, obs = self._rows
         use = (t - self.t0_s > self.settle_s) & (obs > 0.5)
         needed = int(0.8 * (self.window_s - self.settle_s))
         if int(use.sum()) < needed:
@@ -257,9 +257,9 @@ class ColdStartWindow:
 
     def snapshot(self) -> dict[str, Any]:
         """What :meth:`restore` needs besides the motor and settings (arrays as numpy)."""
-        rows = np.hstack(self._rows) if self._rows else np.zeros((5, 0))
+        # The rows are replaced, never changed in place: the snapshot may share them.
         return {"t0_s": self.t0_s, "ambient_c": self.ambient_c, "window_s": self.window_s,
-                "settle_s": self.settle_s, "last_t_s": self.last_t_s, "rows": rows,
+                "settle_s": self.settle_s, "last_t_s": self.last_t_s, "rows": self._rows,
                 "filter": self._est.snapshot(arrays=True)}  # fmt: skip
 
     @classmethod
@@ -270,8 +270,7 @@ class ColdStartWindow:
         w = cls(motor, settings, float(snap["t0_s"]), ambient_c=float(snap["ambient_c"]),
                 window_s=float(snap["window_s"]), settle_s=float(snap["settle_s"]))  # fmt: skip
         w._est.restore(snap["filter"])
-        rows = np.asarray(snap["rows"], dtype=np.float64).reshape(5, -1)
-        w._rows = [rows] if rows.shape[1] else []
+        w._rows = np.asarray(snap["rows"], dtype=np.float64).reshape(5, -1)
         last = snap["last_t_s"]
         w.last_t_s = None if last is None else float(last)
         return w
