@@ -66,6 +66,9 @@ def plausibility_vector(s: EstimatorSettings) -> FloatArray:
     v[lay.PL_PERSIST_S] = s.implausible_persist_s
     v[lay.PL_CLEAR_S] = s.plausible_clear_s
     v[lay.PL_GRACE_S] = s.plausibility_grace_s
+    v[lay.PL_RISE_MIN] = s.min_rise_k
+    v[lay.PL_RISE_MAX] = s.max_rise_k
+    v[lay.PL_RANGE_HOLD_S] = s.range_hold_s
     return v
 
 
@@ -462,8 +465,9 @@ class DriveEstimator:
             bucket = -math.inf if snap.get("bucket") is None else float(snap["bucket"])
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"snapshot: malformed ({e})") from e
-        if carry.shape == (lay.N_CARRY_V1,):  # from before the data-quality checks
-            carry = np.concatenate([carry, np.zeros(lay.N_CARRY - lay.N_CARRY_V1)])
+        if carry.shape in ((lay.N_CARRY_V1,), (lay.N_CARRY_V2,)):
+            # From before the data-quality checks, or before the range check: they start idle.
+            carry = np.concatenate([carry, np.zeros(lay.N_CARRY - carry.size)])
         if x.shape != (n,) or p.shape != (n, n) or carry.shape != (lay.N_CARRY,):
             raise ValueError("x, P, carry: shapes do not match the estimator")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p)) and np.all(np.isfinite(carry))):

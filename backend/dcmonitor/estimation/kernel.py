@@ -113,6 +113,7 @@ from dcmonitor.estimation.layout import (
     DQ_VMIN,
     DQ_WIN_END,
     DQ_WIN_N,
+    DQ_RANGE_N,
     HTH,
     JM,
     K0,
@@ -143,6 +144,8 @@ from dcmonitor.estimation.layout import (
     OUT_VAR_LAM,
     PL_FROZEN_V,
     PL_GRACE_S,
+    PL_RISE_MAX,
+    PL_RISE_MIN,
     PL_NIS_ON,
     PL_STUCK_STEP_A,
     PL_WINDOW_S,
@@ -178,11 +181,13 @@ def _drop_stale_numba_cache() -> None:
 
 _drop_stale_numba_cache()
 
-#: A state beyond these is not a motor's: the step is undone like a non-finite one.
+#: A current or speed beyond these is not a motor's but a numeric failure: the step is
+#: undone like a non-finite one, and P re-seeded.
 MAX_CURRENT_A = 1e6
 MAX_SPEED_RAD_S = 1e5
-MIN_RISE_K = -200.0  # below ambient: a winding cannot be colder than about this
-MAX_RISE_K = 2000.0
+#: What a step did: used as it is, used with the temperature projected onto its range, or
+#: undone (non-finite, or a variance not positive).
+STEP_OK, STEP_PROJECTED, STEP_FAILED = 0, 1, 2
 #: Range of the inductance ratio ``lam`` (5 states): a factor 5 either way is not a motor.
 MIN_INDUCTANCE_RATIO = 0.2
 MAX_INDUCTANCE_RATIO = 5.0
@@ -241,7 +246,7 @@ def _predict(x, c, u, h, implicit):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, error_model="numpy")
-def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-untyped-def]
+def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit, lo, hi):  # type: ignore[no-untyped-def]
     """Predict and correct one EKF step, unrolled on scalars.
 
     State ``[ia, omega, theta, TL]`` with ``TL`` a random walk: ``F[1, 2] = 0``,
@@ -327,11 +332,19 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
         q00, q01, q02, q03, q11 = n00, n01, n02, n03, n11
         q12, q13, q22, q23, q33 = n12, n13, n22, n23, n33
     total = x0 + x1 + x2 + x3 + q00 + q01 + q02 + q03 + q11 + q12 + q13 + q22 + q23 + q33
-    # Finite, positive variances, and a state a motor can be in (else: undone, counted).
-    sane = abs(x0) < MAX_CURRENT_A and abs(x1) < MAX_SPEED_RAD_S and MIN_RISE_K < x2 < MAX_RISE_K
-    if not (math.isfinite(total) and sane and q00 > 0.0 and q11 > 0.0 and q22 > 0.0
-            and q33 >= 0.0):  # fmt: skip
-        return math.nan, math.nan, False
+    # Finite with positive variances, else undone and counted (the caller re-seeds P).
+    if not (math.isfinite(total) and abs(x0) < MAX_CURRENT_A and abs(x1) < MAX_SPEED_RAD_S
+            and q00 > 0.0 and q11 > 0.0 and q22 > 0.0 and q33 >= 0.0):  # fmt: skip
+        return math.nan, math.nan, STEP_FAILED
+    # The temperature is projected onto what the winding can be (lo..hi K): a step is
+    # never refused for it, and the caller counts the projection for the range check.
+    status = STEP_OK
+    if x2 < lo:
+        x2 = lo
+        status = STEP_PROJECTED
+    elif x2 > hi:
+        x2 = hi
+        status = STEP_PROJECTED
     x[0] = x0
     x[1] = x1
     x[2] = x2
@@ -346,11 +359,11 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     pm[2, 2] = q22
     pm[2, 3] = pm[3, 2] = q23
     pm[3, 3] = q33
-    return innov, nis, True
+    return innov, nis, status
 
 
 @njit(cache=True, error_model="numpy")
-def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-untyped-def]
+def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit, lo, hi):  # type: ignore[no-untyped-def]
     """:func:`_step4` with the inductance ratio ``lam = x[4]`` as a fifth, random-walk state.
 
     ``F`` has the rows ``[f00 f01 f02 0 f04]``, ``[f10 f11 0 f13 0]``,
@@ -447,35 +460,48 @@ def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
         x2 += k2 * innov
         x3 += k3 * innov
         x4 += k4 * innov
-        # P = (I - K C) P-, upper triangle only, so symmetric by construction. With the
-        # optimal scalar gain the Joseph form's extra terms cancel exactly,
-        # (q_i0 - K_i q_00) K_j = rd K_i K_j; dropping them saves a third of the step
-        # (and its positivity is checked below like every step's).
-        n00 = q00 - k0 * q00
-        n01 = q01 - k0 * q01
-        n02 = q02 - k0 * q02
-        n03 = q03 - k0 * q03
-        n04 = q04 - k0 * q04
-        n11 = q11 - k1 * q01
-        n12 = q12 - k1 * q02
-        n13 = q13 - k1 * q03
-        n14 = q14 - k1 * q04
-        n22 = q22 - k2 * q02
-        n23 = q23 - k2 * q03
-        n24 = q24 - k2 * q04
-        n33 = q33 - k3 * q03
-        n34 = q34 - k3 * q04
-        n44 = q44 - k4 * q04
+        # Joseph form, as in _step4 (the short form (I - K C) P- equals it only in exact
+        # arithmetic; with the resistance and inductance unobservable for hours, as on a
+        # chopper, its round-off lost positivity and refused nearly every step).
+        t0 = q00 - k0 * q00
+        t1 = q01 - k1 * q00
+        t2 = q02 - k2 * q00
+        t3 = q03 - k3 * q00
+        t4 = q04 - k4 * q00
+        n00 = q00 - k0 * q00 - t0 * k0 + rd * k0 * k0
+        n01 = q01 - k0 * q01 - t0 * k1 + rd * k0 * k1
+        n02 = q02 - k0 * q02 - t0 * k2 + rd * k0 * k2
+        n03 = q03 - k0 * q03 - t0 * k3 + rd * k0 * k3
+        n04 = q04 - k0 * q04 - t0 * k4 + rd * k0 * k4
+        n11 = q11 - k1 * q01 - t1 * k1 + rd * k1 * k1
+        n12 = q12 - k1 * q02 - t1 * k2 + rd * k1 * k2
+        n13 = q13 - k1 * q03 - t1 * k3 + rd * k1 * k3
+        n14 = q14 - k1 * q04 - t1 * k4 + rd * k1 * k4
+        n22 = q22 - k2 * q02 - t2 * k2 + rd * k2 * k2
+        n23 = q23 - k2 * q03 - t2 * k3 + rd * k2 * k3
+        n24 = q24 - k2 * q04 - t2 * k4 + rd * k2 * k4
+        n33 = q33 - k3 * q03 - t3 * k3 + rd * k3 * k3
+        n34 = q34 - k3 * q04 - t3 * k4 + rd * k3 * k4
+        n44 = q44 - k4 * q04 - t4 * k4 + rd * k4 * k4
         q00, q01, q02, q03, q04 = n00, n01, n02, n03, n04
         q11, q12, q13, q14, q22 = n11, n12, n13, n14, n22
         q23, q24, q33, q34, q44 = n23, n24, n33, n34, n44
     total = (x0 + x1 + x2 + x3 + x4 + q00 + q01 + q02 + q03 + q04 + q11 + q12 + q13 + q14
              + q22 + q23 + q24 + q33 + q34 + q44)  # fmt: skip
-    sane = (abs(x0) < MAX_CURRENT_A and abs(x1) < MAX_SPEED_RAD_S and MIN_RISE_K < x2 < MAX_RISE_K
-            and MIN_INDUCTANCE_RATIO < x4 < MAX_INDUCTANCE_RATIO)  # fmt: skip
-    if not (math.isfinite(total) and sane and q00 > 0.0 and q11 > 0.0 and q22 > 0.0
-            and q33 > 0.0 and q44 > 0.0):  # fmt: skip
-        return math.nan, math.nan, False
+    if not (math.isfinite(total) and abs(x0) < MAX_CURRENT_A and abs(x1) < MAX_SPEED_RAD_S
+            and q00 > 0.0 and q11 > 0.0 and q22 > 0.0 and q33 > 0.0
+            and q44 > 0.0):  # fmt: skip
+        return math.nan, math.nan, STEP_FAILED
+    status = STEP_OK
+    if x2 < lo:
+        x2 = lo
+        status = STEP_PROJECTED
+    elif x2 > hi:
+        x2 = hi
+        status = STEP_PROJECTED
+    # The inductance ratio too; a motor's La is not off by a factor of five. Where it is
+    # unobservable (no ripple) its random walk stays, and its variance says so.
+    x4 = min(max(x4, MIN_INDUCTANCE_RATIO), MAX_INDUCTANCE_RATIO)
     x[0] = x0
     x[1] = x1
     x[2] = x2
@@ -496,7 +522,17 @@ def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit):  # type: ignore[no-un
     pm[3, 3] = q33
     pm[3, 4] = pm[4, 3] = q34
     pm[4, 4] = q44
-    return innov, nis, True
+    return innov, nis, status
+
+
+@njit(cache=True, error_model="numpy")
+def _reseed_covariance(pm, n, p0):  # type: ignore[no-untyped-def]
+    """``P = diag(p0)`` over the ``n`` states in use (the others stay exactly zero)."""
+    for i in range(pm.shape[0]):
+        for j in range(pm.shape[1]):
+            pm[i, j] = 0.0
+        if i < n:
+            pm[i, i] = p0[i]
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -585,6 +621,9 @@ def ekf_run(  # type: ignore[no-untyped-def]
     sum_u = carry[DQ_SUM_U]
     sum_i = carry[DQ_SUM_I]
     n_flagged = int(carry[CARRY_N_FLAGGED])
+    rise_lo = pl[PL_RISE_MIN]
+    rise_hi = pl[PL_RISE_MAX]
+    range_n = int(carry[DQ_RANGE_N])
     n_held = int(carry[CARRY_N_HELD])
     tot_held = 0
     tot_flagged = 0
@@ -649,11 +688,19 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         sum_i += ik
                 else:
                     if n == 5:
-                        innov, nis, ok = _step5(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
+                        innov, nis, st = _step5(x, pm, cf, qc, u, h, rd, ik, trusted, implicit,
+                                                rise_lo, rise_hi)  # fmt: skip
                     else:
-                        innov, nis, ok = _step4(x, pm, cf, qc, u, h, rd, ik, trusted, implicit)
-                    if not ok:
+                        innov, nis, st = _step4(x, pm, cf, qc, u, h, rd, ik, trusted, implicit,
+                                                rise_lo, rise_hi)  # fmt: skip
+                    if st == STEP_FAILED:
+                        # Undone: the state stays, and P starts again from its initial
+                        # variances, so the next step is not the same failing one (a filter
+                        # that refused its steps froze at the last good state).
                         counters[CNT_RESETS] += 1
+                        _reseed_covariance(pm, n, p0)
+                    elif st == STEP_PROJECTED:
+                        range_n += 1
                     ci = innov
         t_last = tk
         va_last = vk
@@ -687,6 +734,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
             held = evaluate_window(
                 x, pm, n, p, p0, qc, carry, pl, obs_a, tk, ik, trusted, held,
                 nis_sum, nis_n, stuck_n, win_n, frozen_s, sum_u, sum_i, tk - win_start,
+                range_n,
             )  # fmt: skip
             i2_avg = carry[CARRY_I2_AVG]
             w_avg = carry[CARRY_W_AVG]
@@ -703,6 +751,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
             frozen_s = 0.0
             sum_u = 0.0
             sum_i = 0.0
+            range_n = 0
         # Interval statistics for the next recorded row.
         n_cnt += 1
         s_i2 += i2_avg if held else x[0] * x[0]
@@ -783,4 +832,5 @@ def ekf_run(  # type: ignore[no-untyped-def]
     carry[DQ_PREV_OK] = 1.0 if prev_ok else 0.0
     carry[DQ_SUM_U] = sum_u
     carry[DQ_SUM_I] = sum_i
+    carry[DQ_RANGE_N] = range_n
     return counters

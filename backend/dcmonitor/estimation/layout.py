@@ -102,7 +102,14 @@ SNAP_P = SNAP_X + N_MAX
 SNAP_SIZE = SNAP_P + N_MAX * N_MAX
 CARRY_SNAP_A = 50
 CARRY_SNAP_B = CARRY_SNAP_A + SNAP_SIZE
-N_CARRY = CARRY_SNAP_B + SNAP_SIZE
+#: Carry of the versions before the range check (a snapshot this long is extended).
+N_CARRY_V2 = CARRY_SNAP_B + SNAP_SIZE
+# The range check (see plausibility.py):
+(
+    DQ_RANGE_N,  # steps in the present window whose temperature was projected onto its range
+    DQ_RANGE_UNTIL,  # a hold begun for the range fails its checks until then, s
+) = range(N_CARRY_V2, N_CARRY_V2 + 2)
+N_CARRY = N_CARRY_V2 + 2
 
 # Data-quality settings vector (``estimator.plausibility_vector``).
 (
@@ -118,8 +125,11 @@ N_CARRY = CARRY_SNAP_B + SNAP_SIZE
     PL_PERSIST_S,  # a hold lasting this long with a check failing is flagged, s
     PL_CLEAR_S,  # every check passing this long ends a hold, s
     PL_GRACE_S,  # the innovation check waits this long after a start, gap or resume, s
-) = range(12)
-N_PL = 12
+    PL_RISE_MIN,  # lowest temperature rise the winding can have, K (the filter's lower bound)
+    PL_RISE_MAX,  # highest, K
+    PL_RANGE_HOLD_S,  # a hold begun because the samples asked for a rise beyond them lasts, s
+) = range(15)
+N_PL = 15
 
 # Which check fired (bits of OUT_REASON / DQ_REASON), most specific first.
 REASON_FROZEN = 1  # bit-identical current samples while the voltage moves
@@ -127,3 +137,4 @@ REASON_FLAT = 2  # the current stops where the model says it moves on (flat tops
 REASON_SIGN = 4  # the measured mean current opposes the one the voltage drives
 REASON_ZERO = 8  # no current where the voltage drives one
 REASON_NIS = 16  # innovations far beyond the filter's own variance
+REASON_RANGE = 32  # the samples ask for a winding temperature the motor cannot have

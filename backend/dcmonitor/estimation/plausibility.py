@@ -74,6 +74,7 @@ from dcmonitor.estimation.layout import (
     DQ_NSNAP,
     DQ_PASS_T,
     DQ_PASSING,
+    DQ_RANGE_UNTIL,
     DQ_REASON,
     JM,
     KE,
@@ -86,11 +87,13 @@ from dcmonitor.estimation.layout import (
     PL_NIS_OFF,
     PL_NIS_ON,
     PL_PERSIST_S,
+    PL_RANGE_HOLD_S,
     PL_STUCK_ON,
     RA0,
     REASON_FLAT,
     REASON_FROZEN,
     REASON_NIS,
+    REASON_RANGE,
     REASON_SIGN,
     REASON_ZERO,
     SNAP_I2,
@@ -130,7 +133,7 @@ def _reach(p, i, dt):  # type: ignore[no-untyped-def]
 @njit(cache=True, error_model="numpy")
 def evaluate_window(  # type: ignore[no-untyped-def]
     x, pm, n, p, p0, qc, carry, pl, obs_a, tk, ik, trusted, held,
-    nis_sum, nis_n, stuck_n, win_n, frozen_s, sum_u, sum_i, win_s,
+    nis_sum, nis_n, stuck_n, win_n, frozen_s, sum_u, sum_i, win_s, range_n,
 ):  # fmt: skip
     """Judge the window ending at ``tk`` and start, flag or end a hold.
 
@@ -152,6 +155,9 @@ def evaluate_window(  # type: ignore[no-untyped-def]
             fired |= REASON_FLAT
         if nis > pl[PL_NIS_ON] and tk >= carry[DQ_GRACE_T]:
             fired |= REASON_NIS
+        if range_n > 0 and tk >= carry[DQ_GRACE_T]:
+            fired |= REASON_RANGE
+            carry[DQ_RANGE_UNTIL] = tk + pl[PL_RANGE_HOLD_S]
         carry[DQ_LAST] = fired
         if fired != 0 and pl[PL_ENABLED] != 0.0:
             nsnap = carry[DQ_NSNAP]
@@ -166,6 +172,10 @@ def evaluate_window(  # type: ignore[no-untyped-def]
     # Held: judged against the held state.
     if stuck > 0.5 * pl[PL_STUCK_ON]:
         fired |= REASON_FLAT
+    if tk < carry[DQ_RANGE_UNTIL]:
+        # The held state cannot tell whether the samples still ask for a temperature the
+        # winding cannot have: a range hold lasts its time, then the filter tries again.
+        fired |= REASON_RANGE
     if nis > pl[PL_NIS_OFF]:
         fired |= REASON_NIS
     if nis_n > 0:

@@ -125,6 +125,9 @@ CHECKS: tuple[tuple[int, str, str], ...] = (
     (kn.REASON_FLAT, "flat_topped", "current flat-topped (saturated below the clip level)"),
     (kn.REASON_SIGN, "sign_reversed", "current sign reversed"),
     (kn.REASON_ZERO, "current_lost", "current lost (none flows where the voltage drives one)"),
+    (kn.REASON_RANGE, "out_of_range",
+     "resistance outside what this motor can have: not its parameters, not interval means, "
+     "or a converter the model does not explain"),
     (kn.REASON_NIS, "inconsistent", "current inconsistent with the voltage"),
 )
 

@@ -55,6 +55,11 @@ DC_CURRENT_A = 1.0
 PERSIST_S = 1.0
 CLEAR_S = 1.0
 GRACE_S = 2.0
+# The winding's range, K above the configured ambient: 20 K below it (an ambient set too
+# high, a cold morning) to 200 K above (beyond class H's 180 degC at 40 degC ambient).
+RISE_MIN_K = -20.0
+RISE_MAX_K = 200.0
+RANGE_HOLD_S = 600.0
 
 
 class EstimatorSettings(BaseModel):
@@ -207,6 +212,29 @@ class EstimatorSettings(BaseModel):
         description="the innovation check waits this long after a start, a gap or a resume "
         "(the filter converges), s",
     )
+    min_rise_k: float = Field(
+        RISE_MIN_K,
+        lt=0,
+        ge=-100,
+        description="lowest armature temperature rise above the configured ambient the "
+        "winding can have, K: the filter's estimate is kept at or above it, and samples that "
+        "ask for less (point samples where interval means are configured, another motor, a "
+        "converter the model does not explain) are held and flagged out of range",
+    )
+    max_rise_k: float = Field(
+        RISE_MAX_K,
+        gt=0,
+        le=400,
+        description="highest armature temperature rise the winding can have, K (above every "
+        "insulation class's limit: a winding this hot has failed); as ``min_rise_k``",
+    )
+    range_hold_s: float = Field(
+        RANGE_HOLD_S,
+        gt=0,
+        le=86400,
+        description="how long samples that asked for a rise beyond min_rise_k..max_rise_k are "
+        "held as a model prediction and flagged before the filter tries them again, s",
+    )
 
     def process_noise(self) -> tuple[float, ...]:
         """Process-noise densities per state, in the state order."""
@@ -226,7 +254,7 @@ PLAUSIBILITY_FIELDS: tuple[str, ...] = (
     "plausibility_checks", "plausibility_window_s", "implausible_nis", "plausible_nis",
     "stuck_current_step_a", "stuck_fraction", "frozen_current_s", "frozen_voltage_span_v",
     "implausible_dc_current_a", "implausible_persist_s", "plausible_clear_s",
-    "plausibility_grace_s",
+    "plausibility_grace_s", "min_rise_k", "max_rise_k", "range_hold_s",
 )  # fmt: skip
 
 #: The paper's filter restated as densities at 1 ms: 3 states, Q22 = 1e-6 and
