@@ -34,7 +34,7 @@ def kernel_seconds(run: SyntheticRun, settings: EstimatorSettings, repeat: int =
     qc = np.array(settings.process_noise())
     p0 = np.array(settings.initial_variances())
     rec = np.arange(999, run.t.size, 1000, dtype=np.int64)
-    pl = plausibility_vector(settings)
+    pl = plausibility_vector(settings, motor.alpha)
     mode = {"zoh": lay.ZOH, "trapezoid": lay.TRAPEZOID, "crank_nicolson": lay.CRANK_NICOLSON}[
         settings.discretisation
     ]

@@ -168,9 +168,16 @@ class ColdCalibration:
 
 
 def free_settings(settings: EstimatorSettings) -> EstimatorSettings:
-    """``settings`` with the temperature set free, as the calibration's filter runs."""
+    """``settings`` with the temperature set free, as the calibration's filter runs: its
+    range too, since the configured Ra0 is what is being checked (the widest correction,
+    40 %, reads as 100 K)."""
     return settings.model_copy(
-        update={"p0_temperature_k2": FREE_P0_K2, "q_temperature_k2_per_s": FREE_Q_K2_PER_S}
+        update={
+            "p0_temperature_k2": FREE_P0_K2,
+            "q_temperature_k2_per_s": FREE_Q_K2_PER_S,
+            "min_rise_k": -100.0,
+            "max_rise_k": 400.0,
+        }
     )
 
 

@@ -51,8 +51,29 @@ def parameter_vector(p: MotorParameters) -> FloatArray:
     return np.array([p.Ra0, p.La, p.ke, p.kt, p.alpha, p.k0, p.kT, p.k_ir, p.H, p.J, p.b])
 
 
-def plausibility_vector(s: EstimatorSettings) -> FloatArray:
-    """Pack the data-quality settings in the kernel's order (``layout.PL_*``)."""
+#: How many standard uncertainties of Ra0 the temperature's range is widened by: a
+#: resistance within them of the configured one is a motor of this type, not an
+#: implausible reading (the calibration's gate is as wide).
+RANGE_RA0_SIGMAS = 2.5
+
+
+def rise_range_k(s: EstimatorSettings, alpha_per_k: float) -> tuple[float, float]:
+    """The temperature rises the filter allows, K: ``min_rise_k .. max_rise_k`` widened by
+    the rise error ``RANGE_RA0_SIGMAS`` uncertainties of Ra0 read as (see
+    ``ra0_relative_sd``), so that a motor whose Ra0 is that far off its datasheet is not
+    taken for an implausible one.
+
+    >>> rise_range_k(EstimatorSettings(), 0.004)
+    (-31.5, 222.5)
+    """
+    m = RANGE_RA0_SIGMAS * s.ra0_relative_sd / alpha_per_k if alpha_per_k > 0.0 else 0.0
+    lo, hi = s.min_rise_k, s.max_rise_k
+    return lo - (1.0 + alpha_per_k * lo) * m, hi + (1.0 + alpha_per_k * hi) * m
+
+
+def plausibility_vector(s: EstimatorSettings, alpha_per_k: float) -> FloatArray:
+    """Pack the data-quality settings in the kernel's order (``layout.PL_*``), with the
+    rise range for a copper coefficient ``alpha_per_k`` (1/K)."""
     v = np.zeros(lay.N_PL)
     v[lay.PL_ENABLED] = 1.0 if s.plausibility_checks else 0.0
     v[lay.PL_WINDOW_S] = s.plausibility_window_s
@@ -66,9 +87,11 @@ def plausibility_vector(s: EstimatorSettings) -> FloatArray:
     v[lay.PL_PERSIST_S] = s.implausible_persist_s
     v[lay.PL_CLEAR_S] = s.plausible_clear_s
     v[lay.PL_GRACE_S] = s.plausibility_grace_s
-    v[lay.PL_RISE_MIN] = s.min_rise_k
-    v[lay.PL_RISE_MAX] = s.max_rise_k
+    v[lay.PL_RISE_MIN], v[lay.PL_RISE_MAX] = rise_range_k(s, alpha_per_k)
     v[lay.PL_RANGE_HOLD_S] = s.range_hold_s
+    v[lay.PL_ZERO_A] = s.zero_current_a if s.zero_current_readings else 0.0
+    v[lay.PL_EMF_VAR] = s.emf_voltage_sd_v**2
+    v[lay.PL_DC_WINDOW_S] = s.dc_resistance_window_s
     return v
 
 
@@ -133,7 +156,7 @@ class DriveEstimator:
         if n == 5:
             self._x[4] = 1.0  # the configured inductance, until the ripple says otherwise
         self._P = np.diag(self._p0)
-        self._pl = plausibility_vector(self._settings)
+        self._pl = plausibility_vector(self._settings, self._motor.alpha)
         self._carry = np.zeros(lay.N_CARRY)
         self._carry[lay.CARRY_W_AVG] = initial_speed_rad_s
         self._every: float | None = None  # the every_s the bucket index refers to
@@ -466,7 +489,8 @@ class DriveEstimator:
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"snapshot: malformed ({e})") from e
         if carry.shape in ((lay.N_CARRY_V1,), (lay.N_CARRY_V2,)):
-            # From before the data-quality checks, or before the range check: they start idle.
+            # From before the data-quality checks, or before the range check and the
+            # zero-current readings: they start idle.
             carry = np.concatenate([carry, np.zeros(lay.N_CARRY - carry.size)])
         if x.shape != (n,) or p.shape != (n, n) or carry.shape != (lay.N_CARRY,):
             raise ValueError("x, P, carry: shapes do not match the estimator")

@@ -76,12 +76,14 @@ from dcmonitor.estimation.layout import (
     CARRY_N,
     CARRY_N_FLAGGED,
     CARRY_N_HELD,
+    CARRY_N_NIS,
     CARRY_N_OBS,
     CARRY_N_UNTRUSTED,
     CARRY_N_Y,
     CARRY_NIS_MAX,
     CARRY_STUCK_MAX,
     CARRY_SUM_I2,
+    CARRY_SUM_NIS,
     CARRY_SUM_W,
     CARRY_SUM_Y2,
     CARRY_T,
@@ -104,6 +106,7 @@ from dcmonitor.estimation.layout import (
     DQ_NIS_SUM,
     DQ_NSNAP,
     DQ_PREV_OK,
+    DQ_RANGE_N,
     DQ_REASON,
     DQ_RUN_T,
     DQ_STUCK_N,
@@ -113,7 +116,6 @@ from dcmonitor.estimation.layout import (
     DQ_VMIN,
     DQ_WIN_END,
     DQ_WIN_N,
-    DQ_RANGE_N,
     HTH,
     JM,
     K0,
@@ -134,6 +136,7 @@ from dcmonitor.estimation.layout import (
     OUT_INNOV_RMS,
     OUT_LAM,
     OUT_NIS_MAX,
+    OUT_NIS_MEAN,
     OUT_OBSERVABLE,
     OUT_OMEGA_MEAN,
     OUT_REASON,
@@ -142,22 +145,27 @@ from dcmonitor.estimation.layout import (
     OUT_UNTRUSTED,
     OUT_VAR,
     OUT_VAR_LAM,
+    PL_DC_WINDOW_S,
+    PL_EMF_VAR,
     PL_FROZEN_V,
     PL_GRACE_S,
+    PL_NIS_ON,
     PL_RISE_MAX,
     PL_RISE_MIN,
-    PL_NIS_ON,
     PL_STUCK_STEP_A,
     PL_WINDOW_S,
+    PL_ZERO_A,
     RA0,
+    ZC_RUN,
     ZOH,
 )
 from dcmonitor.estimation.plausibility import evaluate_window
 from dcmonitor.estimation.prediction import bridge_gap, hold_step
+from dcmonitor.estimation.zero_current import dc_add, dc_reset, dc_window, emf_update
 
 #: The modules whose numba code the kernel compiles in (numba's cache of a function only
 #: notices edits of the function's own file: a cached ekf_run would keep an old layout).
-_COMPILED_TOGETHER = ("kernel", "layout", "prediction", "plausibility")
+_COMPILED_TOGETHER = ("kernel", "layout", "prediction", "plausibility", "zero_current")
 
 
 def _drop_stale_numba_cache() -> None:
@@ -624,6 +632,12 @@ def ekf_run(  # type: ignore[no-untyped-def]
     rise_lo = pl[PL_RISE_MIN]
     rise_hi = pl[PL_RISE_MAX]
     range_n = int(carry[DQ_RANGE_N])
+    zero_a = pl[PL_ZERO_A]
+    emf_var = pl[PL_EMF_VAR]
+    dc_win = pl[PL_DC_WINDOW_S]
+    zc_run = carry[ZC_RUN]
+    s_nis = carry[CARRY_SUM_NIS]
+    n_nis = int(carry[CARRY_N_NIS])
     n_held = int(carry[CARRY_N_HELD])
     tot_held = 0
     tot_flagged = 0
@@ -674,6 +688,8 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         counters[CNT_RESETS] += 1
                     carry[DQ_GRACE_T] = tk + pl[PL_GRACE_S]
                     carry[DQ_NSNAP] = 0.0  # a good state from before a gap is not kept
+                zc_run = 0.0
+                dc_reset(carry, 0.0)  # no span across a gap
             else:
                 u = va_last if mode == ZOH else 0.5 * (va_last + vk)
                 if h > tau_e:
@@ -683,6 +699,8 @@ def ekf_run(  # type: ignore[no-untyped-def]
                 if held:
                     ci, nis = hold_step(x, pm, n, p, cf, qc, p0, carry, u, h, rd, ik, trusted,
                                         implicit, False)  # fmt: skip
+                    zc_run = 0.0
+                    dc_reset(carry, 0.0)  # nor across held samples
                     if trusted:
                         sum_u += u
                         sum_i += ik
@@ -701,6 +719,17 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         _reseed_covariance(pm, n, p0)
                     elif st == STEP_PROJECTED:
                         range_n += 1
+                    if zero_a > 0.0:
+                        # Intervals without current: the EMF, and the DC resistance between
+                        # them (zero_current.py). The previous interval was blocked if it
+                        # and both its neighbours carried none.
+                        zc = trusted and abs(ik) < zero_a
+                        if zc and zc_run >= 2.0:
+                            emf_update(x, pm, n, p[KE], va_last, emf_var)
+                            dc_window(x, pm, n, p, carry, t_last, va_last, dc_win, rise_lo,
+                                      rise_hi)  # fmt: skip
+                        zc_run = min(zc_run + 1.0, 2.0) if zc else 0.0
+                        dc_add(carry, vk, ik if trusted else x[0])
                     ci = innov
         t_last = tk
         va_last = vk
@@ -767,6 +796,8 @@ def ekf_run(  # type: ignore[no-untyped-def]
         else:
             s_y2 += innov * innov
             n_y += 1
+            s_nis += nis
+            n_nis += 1
         if r < n_rec and rec_idx[r] == k:
             row = out[r]
             row[OUT_T] = tk
@@ -788,6 +819,9 @@ def ekf_run(  # type: ignore[no-untyped-def]
             row[OUT_STUCK_MAX] = carry[CARRY_STUCK_MAX]
             row[OUT_FROZEN_MAX] = carry[CARRY_FROZEN_MAX]
             row[OUT_REASON] = carry[DQ_REASON] if flagged else 0.0
+            row[OUT_NIS_MEAN] = s_nis / n_nis if n_nis > 0 else math.nan
+            s_nis = 0.0
+            n_nis = 0
             carry[CARRY_NIS_MAX] = 0.0
             carry[CARRY_STUCK_MAX] = 0.0
             carry[CARRY_FROZEN_MAX] = 0.0
@@ -833,4 +867,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
     carry[DQ_SUM_U] = sum_u
     carry[DQ_SUM_I] = sum_i
     carry[DQ_RANGE_N] = range_n
+    carry[ZC_RUN] = zc_run
+    carry[CARRY_SUM_NIS] = s_nis
+    carry[CARRY_N_NIS] = n_nis
     return counters

@@ -39,7 +39,8 @@ OUT_NIS_MAX = 20  # largest window mean of the normalised innovation squared, 1
 OUT_STUCK_MAX = 21  # largest window fraction of stuck current samples, 1
 OUT_FROZEN_MAX = 22  # longest run of bit-identical currents while va moved, s
 OUT_REASON = 23  # checks that fired in the flagged episode (REASON_* bits; 0: plausible)
-N_OUT = 24
+OUT_NIS_MEAN = 24  # mean normalised innovation squared of the filter's corrections, 1
+N_OUT = 25
 
 # Counters returned by the kernel.
 CNT_CLIPPED, CNT_NONFINITE, CNT_RESETS, CNT_GAPS, CNT_HELD, CNT_FLAGGED, CNT_EPISODES = range(7)
@@ -108,8 +109,19 @@ N_CARRY_V2 = CARRY_SNAP_B + SNAP_SIZE
 (
     DQ_RANGE_N,  # steps in the present window whose temperature was projected onto its range
     DQ_RANGE_UNTIL,  # a hold begun for the range fails its checks until then, s
-) = range(N_CARRY_V2, N_CARRY_V2 + 2)
-N_CARRY = N_CARRY_V2 + 2
+    ZC_RUN,  # how many of the last samples had no current (0, 1, 2: counted up to 2)
+    DCR_T0,  # end of the blocked interval the open DC-resistance span began after, s (0: none)
+    DCR_SV,  # sum of va over the span, V
+    DCR_SI,  # sum of ia over the span, A
+    DCR_N,  # samples in it
+    DCR_SE,  # sum of the EMF readings in it, V
+    DCR_SE2,  # and of their squares, V^2
+    DCR_NE,  # EMF readings in it
+    CARRY_SUM_NIS,  # sum of the filter's normalised innovations squared for the next row
+    CARRY_N_NIS,  # and their number
+    DCR_TL,  # end of the span's last blocked interval, s
+) = range(N_CARRY_V2, N_CARRY_V2 + 13)
+N_CARRY = N_CARRY_V2 + 13
 
 # Data-quality settings vector (``estimator.plausibility_vector``).
 (
@@ -128,8 +140,11 @@ N_CARRY = N_CARRY_V2 + 2
     PL_RISE_MIN,  # lowest temperature rise the winding can have, K (the filter's lower bound)
     PL_RISE_MAX,  # highest, K
     PL_RANGE_HOLD_S,  # a hold begun because the samples asked for a rise beyond them lasts, s
-) = range(15)
-N_PL = 15
+    PL_ZERO_A,  # |ia| below which a sample carries no current, A (0: EMF readings off)
+    PL_EMF_VAR,  # variance of an EMF reading, V^2
+    PL_DC_WINDOW_S,  # shortest span a DC resistance is read over, s
+) = range(18)
+N_PL = 18
 
 # Which check fired (bits of OUT_REASON / DQ_REASON), most specific first.
 REASON_FROZEN = 1  # bit-identical current samples while the voltage moves

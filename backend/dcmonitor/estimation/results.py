@@ -47,6 +47,10 @@ class Estimates:
     stuck_max: FloatArray  # largest window fraction of stuck current samples, 1
     frozen_max_s: FloatArray  # longest run of bit-identical currents while va moved, s
     implausible_checks: NDArray[np.int64]  # REASON_* bits at the row (0: plausible)
+    #: Mean normalised innovation squared (innovation^2 over the filter's own innovation
+    #: variance) over the interval's corrections, 1: about 1 where the filter's noise
+    #: settings describe the drive (NaN: no correction in the interval).
+    nis_mean: FloatArray
 
     @classmethod
     def from_kernel(cls, out: FloatArray, ambient_c: float, ra0_var_k2: FloatArray) -> Estimates:
@@ -79,6 +83,7 @@ class Estimates:
             stuck_max=col[kn.OUT_STUCK_MAX],
             frozen_max_s=col[kn.OUT_FROZEN_MAX],
             implausible_checks=col[kn.OUT_REASON].astype(np.int64),
+            nis_mean=col[kn.OUT_NIS_MEAN],
         )
 
     def __len__(self) -> int:
@@ -125,9 +130,12 @@ CHECKS: tuple[tuple[int, str, str], ...] = (
     (kn.REASON_FLAT, "flat_topped", "current flat-topped (saturated below the clip level)"),
     (kn.REASON_SIGN, "sign_reversed", "current sign reversed"),
     (kn.REASON_ZERO, "current_lost", "current lost (none flows where the voltage drives one)"),
-    (kn.REASON_RANGE, "out_of_range",
-     "resistance outside what this motor can have: not its parameters, not interval means, "
-     "or a converter the model does not explain"),
+    (
+        kn.REASON_RANGE,
+        "out_of_range",
+        "resistance outside what this motor can have: not its parameters, not interval means, "
+        "or a converter the model does not explain",
+    ),
     (kn.REASON_NIS, "inconsistent", "current inconsistent with the voltage"),
 )
 

@@ -60,6 +60,11 @@ GRACE_S = 2.0
 RISE_MIN_K = -20.0
 RISE_MAX_K = 200.0
 RANGE_HOLD_S = 600.0
+# Zero-current readings: 3 x the 0.05 A current noise of a 12-bit front end; the EMF to
+# 1 V (its 0.5 V voltage noise, doubled); spans of a quarter second.
+ZERO_CURRENT_A = 0.15
+EMF_SD_V = 1.0
+DC_WINDOW_S = 0.25
 
 
 class EstimatorSettings(BaseModel):
@@ -217,9 +222,11 @@ class EstimatorSettings(BaseModel):
         lt=0,
         ge=-100,
         description="lowest armature temperature rise above the configured ambient the "
-        "winding can have, K: the filter's estimate is kept at or above it, and samples that "
-        "ask for less (point samples where interval means are configured, another motor, a "
-        "converter the model does not explain) are held and flagged out of range",
+        "winding can have, K, before the Ra0 uncertainty (the range is widened by the rise "
+        "error 2.5 ra0_relative_sd reads as: -31.5..222.5 K with the defaults): the "
+        "filter's estimate is kept at or above it, and samples that ask for less (point "
+        "samples where interval means are configured, another motor, a converter the model "
+        "does not explain) are held and flagged out of range",
     )
     max_rise_k: float = Field(
         RISE_MAX_K,
@@ -227,6 +234,32 @@ class EstimatorSettings(BaseModel):
         le=400,
         description="highest armature temperature rise the winding can have, K (above every "
         "insulation class's limit: a winding this hot has failed); as ``min_rise_k``",
+    )
+    zero_current_readings: bool = Field(
+        True,
+        description="read the EMF where no current flows (an interval and both its "
+        "neighbours below zero_current_a: the terminal voltage is then ke omega), and the DC "
+        "resistance between such intervals (zero_current.py); false: the filter reads the "
+        "resistance from the ripple only",
+    )
+    zero_current_a: float = Field(
+        ZERO_CURRENT_A,
+        gt=0,
+        description="|ia| below which an interval mean carries no current, A (three times the "
+        "front end's current noise)",
+    )
+    emf_voltage_sd_v: float = Field(
+        EMF_SD_V,
+        gt=0,
+        description="standard deviation of an EMF reading in an interval without current, V "
+        "(the front end's voltage noise, with room for a residual current)",
+    )
+    dc_resistance_window_s: float = Field(
+        DC_WINDOW_S,
+        gt=0,
+        le=60,
+        description="shortest span between two intervals without current over which the DC "
+        "resistance is read, s",
     )
     range_hold_s: float = Field(
         RANGE_HOLD_S,
@@ -254,7 +287,8 @@ PLAUSIBILITY_FIELDS: tuple[str, ...] = (
     "plausibility_checks", "plausibility_window_s", "implausible_nis", "plausible_nis",
     "stuck_current_step_a", "stuck_fraction", "frozen_current_s", "frozen_voltage_span_v",
     "implausible_dc_current_a", "implausible_persist_s", "plausible_clear_s",
-    "plausibility_grace_s", "min_rise_k", "max_rise_k", "range_hold_s",
+    "plausibility_grace_s", "min_rise_k", "max_rise_k", "range_hold_s", "zero_current_readings",
+    "zero_current_a", "emf_voltage_sd_v", "dc_resistance_window_s",
 )  # fmt: skip
 
 #: The paper's filter restated as densities at 1 ms: 3 states, Q22 = 1e-6 and
