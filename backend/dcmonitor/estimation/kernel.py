@@ -156,12 +156,11 @@ from dcmonitor.estimation.layout import (
     PL_WINDOW_S,
     PL_ZERO_A,
     RA0,
-    ZC_RUN,
     ZOH,
 )
 from dcmonitor.estimation.plausibility import evaluate_window
 from dcmonitor.estimation.prediction import bridge_gap, hold_step
-from dcmonitor.estimation.zero_current import dc_add, dc_reset, dc_window, emf_update
+from dcmonitor.estimation.zero_current import zero_current_reset, zero_current_step
 
 #: The modules whose numba code the kernel compiles in (numba's cache of a function only
 #: notices edits of the function's own file: a cached ekf_run would keep an old layout).
@@ -635,7 +634,6 @@ def ekf_run(  # type: ignore[no-untyped-def]
     zero_a = pl[PL_ZERO_A]
     emf_var = pl[PL_EMF_VAR]
     dc_win = pl[PL_DC_WINDOW_S]
-    zc_run = carry[ZC_RUN]
     s_nis = carry[CARRY_SUM_NIS]
     n_nis = int(carry[CARRY_N_NIS])
     n_held = int(carry[CARRY_N_HELD])
@@ -688,8 +686,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         counters[CNT_RESETS] += 1
                     carry[DQ_GRACE_T] = tk + pl[PL_GRACE_S]
                     carry[DQ_NSNAP] = 0.0  # a good state from before a gap is not kept
-                zc_run = 0.0
-                dc_reset(carry, 0.0)  # no span across a gap
+                zero_current_reset(carry)  # no reading across a gap
             else:
                 u = va_last if mode == ZOH else 0.5 * (va_last + vk)
                 if h > tau_e:
@@ -699,8 +696,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
                 if held:
                     ci, nis = hold_step(x, pm, n, p, cf, qc, p0, carry, u, h, rd, ik, trusted,
                                         implicit, False)  # fmt: skip
-                    zc_run = 0.0
-                    dc_reset(carry, 0.0)  # nor across held samples
+                    zero_current_reset(carry)  # nor across held samples
                     if trusted:
                         sum_u += u
                         sum_i += ik
@@ -719,17 +715,10 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         _reseed_covariance(pm, n, p0)
                     elif st == STEP_PROJECTED:
                         range_n += 1
-                    if zero_a > 0.0:
-                        # Intervals without current: the EMF, and the DC resistance between
-                        # them (zero_current.py). The previous interval was blocked if it
-                        # and both its neighbours carried none.
-                        zc = trusted and abs(ik) < zero_a
-                        if zc and zc_run >= 2.0:
-                            emf_update(x, pm, n, p[KE], va_last, emf_var)
-                            dc_window(x, pm, n, p, carry, t_last, va_last, dc_win, rise_lo,
-                                      rise_hi)  # fmt: skip
-                        zc_run = min(zc_run + 1.0, 2.0) if zc else 0.0
-                        dc_add(carry, vk, ik if trusted else x[0])
+                    if zero_a > 0.0:  # intervals without current (zero_current.py)
+                        zero_current_step(x, pm, n, p, carry, t_last, va_last, vk, ik,
+                                          trusted, zero_a, emf_var, dc_win, rise_lo,
+                                          rise_hi)  # fmt: skip
                     ci = innov
         t_last = tk
         va_last = vk
@@ -867,7 +856,6 @@ def ekf_run(  # type: ignore[no-untyped-def]
     carry[DQ_SUM_U] = sum_u
     carry[DQ_SUM_I] = sum_i
     carry[DQ_RANGE_N] = range_n
-    carry[ZC_RUN] = zc_run
     carry[CARRY_SUM_NIS] = s_nis
     carry[CARRY_N_NIS] = n_nis
     return counters

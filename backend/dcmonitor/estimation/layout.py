@@ -120,8 +120,14 @@ N_CARRY_V2 = CARRY_SNAP_B + SNAP_SIZE
     CARRY_SUM_NIS,  # sum of the filter's normalised innovations squared for the next row
     CARRY_N_NIS,  # and their number
     DCR_TL,  # end of the span's last blocked interval, s
-) = range(N_CARRY_V2, N_CARRY_V2 + 13)
-N_CARRY = N_CARRY_V2 + 13
+    ZC_E1,  # the last EMF candidate (a blocked interval's voltage), V
+    ZC_T1,  # its time, s
+    ZC_E2,  # the one before, V
+    ZC_T2,  # its time, s
+    ZC_VMIN,  # the lowest EMF candidate of the present run without current, V
+    ZC_VMAX,  # and the highest
+) = range(N_CARRY_V2, N_CARRY_V2 + 19)
+N_CARRY = N_CARRY_V2 + 19
 
 # Data-quality settings vector (``estimator.plausibility_vector``).
 (

@@ -6,8 +6,13 @@ chopper whose current has decayed, a drive switched off with the motor turning).
 samples are interval means, so an interval is *blocked* when the means of it and of its
 two neighbours are all below ``zero_a`` (a mean near zero alone may hide a sliver of
 conduction at one end, a few A for a tenth of a millisecond, which moves the voltage by
-tens of volts): its voltage is then an EMF reading of variance ``r_emf`` (V^2), and
-corrects the speed directly (:func:`emf_update`).
+tens of volts). Its voltage is an EMF reading of variance ``r_emf`` (V^2), which corrects
+the speed directly (:func:`emf_update`), once it and the two candidates before it, each
+within ``DC_MAX_GAP_S`` of the next, lie within ``EMF_STEADY_V`` of each other, and so do
+all the candidates of its run without current (a converter still switching around zero
+mean current is not blocked: a four-quadrant chopper at light load, its current swinging
+both ways within each interval, gives means of a tenth of an ampere and voltages that
+step by a tenth of its DC link).
 
 Between two blocked intervals the current starts and ends at zero, so the armature
 equation integrates exactly, whatever happened in between::
@@ -44,7 +49,15 @@ from dcmonitor.estimation.layout import (
     DCR_SV,
     DCR_T0,
     DCR_TL,
+    KE,
     RA0,
+    ZC_E1,
+    ZC_E2,
+    ZC_RUN,
+    ZC_T1,
+    ZC_T2,
+    ZC_VMAX,
+    ZC_VMIN,
 )
 
 #: Least variance of a DC-resistance reading of the temperature, K^2: the sums' own noise
@@ -57,7 +70,16 @@ DC_MIN_CURRENT_A = 1.0
 DC_MIN_READINGS = 5
 #: An EMF reading further than this many standard deviations of its innovation from the
 #: filter's own EMF is not used.
-EMF_GATE_SIGMAS = 5.0
+EMF_GATE_SIGMAS = 4.0
+#: Largest span of three successive EMF candidates, V. A blocked converter leaves the EMF
+#: at the terminals, which moves by hundredths of a volt between blocked intervals; a
+#: four-quadrant chopper switching around a current that averages zero is not blocked
+#: (its current swings both ways within each interval, and the inductance drops volts
+#: across the swing): its candidates scatter by tens of volts. Six times the 0.5 V noise
+#: of a front end.
+EMF_STEADY_V = 3.0
+#: The time of a candidate forgotten, s (any real one is later).
+LONG_AGO_S = -1e12
 #: Longest time between two blocked intervals of a span, s: the EMF must be read all
 #: through it (five periods of a 100 Hz ripple), or the speed may have changed unseen.
 DC_MAX_GAP_S = 0.05
@@ -159,3 +181,49 @@ def dc_window(x, pm, n, p, carry, t_blocked, v_blocked, window_s, lo, hi):  # ty
                 used = True
     dc_reset(carry, t_blocked)
     return used
+
+
+@njit(cache=True, error_model="numpy")
+def zero_current_reset(carry):  # type: ignore[no-untyped-def]
+    """Forget the run of samples without current, the EMF candidates and the open span (a
+    gap, a hold)."""
+    carry[ZC_RUN] = 0.0
+    carry[ZC_T1] = LONG_AGO_S  # finite: a snapshot holds finite numbers only
+    carry[ZC_T2] = LONG_AGO_S
+    dc_reset(carry, 0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def _steady(carry, t, v):  # type: ignore[no-untyped-def]
+    """Whether the EMF candidate ``v`` (V) at ``t`` (s) and the two before it agree (within
+    ``DC_MAX_GAP_S`` of each other in time, ``EMF_STEADY_V`` in voltage); keeps it."""
+    e1, e2 = carry[ZC_E1], carry[ZC_E2]
+    ok = (t - carry[ZC_T1] <= DC_MAX_GAP_S and carry[ZC_T1] - carry[ZC_T2] <= DC_MAX_GAP_S
+          and max(v, e1, e2) - min(v, e1, e2) <= EMF_STEADY_V)  # fmt: skip
+    carry[ZC_E2], carry[ZC_T2] = e1, carry[ZC_T1]
+    carry[ZC_E1], carry[ZC_T1] = v, t
+    return ok
+
+
+@njit(cache=True, error_model="numpy")
+def zero_current_step(x, pm, n, p, carry, t_prev, v_prev, vk, ik, trusted, zero_a, r_emf,
+                      window_s, lo, hi):  # type: ignore[no-untyped-def]  # fmt: skip
+    """After the filter's step to sample ``k`` (``vk`` V, ``ik`` A): if the previous
+    interval (ending at ``t_prev`` s, voltage ``v_prev`` V) was blocked, read its EMF and
+    count it in the DC-resistance span; then add sample ``k`` to the span."""
+    zc = trusted and abs(ik) < zero_a
+    run = carry[ZC_RUN]
+    if zc and run >= 2.0:
+        if run == 2.0:  # the run's first candidate
+            carry[ZC_VMIN] = v_prev
+            carry[ZC_VMAX] = v_prev
+        carry[ZC_VMIN] = min(carry[ZC_VMIN], v_prev)
+        carry[ZC_VMAX] = max(carry[ZC_VMAX], v_prev)
+        # A run whose candidates scatter is a converter switching around zero mean
+        # current, not a blocked one: none of it is read (_steady also keeps this one).
+        blocked = carry[ZC_VMAX] - carry[ZC_VMIN] <= EMF_STEADY_V
+        if _steady(carry, t_prev, v_prev) and blocked:
+            emf_update(x, pm, n, p[KE], v_prev, r_emf)
+            dc_window(x, pm, n, p, carry, t_prev, v_prev, window_s, lo, hi)
+    carry[ZC_RUN] = min(run + 1.0, 1e9) if zc else 0.0
+    dc_add(carry, vk, ik if trusted else x[0])
