@@ -1,10 +1,13 @@
-"""`make accuracy`: the estimator on the held-out plant family (and ``--scenarios``, named runs).
+"""`make accuracy`: the estimator on the held-out plant family, then on plants nobody here wrote.
 
 ``python -m benchmarks.accuracy`` runs the held-out half of the plant family
 (:mod:`benchmarks.family_study`) at 1 kHz in parallel worker processes and
-prints its table; ``--quick`` a small family for a first look, ``--split
-tuning`` the half the defaults were tuned on, ``--fs 2000`` a faster
-gateway, ``--scenarios`` also the named scenarios below.
+prints its table; then the external plants (:mod:`benchmarks.external.study`:
+the independent simulator's runs from ``$DCMONITOR_VALIDATION_DIR``,
+gym-electric-motor, a point-sample gateway) as their own table. ``--quick`` a
+small family for a first look, ``--split tuning`` the half the defaults were
+tuned on, ``--fs 2000`` a faster gateway, ``--external only|without`` the
+external rows alone or not, ``--scenarios`` also the named scenarios below.
 
 Named scenarios: samples come from the thyristor drive simulator (1 kHz interval means,
 gateway noise, 12-bit, clipping); each EKF runs through ``dcmonitor.replay``,
@@ -29,6 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from benchmarks import baselines, family_study, report
+from benchmarks.external import study as external
+from benchmarks.external import validation
 from dcmonitor.estimation.calibration import calibrate_cold_start
 from dcmonitor.estimation.settings import PAPER_SAMPLE_INTERVAL_S, PAPER_TUNING, EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
@@ -230,6 +235,44 @@ def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int,
     print(f"\nwrote {OUT / name}")
 
 
+#: The external runs: every validation run, GEM with the switching converter with and
+#: without load steps and the averaged one with them, and the point-sample gateway.
+ExternalJob = tuple[str, ...]
+
+
+def external_jobs() -> list[ExternalJob]:
+    jobs: list[ExternalJob] = [("validation", name) for name in validation.names()]
+    jobs += [("gem", "switching", "load steps"), ("gem", "switching", ""),
+             ("gem", "averaged", "load steps"), ("point samples",)]  # fmt: skip
+    return jobs
+
+
+def _external(job: ExternalJob) -> list[external.Score]:
+    if job[0] == "validation":
+        run = external.validation_run(job[1])
+    elif job[0] == "gem":
+        run = external.gem(job[1], bool(job[2]), cache_dir=ROOT / "out" / "external")  # type: ignore[arg-type]
+    else:
+        run = external.point_sample_run()
+    return external.evaluate(run)
+
+
+def external_main(workers: int) -> None:
+    """The plants nobody here wrote (:mod:`benchmarks.external.study`), their own table."""
+    OUT.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    jobs = external_jobs()  # a missing validation folder stops here, saying where it looked
+    print(f"{len(jobs)} external runs on {workers} workers (GEM runs cached in out/external)",
+          flush=True)  # fmt: skip
+    with ProcessPoolExecutor(workers) as pool:
+        scores = [s for batch in pool.map(_external, jobs) for s in batch]
+    text = external.table(scores) + f"\n\n{len(jobs)} runs, {time.perf_counter() - t0:.0f} s"
+    print()
+    print(text)
+    (OUT / "external.md").write_text(text + "\n")
+    print(f"\nwrote {OUT / 'external.md'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.accuracy", description=__doc__)
     ap.add_argument("--quick", action="store_true", help="two plants per duty")
@@ -240,8 +283,14 @@ def main() -> None:
     ap.add_argument("--commissioned", action="store_true",
                     help="calibrate Ra0 on a separate cold run of each plant, not on the "
                     "member's own first 300 s")  # fmt: skip
+    ap.add_argument("--external", choices=["with", "only", "without"], default="with",
+                    help="the external plants (validation runs, gym-electric-motor, point "
+                    "samples) after the family, alone, or not")  # fmt: skip
     args = ap.parse_args()
-    family_main(args.split, args.fs, args.quick, args.workers, args.commissioned)
+    if args.external != "only":
+        family_main(args.split, args.fs, args.quick, args.workers, args.commissioned)
+    if args.external != "without":
+        external_main(args.workers)
     if args.scenarios:
         scenario_study()
 
