@@ -206,8 +206,9 @@ def _steady(carry, t, v):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, error_model="numpy")
-def zero_current_step(x, pm, n, p, carry, t_prev, v_prev, vk, ik, trusted, zero_a, r_emf,
-                      window_s, lo, hi):  # type: ignore[no-untyped-def]  # fmt: skip
+def zero_current_step(  # type: ignore[no-untyped-def]
+    x, pm, n, p, carry, t_prev, v_prev, vk, ik, trusted, zero_a, r_emf, window_s, lo, hi
+):
     """After the filter's step to sample ``k`` (``vk`` V, ``ik`` A): if the previous
     interval (ending at ``t_prev`` s, voltage ``v_prev`` V) was blocked, read its EMF and
     count it in the DC-resistance span; then add sample ``k`` to the span."""
