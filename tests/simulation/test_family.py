@@ -28,7 +28,11 @@ def test_plants_differ_from_the_estimator_in_thermal_structure_and_chain() -> No
     plants = [family.plant(s) for s in range(40)]
     assert all(p.thermal.kind == "two_node" for p in plants)
     shares = [p.thermal.winding_share for p in plants]
-    assert min(shares) >= 0.25 and max(shares) <= 0.5
+    assert min(shares) >= 0.1 and max(shares) <= 0.5
+    assert min(shares) < 0.2  # the range reaches a winding of small share
+    g = [p.thermal.winding_to_core_w_per_k for p in plants]
+    assert min(g) >= 15.0 and max(g) <= 120.0
+    assert min(g) < 30.0 and max(g) > 100.0
     chokes = {p.converter.choke_h for p in plants}
     assert 0.0 in chokes and max(chokes) == 0.15
     ppm = np.array([p.gateway.clock_error_ppm for p in plants])

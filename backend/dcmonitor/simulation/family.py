@@ -8,8 +8,9 @@ network, not the estimator's single node:
 - electrical and mechanical: ``Ra0`` +-8 %, ``La`` +-20 %, ``ke = kt`` +-3 %,
   ``J`` +-30 %, the motor's own friction +-50 %;
 - thermal: ``H``, ``k0``, ``kT``, ``k_ir`` +-30 % each, the winding's share
-  of the capacity 0.25-0.5, the winding-core conductance 35-100 W/K, a slow
-  ambient drift;
+  of the capacity 0.1-0.5, the winding-core conductance 15-120 W/K (widened from
+  0.25-0.5 and 35-100 W/K when an independent simulator's motor fell outside them),
+  a slow ambient drift;
 - converter: a thyristor bridge with a choke of 0-150 mH (or none), mains 50 Hz,
   or (one plant in four) a PWM chopper at 2-10 kHz with 1-3 us dead time, its
   carrier at a random phase and never locked to the gateway's clock;
@@ -132,8 +133,8 @@ def plant(seed: int) -> PlantParameters:
         }
     )
     thermal = ThermalNetwork(
-        winding_share=float(rng.uniform(0.25, 0.5)),
-        winding_to_core_w_per_k=float(rng.uniform(35.0, 100.0)),
+        winding_share=float(rng.uniform(0.1, 0.5)),
+        winding_to_core_w_per_k=float(rng.uniform(15.0, 120.0)),
     )
     choke = float(rng.choice([0.0, 0.0, 0.05, 0.1, 0.15]))
     ppm = float(rng.uniform(5.0, 60.0) * rng.choice([-1.0, 1.0]))
