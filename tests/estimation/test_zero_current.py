@@ -100,3 +100,21 @@ def test_point_samples_are_held_inside_the_range_and_flagged_out_of_range() -> N
     late = rows.t_s > 200.0
     assert np.mean(rows.flagged_fraction[late]) > 0.9
     assert "out_of_range" in check_names(int(rows.implausible_checks[late][-1]))
+
+
+@pytest.mark.parametrize(("ppm", "locked"), [(0.0, True), (5.0, False), (30.0, False)])
+def test_a_sample_clock_locked_to_the_mains_is_told_and_widens_the_sd(
+    ppm: float, locked: bool
+) -> None:
+    # With a choke no interval is without current, so the locked ripple's aliasing stays.
+    sim = _run(0.15, ppm, 420.0)
+    est = DriveEstimator(MotorParameters(), EstimatorSettings())
+    for lo in range(0, sim.t.size, 1000):  # 1 s batches, as a gateway sends them
+        rows = est.process(sim.t[lo:lo + 1000], sim.va[lo:lo + 1000], sim.ia[lo:lo + 1000],
+                           every_s=1.0)  # fmt: skip
+    assert est.sampling_locked is locked
+    assert any("locked to the converter's ripple" in w for w in est.sampling_warnings) is locked
+    filter_sd = float(np.sqrt(rows.var_theta_k2[-1]))
+    ra0_only = 250.0 * 0.02 * (1.0 + 0.004 * float(rows.theta_k[-1]))  # K
+    expected = np.hypot(filter_sd, np.hypot(ra0_only, 1.25 * ra0_only if locked else 0.0))
+    assert float(rows.temperature_sd_k[-1]) == pytest.approx(expected, rel=1e-9)

@@ -29,6 +29,7 @@ from dcmonitor.estimation.results import (
     Estimates,
     ImplausibleEpisode,
 )
+from dcmonitor.estimation.sampling_lock import SamplingLock
 from dcmonitor.estimation.settings import (
     INSTANTANEOUS_MIN_RATE_HZ,
     PLAUSIBILITY_FIELDS,
@@ -39,6 +40,8 @@ from dcmonitor.physics.parameters import MotorParameters
 
 FloatArray = NDArray[np.float64]
 SNAPSHOT_VERSION = 1
+#: A DC-resistance reading this recent (s) makes the locked ripple's uncertainty moot.
+LOCKED_DC_S = 60.0
 _MODES = {"zoh": lay.ZOH, "trapezoid": lay.TRAPEZOID, "crank_nicolson": lay.CRANK_NICOLSON}
 
 
@@ -163,6 +166,7 @@ class DriveEstimator:
         self._bucket = -math.inf  # index of the last every_s boundary passed
         self._interval_s = math.nan  # median sample interval of the last batch, s
         self._fingerprint: str | None = None
+        self._lock = SamplingLock()  # relearned in minutes after a restore: not in a snapshot
         self.counters = Counters()
 
     # -- configuration and state ---------------------------------------------------
@@ -264,7 +268,20 @@ class DriveEstimator:
                 f"samples every {sample_interval_s:g} s exceed max_step_s = "
                 f"{self._settings.max_step_s:g} s: every step is bridged as a gap"
             )
+        if self._lock.locked:
+            out.append(
+                "the sample clock is locked to the converter's ripple: the ripple's harmonics "
+                "above half the sample rate alias onto it at a fixed phase and read the "
+                "resistance a few per cent off (the temperature's sd says so); sample at "
+                ">= 2 kHz, or let the gateway's clock run free of the mains"
+            )
         return out
+
+    @property
+    def sampling_locked(self) -> bool | None:
+        """Whether the sample clock is locked to the converter's ripple (None: not yet
+        known, minutes after the start; see :mod:`.sampling_lock`)."""
+        return self._lock.locked
 
     # -- processing --------------------------------------------------------------
     def _validate(
@@ -341,6 +358,7 @@ class DriveEstimator:
                 s.observable_current_a, rec, out, self._pl,
             )  # fmt: skip
         self.counters.add(counts)
+        self._lock.update(ts, vs)
         if sample_interval_s is not None:
             self._interval_s = float(sample_interval_s)
         elif ts.size > 1:
@@ -351,22 +369,30 @@ class DriveEstimator:
                                      self._ra0_variance_k2(out[:, lay.OUT_THETA]))  # fmt: skip
 
     def _ra0_variance_k2(self, theta_k: Any) -> Any:
-        """Variance of the temperature from the Ra0 uncertainty at rises ``theta_k`` (K, an
-        array or one rise), K^2.
+        """Variance of the temperature from what the filter cannot see, at rises ``theta_k``
+        (K, an array or one rise), K^2: the Ra0 uncertainty, and, while the sample clock is
+        locked to the ripple and no DC-resistance reading has come for ``LOCKED_DC_S``, the
+        ripple's aliased reading of the resistance (``locked_ripple_relative_sd``).
 
-        ``R = Ra0 (1 + alpha theta)``: a relative error ``e`` of Ra0 reads as a rise error
-        ``(1 + alpha theta) e / alpha``.
+        ``R = Ra0 (1 + alpha theta)``: a relative error ``e`` of the resistance reads as a
+        rise error ``(1 + alpha theta) e / alpha``.
         """
         alpha = float(self._params[lay.ALPHA])
         if alpha <= 0.0:
             return np.zeros_like(theta_k)
-        sd = (1.0 + alpha * theta_k) * self._settings.ra0_relative_sd / alpha
-        return sd * sd
+        rel2 = self._settings.ra0_relative_sd**2
+        last_dc = float(self._carry[lay.DCR_LAST_T])
+        now = self.last_time_s
+        if self._lock.locked and (now is None or last_dc == 0.0 or now - last_dc > LOCKED_DC_S):
+            rel2 += self._settings.locked_ripple_relative_sd**2
+        sd = (1.0 + alpha * theta_k) / alpha
+        return sd * sd * rel2
 
     @property
     def temperature_sd_k(self) -> float:
         """Standard deviation of the present temperature estimate, K: the filter's own
-        combined with the uncertainty of the configured Ra0 (see ``ra0_relative_sd``)."""
+        combined with the uncertainty of the configured Ra0 (see ``ra0_relative_sd``) and,
+        where the sample clock is locked to the ripple, of its aliased resistance."""
         extra = float(self._ra0_variance_k2(float(self._x[2])))
         return math.sqrt(max(float(self._P[2, 2]), 0.0) + extra)
 

@@ -126,8 +126,9 @@ N_CARRY_V2 = CARRY_SNAP_B + SNAP_SIZE
     ZC_T2,  # its time, s
     ZC_VMIN,  # the lowest EMF candidate of the present run without current, V
     ZC_VMAX,  # and the highest
-) = range(N_CARRY_V2, N_CARRY_V2 + 19)
-N_CARRY = N_CARRY_V2 + 19
+    DCR_LAST_T,  # when the last DC-resistance reading corrected the temperature, s (0: never)
+) = range(N_CARRY_V2, N_CARRY_V2 + 20)
+N_CARRY = N_CARRY_V2 + 20
 
 # Data-quality settings vector (``estimator.plausibility_vector``).
 (

@@ -60,6 +60,7 @@ GRACE_S = 2.0
 RISE_MIN_K = -20.0
 RISE_MAX_K = 200.0
 RANGE_HOLD_S = 600.0
+LOCKED_RIPPLE_SD = 0.025
 # Zero-current readings: 3 x the 0.05 A current noise of a 12-bit front end; the EMF to
 # 1 V (its 0.5 V voltage noise, doubled); spans of a quarter second.
 ZERO_CURRENT_A = 0.15
@@ -139,6 +140,16 @@ class EstimatorSettings(BaseModel):
         "it (Ra0 and the temperature read from the resistance are one product), so the "
         "reported temperature standard deviation adds (1 + alpha theta) sd / alpha in "
         "quadrature",
+    )
+    locked_ripple_relative_sd: float = Field(
+        LOCKED_RIPPLE_SD,
+        ge=0,
+        le=0.5,
+        description="standard uncertainty of the resistance read from the ripple while the "
+        "sample clock is locked to it and no interval without current gives the DC "
+        "resistance, relative, 1 (0.025: locked 1 kHz gateways read it 1.3-2.4 % off with a "
+        "choke, 7 % without); added to the reported temperature standard deviation like "
+        "ra0_relative_sd",
     )
     observable_current_a: float = Field(
         0.1,
@@ -288,7 +299,7 @@ PLAUSIBILITY_FIELDS: tuple[str, ...] = (
     "stuck_current_step_a", "stuck_fraction", "frozen_current_s", "frozen_voltage_span_v",
     "implausible_dc_current_a", "implausible_persist_s", "plausible_clear_s",
     "plausibility_grace_s", "min_rise_k", "max_rise_k", "range_hold_s", "zero_current_readings",
-    "zero_current_a", "emf_voltage_sd_v", "dc_resistance_window_s",
+    "zero_current_a", "emf_voltage_sd_v", "dc_resistance_window_s", "locked_ripple_relative_sd",
 )  # fmt: skip
 
 #: The paper's filter restated as densities at 1 ms: 3 states, Q22 = 1e-6 and

@@ -41,6 +41,7 @@ from numba import njit
 
 from dcmonitor.estimation.layout import (
     ALPHA,
+    DCR_LAST_T,
     DCR_N,
     DCR_NE,
     DCR_SE,
@@ -178,6 +179,7 @@ def dc_window(x, pm, n, p, carry, t_blocked, v_blocked, window_s, lo, hi):  # ty
             var_theta = (sd_r * scale) ** 2 + DC_FLOOR_K2
             if math.isfinite(theta) and lo < theta < hi:
                 temperature_update(x, pm, n, theta, var_theta, lo, hi)
+                carry[DCR_LAST_T] = t_blocked
                 used = True
     dc_reset(carry, t_blocked)
     return used
