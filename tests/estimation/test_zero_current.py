@@ -55,7 +55,7 @@ def test_without_a_choke_the_dc_resistance_reads_through_the_aliasing(
     ripple, _ = _estimate(locked_nochoke, zero_current_readings=False)
     theta_ripple, speed_ripple = _errors(locked_nochoke, ripple, 300.0)
     assert theta_ripple > 10.0  # K: what the ripple alone reads when the clock is locked
-    assert speed_ripple > 4.0 * speed_err
+    assert speed_ripple > 3.0 * speed_err
     assert est.counters.numeric_resets == 0
 
 

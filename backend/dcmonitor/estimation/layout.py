@@ -127,8 +127,10 @@ N_CARRY_V2 = CARRY_SNAP_B + SNAP_SIZE
     ZC_VMIN,  # the lowest EMF candidate of the present run without current, V
     ZC_VMAX,  # and the highest
     DCR_LAST_T,  # when the last DC-resistance reading corrected the temperature, s (0: never)
-) = range(N_CARRY_V2, N_CARRY_V2 + 20)
-N_CARRY = N_CARRY_V2 + 20
+    ZC_I1,  # the current of the last sample, A
+    ZC_I2,  # and of the one before, A
+) = range(N_CARRY_V2, N_CARRY_V2 + 22)
+N_CARRY = N_CARRY_V2 + 22
 
 # Data-quality settings vector (``estimator.plausibility_vector``).
 (

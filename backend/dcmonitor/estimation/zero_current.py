@@ -4,15 +4,17 @@ When no current flows, the armature's terminal voltage is its EMF, ``va = ke ome
 whatever the converter (a thyristor bridge blocking in discontinuous conduction, a
 chopper whose current has decayed, a drive switched off with the motor turning). The
 samples are interval means, so an interval is *blocked* when the means of it and of its
-two neighbours are all below ``zero_a`` (a mean near zero alone may hide a sliver of
-conduction at one end, a few A for a tenth of a millisecond, which moves the voltage by
-tens of volts). Its voltage is an EMF reading of variance ``r_emf`` (V^2), which corrects
-the speed directly (:func:`emf_update`), once it and the two candidates before it, each
-within ``DC_MAX_GAP_S`` of the next, lie within ``EMF_STEADY_V`` of each other, and so do
-all the candidates of its run without current (a converter still switching around zero
-mean current is not blocked: a four-quadrant chopper at light load, its current swinging
-both ways within each interval, gives means of a tenth of an ampere and voltages that
-step by a tenth of its DC link).
+two neighbours are all below ``zero_a`` and within ``zero_a`` of each other (a mean near
+zero alone may hide a sliver of conduction at one end, a few A for a tenth of a
+millisecond, which moves the voltage by tens of volts; three that step are a current
+ramping through zero, whose ``La di/dt`` moves it by volts). Its voltage is an EMF reading
+of variance ``r_emf`` (V^2), which corrects the current and speed (not the temperature:
+see :func:`emf_update`), once it and the two candidates before it, each within
+``DC_MAX_GAP_S`` of the next, lie within ``EMF_STEADY_V`` of each other, and so do all the
+candidates of its run without current (a converter still switching around zero mean
+current is not blocked: a four-quadrant chopper at light load, its current swinging both
+ways within each interval, gives means of a tenth of an ampere and voltages that step by a
+tenth of its DC link).
 
 Between two blocked intervals the current starts and ends at zero, so the armature
 equation integrates exactly, whatever happened in between::
@@ -54,6 +56,8 @@ from dcmonitor.estimation.layout import (
     RA0,
     ZC_E1,
     ZC_E2,
+    ZC_I1,
+    ZC_I2,
     ZC_RUN,
     ZC_T1,
     ZC_T2,
@@ -87,13 +91,19 @@ DC_MAX_GAP_S = 0.05
 
 
 @njit(cache=True, error_model="numpy")
-def _scalar_update(x, pm, n, idx, gain, y, r):  # type: ignore[no-untyped-def]
+def _scalar_update(x, pm, n, idx, gain, y, r, slow):  # type: ignore[no-untyped-def]
     """Correct ``x`` and ``pm`` (first ``n`` states) with a reading of ``gain * x[idx]`` whose
-    innovation is ``y`` and variance ``r``, in Joseph form (symmetric, positive)."""
+    innovation is ``y`` and variance ``r``, in Joseph form, which holds for any gain: with
+    ``slow`` false the temperature (index 2) and the inductance ratio (4) are not
+    corrected by it."""
     s = gain * gain * pm[idx, idx] + r
     k = np.empty(n)
     for i in range(n):
         k[i] = pm[i, idx] * gain / s
+    if not slow:
+        k[2] = 0.0
+        if n > 4:
+            k[4] = 0.0
     for i in range(n):
         x[i] += k[i] * y
     a = np.empty((n, n))
@@ -117,7 +127,11 @@ def emf_update(x, pm, n, ke, z, r_emf):  # type: ignore[no-untyped-def]
     y = z - ke * x[1]
     if y * y > EMF_GATE_SIGMAS * EMF_GATE_SIGMAS * (ke * ke * pm[1, 1] + r_emf):
         return False
-    _scalar_update(x, pm, n, 1, ke, y, r_emf)
+    # Current and speed (and the load torque) only: the temperature
+    # and inductance are left to the DC resistance and the ripple. Through the covariance
+    # of speed and temperature an EMF a volt off, as a converter still conducting around
+    # zero gives, would move the temperature by kelvins where nothing corrects it again.
+    _scalar_update(x, pm, n, 1, ke, y, r_emf, False)
     return True
 
 
@@ -125,7 +139,7 @@ def emf_update(x, pm, n, ke, z, r_emf):  # type: ignore[no-untyped-def]
 def temperature_update(x, pm, n, theta_k, r_k2, lo, hi):  # type: ignore[no-untyped-def]
     """Correct with a reading ``theta_k`` (K) of the temperature, variance ``r_k2`` (K^2),
     keeping it within ``lo..hi`` K."""
-    _scalar_update(x, pm, n, 2, 1.0, theta_k - x[2], r_k2)
+    _scalar_update(x, pm, n, 2, 1.0, theta_k - x[2], r_k2, True)
     x[2] = min(max(x[2], lo), hi)
 
 
@@ -216,7 +230,12 @@ def zero_current_step(  # type: ignore[no-untyped-def]
     count it in the DC-resistance span; then add sample ``k`` to the span."""
     zc = trusted and abs(ik) < zero_a
     run = carry[ZC_RUN]
-    if zc and run >= 2.0:
+    i1, i2 = carry[ZC_I1], carry[ZC_I2]
+    carry[ZC_I2], carry[ZC_I1] = i1, ik
+    # A current ramping through zero (a converter that is not blocked, reversing) is not
+    # without current: three means of no current differ by the front end's noise only.
+    flat = max(ik, i1, i2) - min(ik, i1, i2) <= zero_a
+    if zc and run >= 2.0 and flat:
         if run == 2.0:  # the run's first candidate
             carry[ZC_VMIN] = v_prev
             carry[ZC_VMAX] = v_prev
