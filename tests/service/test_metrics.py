@@ -58,6 +58,8 @@ def test_metrics_count_ingest_and_report_each_drive(client: TestClient, run: Syn
     assert m[("dcmonitor_speed_rad_per_second", drive)] == pytest.approx(est["speed_rad_s"])
     assert m[("dcmonitor_estimate_age_seconds", drive)] > 0  # the run's times are of 2023
     assert m[("dcmonitor_active_alarms", (("drive", "idle"),))] == 0
+    assert m[("dcmonitor_numeric_resets_total", drive)] == 0
+    assert m[("dcmonitor_numeric_resets_total", (("drive", "idle"),))] == 0
     assert ("dcmonitor_armature_temperature_celsius", (("drive", "idle"),)) not in m  # no data
 
 
@@ -69,3 +71,13 @@ def test_metrics_need_a_viewer_or_admin_token(client: TestClient) -> None:
     viewer = {"authorization": f"Bearer {make_token(client, 'viewer')}"}
     assert client.get("/metrics", headers=viewer).status_code == 200
     assert client.get("/healthz", headers={"authorization": ""}).text == "ok"
+
+
+def test_numeric_resets_are_counted_per_drive_this_process_owns() -> None:
+    from dcmonitor.service.metrics import Metrics
+
+    text = Metrics(lambda: [("mine", None, 0, 7), ("elsewhere", None, 0, None)]).exposition()
+    samples = {(s.name, tuple(s.labels.items())): s.value
+               for f in text_string_to_metric_families(text.decode()) for s in f.samples}  # fmt: skip
+    assert samples[("dcmonitor_numeric_resets_total", (("drive", "mine"),))] == 7
+    assert ("dcmonitor_numeric_resets_total", (("drive", "elsewhere"),)) not in samples

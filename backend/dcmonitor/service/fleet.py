@@ -242,20 +242,24 @@ class Fleet:
     def ids(self) -> list[str]:
         return sorted(self._drives)
 
-    def metrics_view(self) -> list[tuple[str, Estimate | None, int]]:
-        """(drive id, estimate, active alarms) of every drive, from one snapshot of the
-        fleet: a drive deleted meanwhile is simply left out."""
+    def metrics_view(self) -> list[tuple[str, Estimate | None, int, int | None]]:
+        """(drive id, estimate, active alarms, numeric resets of its filter since this process
+        took it on, None where another process owns it) of every drive, from one snapshot
+        of the fleet: a drive deleted meanwhile is simply left out."""
         out = []
         for drive_id, rt in sorted(dict(self._drives).items()):
+            resets: int | None = None
             try:
                 mine = self._mine(drive_id)
                 est = rt.estimate() if mine else self._remote(drive_id)
+                if mine:
+                    resets = rt.estimator.counters.numeric_resets
             except Exception:  # a batch in progress on another thread: this scrape skips it
                 est = None
             alarms = sum(lv != "ok" for lv in rt.alarm_state.values())
             if not mine:  # owned elsewhere: its owner's alarm level, as published
                 alarms = 0 if est is None or est.alarm == "ok" else 1
-            out.append((drive_id, est, alarms))
+            out.append((drive_id, est, alarms, resets))
         return out
 
     async def create(self, drive_id: str, config: DriveConfig) -> DriveRecord:

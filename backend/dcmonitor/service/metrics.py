@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
-from prometheus_client.core import GaugeMetricFamily
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 from prometheus_client.registry import Collector
 
 #: Why a batch was refused, as the ``reason`` label.
@@ -23,8 +23,11 @@ WEBHOOK_OUTCOMES = ("delivered", "retrying", "expired")
 
 
 class Metrics:
-    def __init__(self, fleet_view: Callable[[], Iterable[tuple[str, Any, int]]]) -> None:
-        """``fleet_view()`` yields (drive id, Estimate or None, active alarm count)."""
+    def __init__(
+        self, fleet_view: Callable[[], Iterable[tuple[str, Any, int, int | None]]]
+    ) -> None:
+        """``fleet_view()`` yields (drive id, Estimate or None, active alarm count, numeric
+        resets of its filter or None where another process owns it)."""
         self.registry = CollectorRegistry(auto_describe=True)
         self.samples = Counter("dcmonitor_samples_ingested", "samples applied (va, ia pairs)",
                                registry=self.registry)  # fmt: skip
@@ -117,13 +120,13 @@ class _Summed(Collector):
 
 
 class _FleetCollector(Collector):
-    def __init__(self, view: Callable[[], Iterable[tuple[str, Any, int]]]) -> None:
+    def __init__(self, view: Callable[[], Iterable[tuple[str, Any, int, int | None]]]) -> None:
         self._view = view
 
     def describe(self) -> list[Any]:
         return []  # collected at scrape time only
 
-    def collect(self) -> Iterator[GaugeMetricFamily]:
+    def collect(self) -> Iterator[GaugeMetricFamily | CounterMetricFamily]:
         now = time.time()
         fams = {
             "temp": GaugeMetricFamily("dcmonitor_armature_temperature_celsius",
@@ -152,8 +155,17 @@ class _FleetCollector(Collector):
             "alarms": GaugeMetricFamily("dcmonitor_active_alarms", "active alarms",
                                         labels=["drive"]),
         }  # fmt: skip
-        for drive_id, est, n_alarms in self._view():
+        resets = CounterMetricFamily(
+            "dcmonitor_numeric_resets",
+            "EKF steps undone because the state or covariance would not be finite (the "
+            "covariance then starts again), per drive, since this process took it on; 0 on "
+            "every healthy drive",
+            labels=["drive"],
+        )
+        for drive_id, est, n_alarms, n_resets in self._view():
             fams["alarms"].add_metric([drive_id], n_alarms)
+            if n_resets is not None:
+                resets.add_metric([drive_id], n_resets)
             if est is None:
                 continue
             ttl = est.limits.time_to_limit_s
@@ -167,3 +179,4 @@ class _FleetCollector(Collector):
             ):  # fmt: skip
                 fams[key].add_metric([drive_id], value)
         yield from fams.values()
+        yield resets
