@@ -77,7 +77,7 @@ def test_numeric_resets_are_counted_per_drive_this_process_owns() -> None:
     from dcmonitor.service.metrics import Metrics
 
     text = Metrics(lambda: [("mine", None, 0, 7), ("elsewhere", None, 0, None)]).exposition()
-    samples = {(s.name, tuple(s.labels.items())): s.value
-               for f in text_string_to_metric_families(text.decode()) for s in f.samples}  # fmt: skip
+    families = text_string_to_metric_families(text.decode())
+    samples = {(s.name, tuple(s.labels.items())): s.value for f in families for s in f.samples}
     assert samples[("dcmonitor_numeric_resets_total", (("drive", "mine"),))] == 7
     assert ("dcmonitor_numeric_resets_total", (("drive", "elsewhere"),)) not in samples
