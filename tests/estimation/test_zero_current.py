@@ -100,6 +100,10 @@ def test_point_samples_are_held_inside_the_range_and_flagged_out_of_range() -> N
     late = rows.t_s > 200.0
     assert np.mean(rows.flagged_fraction[late]) > 0.9
     assert "out_of_range" in check_names(int(rows.implausible_checks[late][-1]))
+    # Once they have asked for it, the same samples are held to the range before the Ra0
+    # uncertainty widened it: after the first hold the estimate stays inside -20..200 K.
+    after = rows.t_s > 60.0
+    assert np.all((rows.theta_k[after] >= -20.0) & (rows.theta_k[after] <= 200.0))
 
 
 @pytest.mark.parametrize(("ppm", "locked"), [(0.0, True), (5.0, False), (30.0, False)])

@@ -91,6 +91,7 @@ def plausibility_vector(s: EstimatorSettings, alpha_per_k: float) -> FloatArray:
     v[lay.PL_CLEAR_S] = s.plausible_clear_s
     v[lay.PL_GRACE_S] = s.plausibility_grace_s
     v[lay.PL_RISE_MIN], v[lay.PL_RISE_MAX] = rise_range_k(s, alpha_per_k)
+    v[lay.PL_RISE_MIN_STRICT], v[lay.PL_RISE_MAX_STRICT] = s.min_rise_k, s.max_rise_k
     v[lay.PL_RANGE_HOLD_S] = s.range_hold_s
     v[lay.PL_ZERO_A] = s.zero_current_a if s.zero_current_readings else 0.0
     v[lay.PL_EMF_VAR] = s.emf_voltage_sd_v**2

@@ -107,6 +107,7 @@ from dcmonitor.estimation.layout import (
     DQ_NSNAP,
     DQ_PREV_OK,
     DQ_RANGE_N,
+    DQ_RANGE_UNTIL,
     DQ_REASON,
     DQ_RUN_T,
     DQ_STUCK_N,
@@ -151,11 +152,14 @@ from dcmonitor.estimation.layout import (
     PL_GRACE_S,
     PL_NIS_ON,
     PL_RISE_MAX,
+    PL_RISE_MAX_STRICT,
     PL_RISE_MIN,
+    PL_RISE_MIN_STRICT,
     PL_STUCK_STEP_A,
     PL_WINDOW_S,
     PL_ZERO_A,
     RA0,
+    RANGE_RECALL_S,
     ZOH,
 )
 from dcmonitor.estimation.plausibility import evaluate_window
@@ -630,6 +634,8 @@ def ekf_run(  # type: ignore[no-untyped-def]
     n_flagged = int(carry[CARRY_N_FLAGGED])
     rise_lo = pl[PL_RISE_MIN]
     rise_hi = pl[PL_RISE_MAX]
+    strict_lo = pl[PL_RISE_MIN_STRICT]
+    strict_hi = pl[PL_RISE_MAX_STRICT]
     range_n = int(carry[DQ_RANGE_N])
     zero_a = pl[PL_ZERO_A]
     emf_var = pl[PL_EMF_VAR]
@@ -713,7 +719,14 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         # that refused its steps froze at the last good state).
                         counters[CNT_RESETS] += 1
                         _reseed_covariance(pm, n, p0)
-                    elif st == STEP_PROJECTED:
+                    elif st == STEP_PROJECTED or (
+                        carry[DQ_RANGE_UNTIL] != 0.0  # 0: none yet
+                        and tk < carry[DQ_RANGE_UNTIL] + RANGE_RECALL_S
+                        and not strict_lo <= x[2] <= strict_hi
+                    ):
+                        # Projected, or, within an hour of samples that were, beyond the
+                        # range before the Ra0 uncertainty widened it: the same samples
+                        # again, not a motor whose Ra0 is off its datasheet.
                         range_n += 1
                     if zero_a > 0.0:  # intervals without current (zero_current.py)
                         zero_current_step(x, pm, n, p, carry, t_last, va_last, vk, ik,

@@ -152,8 +152,13 @@ N_CARRY = N_CARRY_V2 + 22
     PL_ZERO_A,  # |ia| below which a sample carries no current, A (0: EMF readings off)
     PL_EMF_VAR,  # variance of an EMF reading, V^2
     PL_DC_WINDOW_S,  # shortest span a DC resistance is read over, s
-) = range(18)
-N_PL = 18
+    PL_RISE_MIN_STRICT,  # the range before the Ra0 uncertainty widens it, K: what the
+    PL_RISE_MAX_STRICT,  # range check holds the samples to for RANGE_RECALL_S after one
+) = range(20)
+N_PL = 20
+#: After samples have once asked for a rise beyond the range, s: the Ra0 uncertainty no
+#: longer widens the range the check holds them to (the filter's projection still does).
+RANGE_RECALL_S = 3600.0
 
 # Which check fired (bits of OUT_REASON / DQ_REASON), most specific first.
 REASON_FROZEN = 1  # bit-identical current samples while the voltage moves

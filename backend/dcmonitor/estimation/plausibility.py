@@ -88,6 +88,8 @@ from dcmonitor.estimation.layout import (
     PL_NIS_ON,
     PL_PERSIST_S,
     PL_RANGE_HOLD_S,
+    PL_RISE_MAX_STRICT,
+    PL_RISE_MIN_STRICT,
     PL_STUCK_ON,
     RA0,
     REASON_FLAT,
@@ -163,6 +165,10 @@ def evaluate_window(  # type: ignore[no-untyped-def]
             nsnap = carry[DQ_NSNAP]
             base = CARRY_SNAP_A if nsnap >= 2.0 else (CARRY_SNAP_B if nsnap >= 1.0 else -1)
             hold_begin(x, pm, p, p0, qc, carry, base, tk, ik, trusted)
+            if fired & REASON_RANGE:
+                # The last good state was already pushed towards the widened bound by these
+                # samples: it is held inside the range before the Ra0 uncertainty.
+                x[2] = min(max(x[2], pl[PL_RISE_MIN_STRICT]), pl[PL_RISE_MAX_STRICT])
             carry[DQ_REASON] = fired
             return True
         # Every window that passes is kept; a hold goes back to the older of the last two,
