@@ -290,6 +290,20 @@ def _check_converter(converter: str) -> None:
         raise ValueError(f"converter: {converter!r} is neither 'switching' nor 'averaged'")
 
 
+def _pi(e: float, integ: float, kp: float, ki_dt: float, ff: float, limit: float
+        ) -> tuple[float, float]:  # fmt: skip
+    """A PI step with feed-forward ``ff`` and output limit ``+-limit``; conditional
+    integration (the integral moves on unless the output is at a limit and the error
+    pushes further into it). Returns the output and the new integral."""
+    cand = integ + ki_dt * e
+    out = kp * e + cand + ff
+    if out > limit:
+        return limit, cand if e < 0.0 else integ
+    if out < -limit:
+        return -limit, cand if e > 0.0 else integ
+    return out, cand
+
+
 def _simulate_clean(
     converter: Converter, load_steps: bool, n_samples: int, stepping: Stepping
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -332,36 +346,12 @@ def _simulate_clean(
         # Speed loop, at the start of the millisecond.
         target = ref_w[bisect_right(ref_t, j * SAMPLE_PERIOD_S) - 1]
         w_ref += min(max(target - w_ref, -slew), slew)
-        e = w_ref - w
-        cand = integ_w + ki_w_dt * e
-        i_ref = kp_w * e + cand
-        if i_ref > i_max:
-            i_ref = i_max
-            if e < 0.0:
-                integ_w = cand
-        elif i_ref < -i_max:
-            i_ref = -i_max
-            if e > 0.0:
-                integ_w = cand
-        else:
-            integ_w = cand
+        i_ref, integ_w = _pi(w_ref - w, integ_w, kp_w, ki_w_dt, 0.0, i_max)
 
         sum_u = sum_i = 0.0
         for _ in range(STEPS_PER_SAMPLE):
             # Current loop, each step.
-            e = i_ref - i
-            cand = integ_i + ki_i_dt * e
-            u_ref = kp_i * e + cand + ke * w
-            if u_ref > u_max:
-                u_ref = u_max
-                if e < 0.0:
-                    integ_i = cand
-            elif u_ref < -u_max:
-                u_ref = -u_max
-                if e > 0.0:
-                    integ_i = cand
-            else:
-                integ_i = cand
+            u_ref, integ_i = _pi(i_ref - i, integ_i, kp_i, ki_i_dt, ke * w, u_max)
             action: Any
             if switching:  # sigma-delta: the state nearest to what is owed
                 owed = sd_error + u_ref

@@ -256,6 +256,18 @@ def _predict(x, c, u, h, implicit):  # type: ignore[no-untyped-def]
     return x0, x1, x2, f00, f01, f02, f10, f11, f20, f21, f22
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _project_rise(x2, lo, hi):  # type: ignore[no-untyped-def]
+    """The temperature projected onto what the winding can be (``lo..hi`` K), and whether
+    it was: a step is never refused for it, and the caller counts the projection for the
+    range check."""
+    if x2 < lo:
+        return lo, STEP_PROJECTED
+    if x2 > hi:
+        return hi, STEP_PROJECTED
+    return x2, STEP_OK
+
+
 @njit(cache=True, error_model="numpy")
 def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit, lo, hi):  # type: ignore[no-untyped-def]
     """Predict and correct one EKF step, unrolled on scalars.
@@ -347,15 +359,7 @@ def _step4(x, pm, c, qc, u, h, rd, ik, trusted, implicit, lo, hi):  # type: igno
     if not (math.isfinite(total) and abs(x0) < MAX_CURRENT_A and abs(x1) < MAX_SPEED_RAD_S
             and q00 > 0.0 and q11 > 0.0 and q22 > 0.0 and q33 >= 0.0):  # fmt: skip
         return math.nan, math.nan, STEP_FAILED
-    # The temperature is projected onto what the winding can be (lo..hi K): a step is
-    # never refused for it, and the caller counts the projection for the range check.
-    status = STEP_OK
-    if x2 < lo:
-        x2 = lo
-        status = STEP_PROJECTED
-    elif x2 > hi:
-        x2 = hi
-        status = STEP_PROJECTED
+    x2, status = _project_rise(x2, lo, hi)
     x[0] = x0
     x[1] = x1
     x[2] = x2
@@ -503,13 +507,7 @@ def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit, lo, hi):  # type: igno
             and q00 > 0.0 and q11 > 0.0 and q22 > 0.0 and q33 > 0.0
             and q44 > 0.0):  # fmt: skip
         return math.nan, math.nan, STEP_FAILED
-    status = STEP_OK
-    if x2 < lo:
-        x2 = lo
-        status = STEP_PROJECTED
-    elif x2 > hi:
-        x2 = hi
-        status = STEP_PROJECTED
+    x2, status = _project_rise(x2, lo, hi)
     # The inductance ratio too; a motor's La is not off by a factor of five. Where it is
     # unobservable (no ripple) its random walk stays, and its variance says so.
     x4 = min(max(x4, MIN_INDUCTANCE_RATIO), MAX_INDUCTANCE_RATIO)
