@@ -210,7 +210,7 @@ def _evaluate(args: tuple[int, str, float, bool]) -> family_study.MemberResult:
 
 
 def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int,
-                commissioned: bool = False) -> None:  # fmt: skip
+                commissioned: bool = False) -> int:  # fmt: skip
     """The plant family's ``split`` at ``fs_hz``: every member in a pool of ``workers``."""
     OUT.mkdir(parents=True, exist_ok=True)
     members = [m for m in family.members() if m.split == split]
@@ -226,6 +226,12 @@ def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int,
                   f"{r.speed_rms_pct[family_study.PRODUCT]:.2f} %", flush=True)  # fmt: skip
             results.append(r)
     text = family_study.table(results)
+    resets = sum(r.resets for r in results)
+    text += f"\n\nNumeric resets: {resets}" + (
+        " (" + ", ".join(f"{r.name} {r.resets}" for r in results if r.resets) + ")"
+        if resets
+        else ""
+    )
     text += f"\n\n{len(members)} runs, {time.perf_counter() - t0:.0f} s"
     print()
     print(text)
@@ -233,6 +239,7 @@ def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int,
             f"{'-commissioned' if commissioned else ''}.md")  # fmt: skip
     (OUT / name).write_text(text + "\n")
     print(f"\nwrote {OUT / name}")
+    return resets
 
 
 #: The external runs: every validation run, GEM with the switching converter with and
@@ -257,7 +264,7 @@ def _external(job: ExternalJob) -> list[external.Score]:
     return external.evaluate(run)
 
 
-def external_main(workers: int) -> None:
+def external_main(workers: int) -> int:
     """The plants nobody here wrote (:mod:`benchmarks.external.study`), their own table."""
     OUT.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -271,6 +278,7 @@ def external_main(workers: int) -> None:
     print(text)
     (OUT / "external.md").write_text(text + "\n")
     print(f"\nwrote {OUT / 'external.md'}")
+    return sum(s.resets for s in scores)
 
 
 def main() -> None:
@@ -287,12 +295,15 @@ def main() -> None:
                     help="the external plants (validation runs, gym-electric-motor, point "
                     "samples) after the family, alone, or not")  # fmt: skip
     args = ap.parse_args()
+    resets = 0
     if args.external != "only":
-        family_main(args.split, args.fs, args.quick, args.workers, args.commissioned)
+        resets += family_main(args.split, args.fs, args.quick, args.workers, args.commissioned)
     if args.external != "without":
-        external_main(args.workers)
+        resets += external_main(args.workers)
     if args.scenarios:
         scenario_study()
+    if resets:  # a filter that undid a step on a family or external run fails the study
+        raise SystemExit(f"FAILED: {resets} numeric resets on the family and external runs")
 
 
 if __name__ == "__main__":

@@ -72,6 +72,8 @@ class MemberResult:
     #: First cooling alarm, s after the fault (or after the start on a healthy run); NaN: none.
     cooling_alarm_s: float = math.nan
     converter: str = "thyristor"
+    #: Numeric resets of every filter on the run (any fails the study).
+    resets: int = 0
 
 
 def _settings(sim_clip_a: float, **update: object) -> EstimatorSettings:
@@ -150,7 +152,9 @@ def evaluate(member: family.Member, fs_hz: float, duration_s: float | None = Non
     cases = ((PRODUCT, calibrated, product), (UNCALIBRATED, family.NOMINAL, _settings(clip)),
              (PREVIOUS, calibrated, previous))  # fmt: skip
     for label, motor, settings in cases:
-        rows = DriveEstimator(motor, settings).process(sim.t, sim.va, sim.ia, every_s=1.0)
+        est = DriveEstimator(motor, settings)
+        rows = est.process(sim.t, sim.va, sim.ia, every_s=1.0)
+        res.resets += est.counters.numeric_resets
         th, w, sd = rows.theta_k[:n], rows.omega_rad_s[:n], rows.temperature_sd_k[:n]
         err = temp_err(th)
         res.temp_rms_k[label] = float(np.sqrt(np.mean(err[late] ** 2)))
