@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.external import gem_plant
+from benchmarks.external import gem_env, gem_plant
 from benchmarks.external.gem_plant import (
     PLANT_VERSION,
     GemLimitViolation,
@@ -194,7 +194,7 @@ def test_the_cache_round_trips(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
 
 
 def test_gem_is_built_with_the_papers_motor_limits_and_stepped_coulomb_load() -> None:
-    env = gem_plant._make_env("averaged", load_steps=True)
+    env = gem_env.make_env("averaged", load_steps=True)
     psys = env.unwrapped.physical_system
     limits = dict(zip(psys.state_names, psys.limits, strict=True))
     assert limits == pytest.approx(
@@ -206,7 +206,7 @@ def test_gem_is_built_with_the_papers_motor_limits_and_stepped_coulomb_load() ->
     for t_s, a_nm in ((5.0, 0.0), (25.0, 1.0), (65.0, 4.0), (150.0, 2.0), (240.0, 3.0)):
         dw = load.mechanical_ode(t_s, np.array([50.0]), 0.0)[0]
         assert dw == pytest.approx(-(a_nm + B_NMS_PER_RAD * 50.0) / J_KG_M2, rel=1e-12)
-    no_steps = gem_plant._make_env("averaged", load_steps=False).unwrapped
+    no_steps = gem_env.make_env("averaged", load_steps=False).unwrapped
     dw = no_steps.physical_system.mechanical_load.mechanical_ode(65.0, np.array([50.0]), 0.0)[0]
     assert dw == pytest.approx(-B_NMS_PER_RAD * 50.0 / J_KG_M2, rel=1e-12)
 
@@ -215,7 +215,7 @@ def test_gem_is_built_with_the_papers_motor_limits_and_stepped_coulomb_load() ->
 def test_exceeding_gems_limits_raises(stepping: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """A run GEM would end early is an error, not a short run (here a 10 rad/s limit that the
     start-up passes at 0.5 s)."""
-    monkeypatch.setattr(gem_plant, "OMEGA_LIMIT_RAD_S", 10.0)
+    monkeypatch.setattr(gem_env, "OMEGA_LIMIT_RAD_S", 10.0)
     with pytest.raises(GemLimitViolation, match="omega=10"):
         simulate("averaged", load_steps=False, duration_s=1.0, stepping=stepping)  # type: ignore[arg-type]
 
