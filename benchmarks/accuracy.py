@@ -223,7 +223,9 @@ def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int,
         results = []
         for r in pool.map(_evaluate, [(m.seed, m.duty_name, fs_hz, commissioned) for m in members]):
             print(f"  {r.name}: {r.temp_rms_k[family_study.PRODUCT]:.2f} K, "
-                  f"{r.speed_rms_pct[family_study.PRODUCT]:.2f} %", flush=True)  # fmt: skip
+                  f"{r.speed_rms_pct[family_study.PRODUCT]:.2f} %, within 2 sd "
+                  f"{r.coverage[family_study.PRODUCT]:.0%}, Ra0 calibrated "
+                  f"{r.calibration_error_pct:+.1f} %", flush=True)  # fmt: skip
             results.append(r)
     text = family_study.table(results)
     resets = sum(r.resets for r in results)

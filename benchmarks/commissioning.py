@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import family_study
-from dcmonitor.estimation.calibration import CALIBRATED_RA0_RELATIVE_SD, calibrate_cold_start
+from dcmonitor.estimation.calibration import calibrate_cold_start
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.commissioning.commission import Recording, commission
@@ -89,8 +89,8 @@ def temperature_errors(
         try:
             # The nameplate's Ra0 is stated to 25 %: the calibration may correct that much.
             prior_sd = base.model_copy(update={"ra0_relative_sd": 0.25})
-            plate = calibrate_cold_start(plate, prior_sd, sim.t, sim.va, sim.ia).motor
-            plate_sd = CALIBRATED_RA0_RELATIVE_SD
+            cal = calibrate_cold_start(plate, prior_sd, sim.t, sim.va, sim.ia)
+            plate, plate_sd = cal.motor, cal.ra0_relative_sd
         except InvalidSamplesError:
             plate_sd = 0.25
         cases = {

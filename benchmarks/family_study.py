@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from benchmarks import baselines
-from dcmonitor.estimation.calibration import CALIBRATED_RA0_RELATIVE_SD, calibrate_cold_start
+from dcmonitor.estimation.calibration import calibrate_cold_start
 from dcmonitor.estimation.cooling import CoolingMonitor
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
@@ -87,12 +87,13 @@ def _clip_a(plant_gateway_range_a: float, bits: int) -> float:
 
 def first_run_calibration(sim: Simulation, settings: EstimatorSettings
                           ) -> tuple[MotorParameters, EstimatorSettings, bool]:  # fmt: skip
-    """The service's calibration on the run's first 300 s: (motor, settings, applied)."""
+    """The service's calibration on the run's first 300 s: (motor, settings, applied); the
+    settings' ``ra0_relative_sd`` is the prior's before and the calibration's after."""
     try:
         cal = calibrate_cold_start(family.NOMINAL, settings, sim.t, sim.va, sim.ia)
     except InvalidSamplesError:  # refused (or too little running): the nominal Ra0 stays
-        return family.NOMINAL, settings.model_copy(update={"ra0_relative_sd": 0.02}), False
-    return cal.motor, settings, True
+        return family.NOMINAL, settings, False
+    return cal.motor, settings.model_copy(update={"ra0_relative_sd": cal.ra0_relative_sd}), True
 
 
 def commissioned_calibration(seed: int, fs_hz: float, settings: EstimatorSettings
@@ -117,16 +118,16 @@ def evaluate(member: family.Member, fs_hz: float, duration_s: float | None = Non
     method; ``commissioned``: calibrate on a separate cold run, not the member's own."""
     gw = member.plant.gateway
     clip = _clip_a(gw.current_range_a, gw.adc_bits)
-    product = _settings(clip, ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)
-    previous = _settings(clip, states=4, q_temperature_k2_per_s=1e-4,
-                         ra0_relative_sd=CALIBRATED_RA0_RELATIVE_SD)  # fmt: skip
+    # The nominal Ra0 is known as a datasheet's (the default 5 %; the family spreads +-8 %,
+    # 4.6 % as a standard uncertainty); a calibration narrows that.
+    product = _settings(clip)
     sim = simulate_member(member, fs_hz, duration_s)
     if commissioned:
         calibrated, product, applied = commissioned_calibration(member.seed, fs_hz, product)
     else:
         calibrated, product, applied = first_run_calibration(sim, product)
-    if not applied:
-        previous = previous.model_copy(update={"ra0_relative_sd": 0.02})
+    previous = _settings(clip, states=4, q_temperature_k2_per_s=1e-4,
+                         ra0_relative_sd=product.ra0_relative_sd)  # fmt: skip
     tr_t = sim.truth_column("t")
     n = tr_t.size
     omega = sim.truth_column("omega")

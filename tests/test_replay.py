@@ -58,9 +58,9 @@ def test_rows_carry_the_temperature_standard_deviation(short_run: SyntheticRun) 
     sd = res.columns["temperature_sd_k"]
     np.testing.assert_array_equal(sd, direct.temperature_sd_k)
     assert np.all(np.diff(sd) < 0.0)  # current flows: it shrinks
-    # The filter's own sd under sqrt of the initial 100 K^2, and Ra0 known to 2 % adds
-    # (1 + alpha theta) 0.02 / alpha, 5 K and more, in quadrature.
+    # The filter's own sd under sqrt of the initial 100 K^2, and Ra0 known to 5 % (a
+    # datasheet's) adds (1 + alpha theta) 0.05 / alpha, 12.5 K and more, in quadrature.
     filter_sd = np.sqrt(direct.var_theta_k2)
     assert np.all(filter_sd < 10.0)
-    ra0_sd = (1.0 + 0.004 * direct.theta_k) * 0.02 / 0.004
+    ra0_sd = (1.0 + 0.004 * direct.theta_k) * 0.05 / 0.004
     np.testing.assert_allclose(sd, np.hypot(filter_sd, ra0_sd), rtol=1e-12)

@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 from tqdm import tqdm
 
-from dcmonitor.estimation.calibration import CALIBRATED_RA0_RELATIVE_SD, calibrate_cold_start
+from dcmonitor.estimation.calibration import calibrate_cold_start
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.motor_file import read_motor_document
 from dcmonitor.physics.parameters import MotorParameters
@@ -142,10 +142,11 @@ def cmd_replay(args: argparse.Namespace) -> None:
         except ValueError as e:
             raise CliError(f"--cold-start: {e}") from e
         motor = cal.motor
-        settings = settings.model_copy(update={"ra0_relative_sd": CALIBRATED_RA0_RELATIVE_SD})
+        settings = settings.model_copy(update={"ra0_relative_sd": cal.ra0_relative_sd})
         print(
             f"cold start: Ra0 calibrated x {cal.ratio:.4f} to {motor.Ra0:.4f} ohm "
-            f"from {cal.rows_used} s of running",
+            f"(+-{cal.ra0_relative_sd:.1%}) from {cal.rows_used} s of running; the window "
+            f"read x {cal.reading_ratio:.4f} +-{cal.reading_sd:.1%}",
             file=sys.stderr,
         )
     with tqdm(

@@ -15,7 +15,9 @@ Three sources, none built from the filter's equations:
 Each run is estimated as a user gets it: the paper's motor (the runs' nominal
 parameters), the default settings with the gateway's clip level, and the service's
 calibration of a new drive's first run (``cold_at_creation``: ``Ra0`` from the first
-300 s), as ``dcmonitor serve`` does; ``nominal Ra0`` is the same without it.
+300 s), as ``dcmonitor serve`` does; ``nominal Ra0`` is the same without it, and
+``stated exact`` the nominal Ra0 with the uncertainty of a commissioned one (these runs'
+nominal parameters are exact).
 
 Scores (the issue's definitions): temperature RMS over the 1 s rows from 20 min to the
 end (GEM: the whole run) against the truth's winding rise interpolated at the rows'
@@ -49,7 +51,8 @@ FloatArray = NDArray[np.float64]
 
 PRODUCT = "default, first-run calibration"
 NOMINAL = "default, nominal Ra0"
-METHODS = (PRODUCT, NOMINAL)
+KNOWN = "nominal Ra0 stated exact (sd 0.5 %)"
+METHODS = (PRODUCT, NOMINAL, KNOWN)
 LATE_S = 1200.0
 RUNNING_RAD_S = 10.0
 #: The gateways' clip level: +-25 A over 12 bits, less 1.5 codes.
@@ -135,14 +138,19 @@ def evaluate(run: Run) -> list[Score]:
     try:
         cal = calibrate_cold_start(motor, settings, run.t_s, run.va_v, run.ia_a)
         product_motor = cal.motor
-        product = settings.model_copy(update={"ra0_relative_sd": CALIBRATED_RA0_RELATIVE_SD})
-        note = f"Ra0 x {cal.ratio:.4f}"
+        product = settings.model_copy(update={"ra0_relative_sd": cal.ra0_relative_sd})
+        note = f"Ra0 x {cal.ratio:.4f} +-{cal.ra0_relative_sd:.1%}"
     except InvalidSamplesError as e:  # refused: the nominal Ra0 stays, as in the service
         product_motor, product, note = motor, settings, f"calibration refused: {e}"
     rows, resets = _estimate(run, product_motor, product)
     out.append(score(run, PRODUCT, rows, resets, note))
     rows, resets = _estimate(run, motor, settings)
     out.append(score(run, NOMINAL, rows, resets))
+    # Every run here has the nominal parameters exactly: told so, as a commissioned drive
+    # is, the sd loses the datasheet's 5 % and shows what the filter itself is sure of.
+    known = settings.model_copy(update={"ra0_relative_sd": CALIBRATED_RA0_RELATIVE_SD})
+    rows, resets = _estimate(run, motor, known)
+    out.append(score(run, KNOWN, rows, resets))
     return out
 
 

@@ -7,12 +7,14 @@ from dcmonitor.estimation.calibration import calibrate_cold_start
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
-from dcmonitor.simulation.plant import Converter, PlantParameters
+from dcmonitor.simulation.plant import Chopper, Converter, PlantParameters
 from dcmonitor.simulation.scenarios import PAPER_LOAD_NM_S
 from dcmonitor.simulation.schedule import Segment
 from dcmonitor.simulation.simulator import Simulation, simulate
 
 CONFIGURED = MotorParameters()
+#: The configured Ra0 stated as a nameplate's, to 6 %: the reading then stands nearly alone.
+PLATE = EstimatorSettings(ra0_relative_sd=0.06)
 
 
 @pytest.fixture(scope="module")
@@ -27,16 +29,35 @@ def resistance_off() -> Simulation:
 
 def test_calibration_recovers_the_cold_resistance(resistance_off: Simulation) -> None:
     s = resistance_off
-    cal = calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)
+    cal = calibrate_cold_start(CONFIGURED, PLATE, s.t, s.va, s.ia)
+    assert cal.reading_ratio == pytest.approx(1.06, abs=0.005)
     assert cal.ratio == pytest.approx(1.06, abs=0.005)
     assert cal.motor.Ra0 == pytest.approx(3.43 * cal.ratio)
     assert cal.rows_used == 270  # 300 s window less 30 s of settling
     assert 3.0 < cal.model_rise_k < 8.0  # the winding warmed a little meanwhile
+    # A thyristor drive with a choke shows its resistance: read to better than 1 %.
+    assert 0.005 <= cal.reading_sd < 0.01
+    assert cal.ra0_relative_sd < cal.reading_sd
+
+
+def test_the_reading_is_weighed_against_the_configured_uncertainty(
+    resistance_off: Simulation,
+) -> None:
+    """A datasheet value stated to 2 % pulls a 6 % reading back by its weight: the result
+    lies between them, surer than either (inverse-variance weights)."""
+    s = resistance_off
+    datasheet = EstimatorSettings(ra0_relative_sd=0.02)
+    cal = calibrate_cold_start(CONFIGURED, datasheet, s.t, s.va, s.ia)
+    w_read, w_prior = cal.reading_sd**-2, 0.02**-2
+    expected = (w_read * cal.reading_ratio + w_prior) / (w_read + w_prior)
+    assert 1.0 < cal.ratio < cal.reading_ratio
+    assert cal.ratio == pytest.approx(expected, rel=1e-12)
+    assert cal.ra0_relative_sd == pytest.approx((w_read + w_prior) ** -0.5, rel=1e-12)
 
 
 def test_calibrated_motor_reads_the_true_temperature(resistance_off: Simulation) -> None:
     s = resistance_off
-    cal = calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)
+    cal = calibrate_cold_start(CONFIGURED, PLATE, s.t, s.va, s.ia)
     truth = s.truth_column("theta_w")
     for motor, low, high in [(CONFIGURED, 5.0, 25.0), (cal.motor, 0.0, 1.0)]:
         out = DriveEstimator(motor).process(s.t, s.va, s.ia, every_s=1.0)
@@ -61,7 +82,7 @@ def test_calibration_starts_when_the_drive_does() -> None:
     ]
     s = simulate(plant, segs, 400.0)
     cal = calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)
-    assert cal.ratio == pytest.approx(1.06, abs=0.005)
+    assert cal.reading_ratio == pytest.approx(1.06, abs=0.005)
 
 
 def test_calibration_refuses_a_warm_motor() -> None:
@@ -71,3 +92,17 @@ def test_calibration_refuses_a_warm_motor() -> None:
     s = simulate(plant, segs, 300.0, initial_rise_k=40.0)
     with pytest.raises(InvalidSamplesError, match=r"^Ra0: the cold start reads 1\.1"):
         calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)
+
+
+def test_a_chopper_hides_its_resistance_and_the_reading_says_so() -> None:
+    """A 5 kHz chopper sampled as 1 kHz means leaves no ripple to read the resistance from:
+    the window's reading is unsure by several per cent, and a datasheet value moves little."""
+    plant = PlantParameters(motor=MotorParameters(Ra0=3.43 * 1.06),
+                            converter=Chopper(carrier_hz=5000.0))  # fmt: skip
+    segs = [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
+    s = simulate(plant, segs, 300.0)
+    cal = calibrate_cold_start(CONFIGURED, EstimatorSettings(ra0_relative_sd=0.02), s.t, s.va,
+                               s.ia)  # fmt: skip
+    assert cal.reading_sd > 0.02
+    assert abs(cal.ratio - 1.0) < 0.5 * abs(cal.reading_ratio - 1.0) + 0.005
+    assert cal.ra0_relative_sd > 0.01  # surer than the datasheet alone, but not much

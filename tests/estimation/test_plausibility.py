@@ -276,9 +276,11 @@ def test_with_the_checks_off_nothing_is_held_but_the_statistics_show(choke: Run)
 def test_the_fingerprint_of_default_checks_is_that_of_before_them() -> None:
     """Snapshots of the version before the checks restore without other_parameters: the
     fingerprint of default checks is the one that version gave (the paper's motor with the
-    default settings, and with PAPER_TUNING)."""
-    assert DriveEstimator(NOMINAL).fingerprint() == "1cabc7f4f625f6db"
-    paper = EstimatorSettings(**PAPER_TUNING)
+    default settings, and with PAPER_TUNING). The default ra0_relative_sd was 0.02 then (a
+    drive's record keeps the value it was configured with)."""
+    before = EstimatorSettings(ra0_relative_sd=0.02)
+    assert DriveEstimator(NOMINAL, before).fingerprint() == "1cabc7f4f625f6db"
+    paper = EstimatorSettings(**PAPER_TUNING, ra0_relative_sd=0.02)
     assert DriveEstimator(NOMINAL, paper).fingerprint() == "98c92da462cf7fe5"
     other = DriveEstimator(NOMINAL, EstimatorSettings(implausible_nis=2.0)).fingerprint()
     assert other != DriveEstimator(NOMINAL).fingerprint()

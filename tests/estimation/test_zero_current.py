@@ -119,6 +119,6 @@ def test_a_sample_clock_locked_to_the_mains_is_told_and_widens_the_sd(
     assert est.sampling_locked is locked
     assert any("locked to the converter's ripple" in w for w in est.sampling_warnings) is locked
     filter_sd = float(np.sqrt(rows.var_theta_k2[-1]))
-    ra0_only = 250.0 * 0.02 * (1.0 + 0.004 * float(rows.theta_k[-1]))  # K
-    expected = np.hypot(filter_sd, np.hypot(ra0_only, 1.25 * ra0_only if locked else 0.0))
+    ra0_only = 250.0 * 0.05 * (1.0 + 0.004 * float(rows.theta_k[-1]))  # K
+    expected = np.hypot(filter_sd, np.hypot(ra0_only, 0.5 * ra0_only if locked else 0.0))
     assert float(rows.temperature_sd_k[-1]) == pytest.approx(expected, rel=1e-9)

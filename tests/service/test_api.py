@@ -102,10 +102,10 @@ def test_estimate_carries_the_temperature_standard_deviation(
     assert est["temperature_sd_k"] == estimator.temperature_sd_k
     assert est["temperature_sd_k"] == sds[-1]
     # 7-8 A through the winding for 30 s: the resistance, hence the temperature, is observed:
-    # the filter's own sd shrinks well below its initial 10 K; Ra0 known to 2 % keeps 5 K.
+    # the filter's own sd shrinks well below its initial 10 K; Ra0 known to 5 % keeps 12.5 K.
     filter_sd = np.sqrt(estimator.covariance[2, 2])
     assert initial_sd == 10.0 and filter_sd < 0.5 * initial_sd
-    ra0_sd = (1.0 + 0.004 * estimator.state[2]) * 0.02 / 0.004
+    ra0_sd = (1.0 + 0.004 * estimator.state[2]) * 0.05 / 0.004
     assert est["temperature_sd_k"] == pytest.approx(np.hypot(filter_sd, ra0_sd), rel=1e-12)
     assert est["temperature_sd_k"] < sds[4] < sds[0]
 

@@ -62,7 +62,9 @@ def test_a_new_drive_calibrates_ra0_on_its_first_run(client: TestClient, cold: S
     assert event["ra0_before_ohm"] == 3.43
     drive = client.get("/api/v1/drives/m1").json()
     assert drive["motor"]["Ra0"] == pytest.approx(event["ra0_ohm"])
-    assert drive["estimator"]["ra0_relative_sd"] == 0.005
+    # Read to better than 1 % on a thyristor drive, and weighed with the datasheet's 5 %.
+    assert drive["estimator"]["ra0_relative_sd"] == event["ra0_relative_sd"]
+    assert 0.005 <= float(event["ra0_relative_sd"]) < 0.01  # type: ignore[arg-type]
     est = client.get("/api/v1/drives/m1/estimate").json()
     truth = float(cold.truth_column("theta_w")[-1])
     assert abs(est["temperature_rise_k"] - truth) < 1.5  # uncalibrated: 15 K off

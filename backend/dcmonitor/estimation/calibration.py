@@ -16,13 +16,20 @@ averaged over the window after ``settle_s`` (while the filter converges).
 The single node would under-state the first minutes' warming several times
 over (the winding's own capacity is a fraction of ``H``) and read it as
 resistance; an extrapolation of the ratio back to the start, tried before,
-amplified the filter's noise into errors of several per cent. Measured on
-the tuning half of the plant family (``benchmarks/accuracy.py``): median
-0.35 %, worst 0.7 % of ``Ra0`` (about 1-2 K).
+amplified the filter's noise into errors of several per cent.
+
+The reading is only as good as the resistance the free filter sees: on the
+tuning half of the widened plant family (``benchmarks/accuracy.py``) thyristor
+drives read it to 0.1-0.7 % (errors 0.3-0.9 % of ``Ra0``), PWM choppers sampled
+at 1 kHz to 3.6-4.1 % (errors 1.6-5 %). So the reading carries that
+uncertainty, and it is weighed against the configured value's
+(``ra0_relative_sd``) by inverse variance: a chopper's reading moves a
+datasheet value little, a thyristor drive's replaces it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,9 +45,10 @@ from dcmonitor.physics.warmup import winding_rise_k
 #: The temperature set free during the window: variances in K^2 and K^2/s.
 FREE_P0_K2 = 400.0
 FREE_Q_K2_PER_S = 0.01
-#: Relative standard uncertainty of Ra0 after a calibration, 1: the tuning half of the
-#: plant family gave errors of median 0.35 %, worst 0.7 % (set it as the settings'
-#: ``ra0_relative_sd`` with the calibrated motor).
+#: The least relative standard uncertainty of a calibrated Ra0, 1: what the typical
+#: two-node warm-up model adds however well the resistance is read (0.35-0.9 % errors on
+#: thyristor plants of the family). A calibration's own uncertainty adds the free
+#: filter's: ``ColdCalibration.ra0_relative_sd``.
 CALIBRATED_RA0_RELATIVE_SD = 0.005
 #: A cold resistance further off than this is not a calibration but a wrong
 #: motor or a motor that was not cold: refused. A configured Ra0 stated less
@@ -160,11 +168,38 @@ class CalibrationRefused(InvalidSamplesError):
 class ColdCalibration:
     """Outcome of a cold-start calibration."""
 
-    ratio: float  # Ra0_true / Ra0_configured, 1
-    motor: MotorParameters  # the configured motor with Ra0 corrected
+    ratio: float  # Ra0_true / Ra0_configured, 1: the reading weighed with the prior
+    motor: MotorParameters  # the configured motor with Ra0 corrected by ``ratio``
     window_s: float  # s of samples used
     rows_used: int  # 1 s rows averaged
     model_rise_k: float  # the model's rise at the end of the window, K
+    #: Relative standard uncertainty of the corrected Ra0, 1: the reading's and the
+    #: configured value's (``ra0_relative_sd``) combined; the settings' new ``ra0_relative_sd``.
+    ra0_relative_sd: float = CALIBRATED_RA0_RELATIVE_SD
+    reading_ratio: float = math.nan  # what the window read alone, 1
+    reading_sd: float = math.nan  # its relative standard uncertainty, 1
+
+
+def weigh_with_prior(reading: float, reading_sd: float, prior_sd: float) -> tuple[float, float]:
+    """The ratio ``Ra0_true / Ra0_configured`` from a reading (``reading`` +- ``reading_sd``)
+    and the configured value (1 +- ``prior_sd``), each weighed by its inverse variance;
+    returns ``(ratio, its sd)``, both relative, 1.
+
+    A resistance the converter hides (a chopper at 1 kHz: the free filter reads it to 4 %)
+    moves a datasheet value little; a thyristor drive's reading (0.1-0.7 %) replaces it.
+
+    >>> r, sd = weigh_with_prior(1.06, 0.005, 0.02)
+    >>> round(r, 4), round(sd, 4)
+    (1.0565, 0.0049)
+    >>> weigh_with_prior(1.06, 0.04, 0.02)[0] < 1.02
+    True
+    """
+    w_read = 1.0 / reading_sd**2
+    w_prior = 1.0 / prior_sd**2 if prior_sd > 0.0 else math.inf
+    if math.isinf(w_prior):
+        return 1.0, 0.0
+    ratio = (w_read * reading + w_prior) / (w_read + w_prior)
+    return ratio, 1.0 / math.sqrt(w_read + w_prior)
 
 
 def free_settings(settings: EstimatorSettings) -> EstimatorSettings:
@@ -249,18 +284,24 @@ class ColdStartWindow:
             model = winding_rise_k(m, t, rms, speed, t0_s=self.t0_s)
         except ValueError as e:
             raise InvalidSamplesError(f"window_s: {e}") from e
-        ratio = float(np.mean((1.0 + m.alpha * rise[use]) / (1.0 + m.alpha * model[use])))
+        reading = float(np.mean((1.0 + m.alpha * rise[use]) / (1.0 + m.alpha * model[use])))
         limit = max_correction(self.settings)
-        if abs(ratio - 1.0) > limit:
+        if abs(reading - 1.0) > limit:
             raise CalibrationRefused(
-                f"Ra0: the cold start reads {ratio:.3f} x the configured {self.motor.Ra0} ohm; "
-                f"more than {limit:.0%} off means the motor was not cold or is not this motor",
-                ratio,
+                f"Ra0: the cold start reads {reading:.3f} x the configured {self.motor.Ra0} "
+                f"ohm; more than {limit:.0%} off means the motor was not cold or is not this "
+                "motor",
+                reading,
             )
+        # The free filter's sd of the rise at the window's end, as a relative resistance.
+        free_sd_k = math.sqrt(max(float(self._est.covariance[2, 2]), 0.0))
+        read_sd = math.hypot(m.alpha * free_sd_k / (1.0 + m.alpha * float(model[-1])),
+                             CALIBRATED_RA0_RELATIVE_SD)  # fmt: skip
+        ratio, sd = weigh_with_prior(reading, read_sd, self.settings.ra0_relative_sd)
         corrected = MotorParameters.model_validate({**self.motor.model_dump(),
                                                     "Ra0": self.motor.Ra0 * ratio})  # fmt: skip
         return ColdCalibration(ratio, corrected, self.last_t_s - self.t0_s, int(use.sum()),
-                               float(model[-1]))  # fmt: skip
+                               float(model[-1]), sd, reading, read_sd)  # fmt: skip
 
     def snapshot(self) -> dict[str, Any]:
         """What :meth:`restore` needs besides the motor and settings (arrays as numpy)."""

@@ -58,18 +58,23 @@ def parameter_vector(p: MotorParameters) -> FloatArray:
 #: resistance within them of the configured one is a motor of this type, not an
 #: implausible reading (the calibration's gate is as wide).
 RANGE_RA0_SIGMAS = 2.5
+#: ... of at most this relative uncertainty, 1: the range admits a Ra0 5 % off; a motor
+#: further off reads as out of range until calibrated (a wider range would let point
+#: samples and wrong motors drive the estimate further before they are held).
+RANGE_RA0_SD_MAX = 0.02
 
 
 def rise_range_k(s: EstimatorSettings, alpha_per_k: float) -> tuple[float, float]:
     """The temperature rises the filter allows, K: ``min_rise_k .. max_rise_k`` widened by
     the rise error ``RANGE_RA0_SIGMAS`` uncertainties of Ra0 read as (see
-    ``ra0_relative_sd``), so that a motor whose Ra0 is that far off its datasheet is not
-    taken for an implausible one.
+    ``ra0_relative_sd``, at most ``RANGE_RA0_SD_MAX``), so that a motor whose Ra0 is that
+    far off its datasheet is not taken for an implausible one.
 
     >>> rise_range_k(EstimatorSettings(), 0.004)
     (-31.5, 222.5)
     """
-    m = RANGE_RA0_SIGMAS * s.ra0_relative_sd / alpha_per_k if alpha_per_k > 0.0 else 0.0
+    sd = min(s.ra0_relative_sd, RANGE_RA0_SD_MAX)
+    m = RANGE_RA0_SIGMAS * sd / alpha_per_k if alpha_per_k > 0.0 else 0.0
     lo, hi = s.min_rise_k, s.max_rise_k
     return lo - (1.0 + alpha_per_k * lo) * m, hi + (1.0 + alpha_per_k * hi) * m
 

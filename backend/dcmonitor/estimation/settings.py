@@ -61,6 +61,9 @@ RISE_MIN_K = -20.0
 RISE_MAX_K = 200.0
 RANGE_HOLD_S = 600.0
 LOCKED_RIPPLE_SD = 0.025
+# A datasheet's Ra0 for one motor of its type: motors of a type spread +-8 % (uniform, the
+# plant family's assumption), 4.6 % as a standard uncertainty.
+DATASHEET_RA0_SD = 0.05
 # Zero-current readings: 3 x the 0.05 A current noise of a 12-bit front end; the EMF to
 # 1 V (its 0.5 V voltage noise, doubled); spans of a quarter second.
 ZERO_CURRENT_A = 0.15
@@ -132,11 +135,13 @@ class EstimatorSettings(BaseModel):
         "correction, A (None: the front end never clips)",
     )
     ra0_relative_sd: float = Field(
-        0.02,
+        DATASHEET_RA0_SD,
         ge=0,
         le=0.5,
-        description="standard uncertainty of the configured Ra0 relative to its value, 1 (0.02: "
-        "a datasheet value; about 0.005 after a cold-start calibration). The filter cannot see "
+        description="standard uncertainty of the configured Ra0 relative to its value, 1 (0.05: "
+        "a datasheet value for a motor of the type, whose motors spread by +-8 %; 0.005-0.01 "
+        "after a cold-start calibration on a thyristor drive, which weighs its reading against "
+        "this). The filter cannot see "
         "it (Ra0 and the temperature read from the resistance are one product), so the "
         "reported temperature standard deviation adds (1 + alpha theta) sd / alpha in "
         "quadrature",

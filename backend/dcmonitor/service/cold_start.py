@@ -65,6 +65,7 @@ class Outcome:
     applied: bool
     message: str
     ra0_ohm: float | None  # the calibrated Ra0 when applied, ohm
+    ra0_relative_sd: float | None = None  # its relative standard uncertainty when applied, 1
 
 
 @dataclass
@@ -175,8 +176,9 @@ class ColdCalibrator:
         except InvalidSamplesError as e:  # too little running: the motor warmed meanwhile
             return Outcome(reason, None, False, str(e), None)
         return Outcome(reason, cal.ratio, True,
-                       f"Ra0 x {cal.ratio:.4f} from {cal.rows_used} s of running",
-                       cal.motor.Ra0)  # fmt: skip
+                       f"Ra0 x {cal.ratio:.4f} (+-{cal.ra0_relative_sd:.1%}) from "
+                       f"{cal.rows_used} s of running; the window read x {cal.reading_ratio:.4f} "
+                       f"+-{cal.reading_sd:.1%}", cal.motor.Ra0, cal.ra0_relative_sd)  # fmt: skip
 
     def snapshot(self) -> dict[str, Any]:
         """What survives a restart: whether armed, the window in progress, and the

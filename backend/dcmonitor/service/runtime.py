@@ -117,7 +117,10 @@ class DriveRuntime:
         assert outcome.ra0_ohm is not None and outcome.ratio is not None
         cfg = self.config
         motor = cfg.motor.model_copy(update={"Ra0": outcome.ra0_ohm})
-        settings = cfg.estimator.model_copy(update={"ra0_relative_sd": CALIBRATED_RA0_RELATIVE_SD})
+        sd = outcome.ra0_relative_sd
+        settings = cfg.estimator.model_copy(
+            update={"ra0_relative_sd": CALIBRATED_RA0_RELATIVE_SD if sd is None else sd}
+        )
         alpha = cfg.motor.at_ambient(self.estimator.ambient_c).alpha
         snap = self.estimator.snapshot()
         theta = float(snap["x"][2])
@@ -302,7 +305,8 @@ class DriveRuntime:
             return []
         detail = {"reason": outcome.reason, "factor": outcome.ratio,
                   "message": outcome.message, "ra0_before_ohm": cfg.motor.Ra0,
-                  "ra0_ohm": outcome.ra0_ohm}  # fmt: skip
+                  "ra0_ohm": outcome.ra0_ohm,
+                  "ra0_relative_sd": outcome.ra0_relative_sd}  # fmt: skip
         if outcome.applied:
             self.recalibrate(outcome)
             return [DataEvent(float(t[-1]), "calibration", detail)]

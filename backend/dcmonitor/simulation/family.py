@@ -46,6 +46,9 @@ from dcmonitor.simulation.schedule import Segment
 MIN = 60.0
 #: The motor the estimator is given for every member.
 NOMINAL = MotorParameters()
+#: Half-width of the uniform spread of ``Ra0`` about the nominal, relative, 1 (4.6 % as a
+#: standard uncertainty: the estimator's default ``ra0_relative_sd`` is 5 %).
+RA0_SPREAD = 0.08
 #: When the ventilation fails in the ``ventilation-failure`` duty, s.
 FAULT_AT_S = 70 * MIN
 
@@ -121,7 +124,7 @@ def plant(seed: int) -> PlantParameters:
     ke = n.ke * spread(0.03)
     motor = n.model_copy(
         update={
-            "Ra0": n.Ra0 * spread(0.08),
+            "Ra0": n.Ra0 * spread(RA0_SPREAD),
             "La": n.La * spread(0.20),
             "ke": ke,
             "kt": ke,
