@@ -222,10 +222,11 @@ def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int,
     with ProcessPoolExecutor(workers) as pool:
         results = []
         for r in pool.map(_evaluate, [(m.seed, m.duty_name, fs_hz, commissioned) for m in members]):
-            print(f"  {r.name}: {r.temp_rms_k[family_study.PRODUCT]:.2f} K, "
-                  f"{r.speed_rms_pct[family_study.PRODUCT]:.2f} %, within 2 sd "
-                  f"{r.coverage[family_study.PRODUCT]:.0%}, Ra0 calibrated "
-                  f"{r.calibration_error_pct:+.1f} %", flush=True)  # fmt: skip
+            p, d = family_study.PRODUCT, family_study.DECLARED
+            print(f"  {r.name}: {r.temp_rms_k[p]:.2f} K, {r.speed_rms_pct[p]:.2f} %, within "
+                  f"2 sd {r.coverage[p]:.0%}; declared cold {r.temp_rms_k[d]:.2f} K, "
+                  f"{r.speed_rms_pct[d]:.2f} %, within 2 sd {r.coverage[d]:.0%}, Ra0 "
+                  f"calibrated {r.calibration_error_pct:+.1f} %", flush=True)  # fmt: skip
             results.append(r)
     text = family_study.table(results)
     resets = sum(r.resets for r in results)

@@ -2,14 +2,16 @@
 
 Each member of :mod:`dcmonitor.simulation.family` (a randomised plant and a
 duty) is simulated at ``fs_hz`` with the gateway's ADC chain; every method
-gets the nominal motor only. The product's method is the default EKF after
-the automatic cold-start calibration of ``Ra0`` on the member's own first
-300 s of running, as the service does for a drive created with its default
-``cold_at_creation``: on the hot-start duty that calibration reads the warm
-winding (it is refused beyond 15 %, and then the nominal ``Ra0`` stays, or it
-is wrongly applied below); the others show what each part earns:
+gets the nominal motor only. The product's method is what a new drive with
+the defaults gets: the default EKF on the nominal ``Ra0`` (known as a
+datasheet's, 5 %), for nothing in the data says the member's first run is
+cold; the others show what each step earns:
 
-- ``EKF, nominal Ra0``: the default filter without that calibration;
+- ``declared cold at install``: the same after the cold-start calibration of
+  ``Ra0`` on the member's own first 300 s of running, as the service does for
+  a drive created with ``cold_at_creation`` (the admin's word). On the
+  hot-start duty that word is wrong: the calibration reads the warm winding
+  as resistance, refused only beyond 3 sd of the datasheet's 5 %;
 - ``previous default``: the 4-state filter (no inductance state, Q_theta
   1e-4 K^2/s), calibrated the same way;
 - ``EMF speed``: the drive's EMF feedback with the cold nominal ``Ra0``;
@@ -45,12 +47,12 @@ from dcmonitor.simulation.simulator import Simulation, simulate
 
 FloatArray = NDArray[np.float64]
 
-PRODUCT = "EKF (default, first-run calibration)"
-UNCALIBRATED = "EKF, nominal Ra0"
-PREVIOUS = "previous default (4-state, Q_theta 1e-4), same calibration"
+PRODUCT = "EKF (default: nominal Ra0, nothing says the motor was cold)"
+DECLARED = "EKF, declared cold at install (first-run calibration)"
+PREVIOUS = "previous default (4-state, Q_theta 1e-4), declared cold"
 EMF = "EMF speed"
 I2T = "I^2t on RMS current"
-FILTERS = (PRODUCT, UNCALIBRATED, PREVIOUS)
+FILTERS = (PRODUCT, DECLARED, PREVIOUS)
 COMMISSIONING_S = 360.0
 LATE_S = 1200.0  # errors count after 20 min
 
@@ -150,7 +152,7 @@ def evaluate(member: family.Member, fs_hz: float, duration_s: float | None = Non
     fault_k = None
     if member.duty.fault is not None:
         fault_k = int(np.searchsorted(tr_t, member.duty.fault.start_s + 600.0))
-    cases = ((PRODUCT, calibrated, product), (UNCALIBRATED, family.NOMINAL, _settings(clip)),
+    cases = ((PRODUCT, family.NOMINAL, _settings(clip)), (DECLARED, calibrated, product),
              (PREVIOUS, calibrated, previous))  # fmt: skip
     for label, motor, settings in cases:
         est = DriveEstimator(motor, settings)
@@ -233,24 +235,25 @@ def table(results: list[MemberResult]) -> str:
     )
     lines += [""] + _duty_table(
         "Speed RMS while running, %: median / p95",
-        results, duties, (PRODUCT, UNCALIBRATED, EMF),
+        results, duties, (PRODUCT, DECLARED, EMF),
         lambda r, m: r.speed_rms_pct.get(m, math.nan), 2, False)  # fmt: skip
-    lines += [
-        "",
-        f"{PRODUCT}: calibration of the uncertainty after 20 min",
-        "",
-        "| duty | truth within +-2 sd (median / worst plant) | 2 sd while current flows, K "
-        "(median / p95) |",
-        "|---|---|---|",
-    ]
-    for d in duties:
-        rs = [r for r in results if r.duty == d]
-        cov = [r.coverage[PRODUCT] for r in rs]
-        sd_med, sd_p95 = _stat([r.two_sd_k[PRODUCT] for r in rs])
-        lines.append(f"| {d} | {np.median(cov):.0%} / {min(cov):.0%} | {_f(sd_med, 1)} / "
-                     f"{_f(sd_p95, 1)} |")  # fmt: skip
-    all_cov = [r.coverage[PRODUCT] for r in results]
-    lines.append(f"| all | {np.mean(all_cov):.0%} of all seconds (mean over plants) | |")
+    for m in (PRODUCT, DECLARED):
+        lines += [
+            "",
+            f"{m}: calibration of the uncertainty after 20 min",
+            "",
+            "| duty | truth within +-2 sd (median / worst plant) | 2 sd while current flows, "
+            "K (median / p95) |",
+            "|---|---|---|",
+        ]
+        for d in duties:
+            rs = [r for r in results if r.duty == d]
+            cov = [r.coverage[m] for r in rs]
+            sd_med, sd_p95 = _stat([r.two_sd_k[m] for r in rs])
+            lines.append(f"| {d} | {np.median(cov):.0%} / {min(cov):.0%} | {_f(sd_med, 1)} / "
+                         f"{_f(sd_p95, 1)} |")  # fmt: skip
+        all_cov = [r.coverage[m] for r in results]
+        lines.append(f"| all | {np.mean(all_cov):.0%} of all seconds (mean over plants) | |")
     faults = [r for r in results if r.fault_err_k]
     if faults:
         lines += ["", "Ventilation failure: error 10 min after the fault, K (each plant)", ""]

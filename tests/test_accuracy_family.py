@@ -35,21 +35,26 @@ def test_every_method_reports(results: list[fs.MemberResult]) -> None:
 def test_a_cold_first_run_calibration_beats_nominal_and_open_loop(
     results: list[fs.MemberResult],
 ) -> None:
-    r = results[0]  # heating from cold: the first 300 s calibrate Ra0
+    r = results[0]  # heating from cold, declared so: the first 300 s calibrate Ra0
     t = r.temp_rms_k
     assert abs(r.calibration_error_pct) < 1.0
-    assert t[fs.PRODUCT] < 2.0
-    assert t[fs.PRODUCT] < 0.5 * t[fs.UNCALIBRATED]
-    assert t[fs.PRODUCT] < t[fs.I2T]
-    assert r.coverage[fs.PRODUCT] >= 0.9 and r.two_sd_k[fs.PRODUCT] < 5.0
+    assert t[fs.DECLARED] < 2.0
+    assert t[fs.DECLARED] < 0.5 * t[fs.PRODUCT]  # the default: nominal Ra0, not calibrated
+    assert t[fs.DECLARED] < t[fs.I2T]
+    assert r.coverage[fs.DECLARED] >= 0.9 and r.two_sd_k[fs.DECLARED] < 5.0
+    # Not calibrated, the default's sd carries the datasheet's 5 % and covers its error.
+    assert r.coverage[fs.PRODUCT] >= 0.9 and r.two_sd_k[fs.PRODUCT] > 20.0
 
 
-def test_a_warm_first_run_misleads_the_calibration(results: list[fs.MemberResult]) -> None:
+def test_a_warm_first_run_misleads_a_calibration_declared_cold(
+    results: list[fs.MemberResult],
+) -> None:
     # The hazard the README states: a winding 40 K warm reads 16 % more resistance; on this
-    # plant (Ra0 7.6 % below the nominal) that lands inside the 15 % guard and is applied.
+    # plant (Ra0 7.6 % below the nominal) that lands within 3 sd of the datasheet's 5 % and
+    # is applied when an admin wrongly declares the motor cold. The default does not.
     hot = results[1]
     assert hot.calibration_error_pct > 10.0
-    assert hot.temp_rms_k[fs.PRODUCT] > hot.temp_rms_k[fs.UNCALIBRATED] > 15.0
+    assert hot.temp_rms_k[fs.DECLARED] > hot.temp_rms_k[fs.PRODUCT] > 15.0
 
 
 def test_table_has_a_row_per_duty_and_the_uncertainty(results: list[fs.MemberResult]) -> None:

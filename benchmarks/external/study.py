@@ -13,9 +13,10 @@ Three sources, none built from the filter's equations:
   that the estimate stays in range and the samples are flagged.
 
 Each run is estimated as a user gets it: the paper's motor (the runs' nominal
-parameters), the default settings with the gateway's clip level, and the service's
-calibration of a new drive's first run (``cold_at_creation``: ``Ra0`` from the first
-300 s), as ``dcmonitor serve`` does; ``nominal Ra0`` is the same without it, and
+parameters), the default settings with the gateway's clip level, and no calibration,
+for nothing in the data says the first run is cold (``dcmonitor serve`` with a drive
+created with the defaults). ``declared cold`` is a drive created with the admin's word
+that the motor is at ambient (``cold_at_creation``: ``Ra0`` from the first 300 s), and
 ``stated exact`` the nominal Ra0 with the uncertainty of a commissioned one (these runs'
 nominal parameters are exact).
 
@@ -49,10 +50,10 @@ from dcmonitor.simulation.simulator import simulate
 
 FloatArray = NDArray[np.float64]
 
-PRODUCT = "default, first-run calibration"
-NOMINAL = "default, nominal Ra0"
+PRODUCT = "default (nominal Ra0, not calibrated)"
+DECLARED = "declared cold, first-run calibration"
 KNOWN = "nominal Ra0 stated exact (sd 0.5 %)"
-METHODS = (PRODUCT, NOMINAL, KNOWN)
+METHODS = (PRODUCT, DECLARED, KNOWN)
 LATE_S = 1200.0
 RUNNING_RAD_S = 10.0
 #: The gateways' clip level: +-25 A over 12 bits, less 1.5 codes.
@@ -142,10 +143,10 @@ def evaluate(run: Run) -> list[Score]:
         note = f"Ra0 x {cal.ratio:.4f} +-{cal.ra0_relative_sd:.1%}"
     except InvalidSamplesError as e:  # refused: the nominal Ra0 stays, as in the service
         product_motor, product, note = motor, settings, f"calibration refused: {e}"
-    rows, resets = _estimate(run, product_motor, product)
-    out.append(score(run, PRODUCT, rows, resets, note))
     rows, resets = _estimate(run, motor, settings)
-    out.append(score(run, NOMINAL, rows, resets))
+    out.append(score(run, PRODUCT, rows, resets))
+    rows, resets = _estimate(run, product_motor, product)
+    out.append(score(run, DECLARED, rows, resets, note))
     # Every run here has the nominal parameters exactly: told so, as a commissioned drive
     # is, the sd loses the datasheet's 5 % and shows what the filter itself is sure of.
     known = settings.model_copy(update={"ra0_relative_sd": CALIBRATED_RA0_RELATIVE_SD})

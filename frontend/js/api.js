@@ -113,6 +113,9 @@ export const applyCommissioning = (id, body) =>
 /** An admin's word that the motor is at ambient: the next run calibrates Ra0. */
 export const declareCold = (id) => request("POST", `/drives/${enc(id)}/cold`);
 
+/** Where the drive's cold calibration stands: { state, reason, t, factor, ra0_relative_sd }. */
+export const getCalibration = (id) => request("GET", `/drives/${enc(id)}/calibration`);
+
 /**
  * The live push, reconnecting with backoff. Callbacks:
  *   onEstimates(list, serverTimeS), onAlarmsChanged(), onStatus("connecting"|"live"|"reconnecting", info),

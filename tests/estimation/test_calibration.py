@@ -1,9 +1,11 @@
 """Cold-start calibration of the cold resistance, against the thyristor drive simulator."""
 
+import re
+
 import numpy as np
 import pytest
 
-from dcmonitor.estimation.calibration import calibrate_cold_start
+from dcmonitor.estimation.calibration import CalibrationRefused, calibrate_cold_start
 from dcmonitor.estimation.estimator import DriveEstimator, InvalidSamplesError
 from dcmonitor.estimation.settings import EstimatorSettings
 from dcmonitor.physics.parameters import MotorParameters
@@ -85,13 +87,34 @@ def test_calibration_starts_when_the_drive_does() -> None:
     assert cal.reading_ratio == pytest.approx(1.06, abs=0.005)
 
 
-def test_calibration_refuses_a_warm_motor() -> None:
-    # "Cold" start declared on a motor 40 K above ambient: ~16 % too much resistance.
+def _warm(rise_k: float) -> Simulation:
     plant = PlantParameters(converter=Converter(choke_h=0.15))
     segs = [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
-    s = simulate(plant, segs, 300.0, initial_rise_k=40.0)
-    with pytest.raises(InvalidSamplesError, match=r"^Ra0: the cold start reads 1\.1"):
+    return simulate(plant, segs, 300.0, initial_rise_k=rise_k)
+
+
+def test_calibration_refuses_what_no_cold_winding_of_the_motor_reads() -> None:
+    # "Cold" start declared on a motor 50 K above ambient: ~20 % too much resistance, 3.6 sd
+    # of the datasheet's 5 %.
+    s = _warm(50.0)
+    with pytest.raises(CalibrationRefused, match=r"^Ra0: the cold start reads 1\.(19|2)") as e:
         calibrate_cold_start(CONFIGURED, EstimatorSettings(), s.t, s.va, s.ia)
+    assert re.search(r"about \+(4[5-9]|5\d) K, if Ra0 is as configured", str(e.value))
+
+
+@pytest.mark.parametrize(("prior_sd", "refused"), [(0.02, True), (0.05, False)])
+def test_the_gate_is_the_configured_uncertainty(prior_sd: float, refused: bool) -> None:
+    """40 K warm reads ~16 %: 7 sd of a Ra0 known to 2 %, refused; 3 sd of a datasheet's
+    5 %, which a cold motor of the type can read, so only the evidence that the motor was
+    cold (not the reading) protects a warm one."""
+    s = _warm(40.0)
+    settings = EstimatorSettings(ra0_relative_sd=prior_sd)
+    if refused:
+        with pytest.raises(CalibrationRefused):
+            calibrate_cold_start(CONFIGURED, settings, s.t, s.va, s.ia)
+    else:
+        cal = calibrate_cold_start(CONFIGURED, settings, s.t, s.va, s.ia)
+        assert 1.13 < cal.reading_ratio < 1.17
 
 
 def test_a_chopper_hides_its_resistance_and_the_reading_says_so() -> None:

@@ -55,7 +55,7 @@ def test_without_a_choke_the_zero_current_intervals_give_temperature_and_speed(
 ) -> None:
     # The ADC is locked to the mains: the ripple alone reads the winding some 20 K off by
     # 200 min. The blocked intervals' EMF and the DC resistance between them do not alias.
-    nominal = nochoke_scores[study.NOMINAL]
+    nominal = nochoke_scores[study.PRODUCT]
     assert nominal.resets == 0 and nominal.flagged == 0.0
     assert nominal.temp_rms_k < 1.0  # K
     assert nominal.speed_rms_pct < 0.5
@@ -72,7 +72,7 @@ def test_every_score_has_its_nis_and_no_reset(nochoke_scores: dict[str, study.Sc
         assert 0.0 < s.nis_mean < 1.0  # the noise settings are conservative, not tight
         assert s.resets == 0
     text = study.table(list(nochoke_scores.values()))
-    assert "| validation: thyristor-heating-nochoke | default, nominal Ra0 |" in text
+    assert f"| validation: thyristor-heating-nochoke | {study.PRODUCT} |" in text
     assert "mean NIS" in text and "resets" in text
 
 

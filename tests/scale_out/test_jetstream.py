@@ -161,16 +161,18 @@ def test_a_node_started_after_the_data_stopped_shows_every_drives_estimate(
 
 
 def test_a_cold_calibration_by_the_worker_reaches_the_api_nodes(cluster: Cluster) -> None:
-    """The worker calibrates a new drive's Ra0 on its first run and records it: the API
-    node follows the record (its forecast is the calibrated motor's), and the worker keeps
-    the drive's runtime rather than adopting it afresh."""
+    """The worker calibrates Ra0 on the first run of a drive created cold and records it:
+    the API node follows the record (its forecast is the calibrated motor's), and the worker
+    keeps the drive's runtime rather than adopting it afresh; the API node says where the
+    calibration stands."""
     plant = PlantParameters(motor=MotorParameters(Ra0=3.43 * 1.06),
                             converter=Converter(choke_h=0.15))  # fmt: skip
     segs = [Segment(0.0, speed_ref_rad_s=86.0, load_nm_s_per_rad=PAPER_LOAD_NM_S)]
     sim = simulate(plant, segs, 400.0)
     node = cluster.node()
     cluster.worker()
-    assert node.http.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+    r = node.http.post("/api/v1/drives", json={"id": "m1", "cold_at_creation": True})
+    assert r.status_code == 201
     t0, per = time.time() - 430.0, 10_000
     starts = range(0, sim.t.size, per)
     for k, lo in enumerate(starts):
@@ -186,6 +188,9 @@ def test_a_cold_calibration_by_the_worker_reaches_the_api_nodes(cluster: Cluster
     assert rec is not None
     config = DriveConfig.model_validate(rec.config)
     assert config.motor.Ra0 == pytest.approx(3.43 * 1.06, rel=0.006)  # calibrated, recorded
+    # The API node, which never ran the calibration, reads its state from the stored events.
+    st = node.http.get("/api/v1/drives/m1/calibration").json()
+    assert st["state"] == "calibrated" and st["factor"] == pytest.approx(1.06, abs=0.006)
     last_t = t0 + float(sim.t[-1])
     cluster.wait_for("the last estimate on the node", lambda: abs(
         node.http.get("/api/v1/drives/m1/estimate").json()["t"] - last_t) < 1e-6)  # fmt: skip

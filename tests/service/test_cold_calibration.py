@@ -1,4 +1,5 @@
-"""The service calibrates a drive's cold resistance by itself, records it, refuses a warm one.
+"""The service calibrates a drive's cold resistance on evidence of a cold motor, records it,
+refuses a reading no cold winding gives, and says where each drive stands.
 
 The plant's Ra0 is 6 % above the configured (nameplate) value: 15 K of
 temperature error for ever unless calibrated. Samples are stamped relative
@@ -23,6 +24,8 @@ from serving import api_client, authorized, make_token
 
 DURATION_S = 400.0
 BATCH = 10_000
+#: A drive created with the admin's word that its motor is at ambient.
+COLD = {"id": "m1", "cold_at_creation": True}
 
 
 def _run(rise_k: float) -> Simulation:
@@ -53,8 +56,17 @@ def _events(client: TestClient, kind: str) -> list[dict[str, object]]:
     return [e for e in r.json() if e["kind"] == kind]
 
 
-def test_a_new_drive_calibrates_ra0_on_its_first_run(client: TestClient, cold: Simulation) -> None:
-    assert client.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+def _calibration(client: TestClient) -> dict[str, object]:
+    r = client.get("/api/v1/drives/m1/calibration")
+    assert r.status_code == 200, r.text
+    return r.json()  # type: ignore[no-any-return]
+
+
+def test_a_drive_created_cold_calibrates_ra0_on_its_first_run(
+    client: TestClient, cold: Simulation
+) -> None:
+    assert client.post("/api/v1/drives", json=COLD).status_code == 201
+    assert _calibration(client)["state"] == "armed"
     _stream(client, cold, time.time() - DURATION_S - 30.0)
     (event,) = _events(client, "calibration")
     assert event["reason"] == "new drive"
@@ -69,31 +81,52 @@ def test_a_new_drive_calibrates_ra0_on_its_first_run(client: TestClient, cold: S
     truth = float(cold.truth_column("theta_w")[-1])
     assert abs(est["temperature_rise_k"] - truth) < 1.5  # uncalibrated: 15 K off
     assert not _events(client, "calibration_refused")
+    st = _calibration(client)
+    assert st["state"] == "calibrated" and st["factor"] == event["factor"]
+    assert st["ra0_relative_sd"] == event["ra0_relative_sd"] and st["t"] == event["t"]
+    assert str(st["reason"]).startswith("calibrated (new drive): Ra0 x 1.0")
 
 
-def test_a_warm_first_run_is_refused_recorded_and_not_applied(client: TestClient) -> None:
-    assert client.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
-    _stream(client, _run(40.0), time.time() - DURATION_S - 30.0)
+def test_a_first_run_no_cold_winding_gives_is_refused_recorded_and_not_applied(
+    client: TestClient,
+) -> None:
+    """Created cold on an admin's word, but 50 K warm: it reads 20 % more resistance, 3.6 sd
+    of the datasheet's 5 %, which no cold winding of this motor gives."""
+    assert client.post("/api/v1/drives", json=COLD).status_code == 201
+    _stream(client, _run(50.0), time.time() - DURATION_S - 30.0)
     (event,) = _events(client, "calibration_refused")
-    assert isinstance(event["factor"], float) and event["factor"] > 1.15
+    assert isinstance(event["factor"], float) and event["factor"] > 1.16
     assert str(event["message"]).startswith("Ra0: the cold start reads 1.")
+    assert "no cold winding of this motor reads that" in str(event["message"])
     assert event["ra0_ohm"] is None
     assert client.get("/api/v1/drives/m1").json()["motor"]["Ra0"] == 3.43
     assert not _events(client, "calibration")
+    st = _calibration(client)
+    assert st["state"] == "not_calibrated" and st["t"] == event["t"]
+    assert str(st["reason"]).startswith("not calibrated — Ra0: the cold start reads 1.")
 
 
-def test_a_drive_registered_warm_is_not_calibrated_by_its_first_run(client: TestClient) -> None:
-    r = client.post("/api/v1/drives", json={"id": "m1", "cold_at_creation": False})
-    assert r.status_code == 201
-    _stream(client, _run(40.0), time.time() - DURATION_S - 30.0)
+def test_a_drive_created_with_the_defaults_is_not_calibrated_by_its_first_run(
+    client: TestClient,
+) -> None:
+    """Nothing says its motor was at ambient: a winding 25 K warm (10 % more resistance)
+    would have been taken for Ra0 and read 25 K cold for ever. It is left alone, and the
+    drive says why."""
+    assert client.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+    warm = _run(25.0)
+    _stream(client, warm, time.time() - DURATION_S - 30.0)
     assert not _events(client, "calibration") and not _events(client, "calibration_refused")
     assert client.get("/api/v1/drives/m1").json()["motor"]["Ra0"] == 3.43
+    st = _calibration(client)
+    assert st["state"] == "not_calibrated" and st["t"] is None and st["factor"] is None
+    assert str(st["reason"]).startswith("not calibrated — motor may have been warm")
+    assert "standstill of 5.8 h" in str(st["reason"])
 
 
 def test_an_admin_declares_the_motor_cold_a_gateway_may_not(
     client: TestClient, cold: Simulation
 ) -> None:
-    assert client.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+    assert client.post("/api/v1/drives", json=COLD).status_code == 201
     t0 = time.time() - 2 * DURATION_S - 60.0
     _stream(client, cold, t0)  # the new drive's calibration
     gateway = {"authorization": f"Bearer {make_token(client, 'gateway', 'm1')}"}
@@ -113,7 +146,7 @@ def test_a_calibration_survives_a_restart_even_if_the_record_missed_it(
     url = f"sqlite:///{tmp_path / 'cal.db'}"
     with api_client(url) as c:
         authorized(c)
-        c.post("/api/v1/drives", json={"id": "m1"})
+        c.post("/api/v1/drives", json=COLD)
         _stream(c, cold, time.time() - DURATION_S - 30.0)
         calibrated = c.get("/api/v1/drives/m1").json()["motor"]["Ra0"]
         store = c.app.state.store  # type: ignore[attr-defined]
@@ -139,7 +172,7 @@ def test_a_restart_during_the_calibration_window_goes_on_with_it(
     url = f"sqlite:///{tmp_path / 'cal.db'}"
     with api_client(url) as c:
         authorized(c)
-        c.post("/api/v1/drives", json={"id": "m1"})
+        c.post("/api/v1/drives", json=COLD)
         _stream(c, first, t0)
         assert not _events(c, "calibration")
     with api_client(url) as c:
@@ -148,7 +181,7 @@ def test_a_restart_during_the_calibration_window_goes_on_with_it(
         (event,) = _events(c, "calibration")
     with api_client(f"sqlite:///{tmp_path / 'straight.db'}") as c:
         authorized(c)
-        c.post("/api/v1/drives", json={"id": "m1"})
+        c.post("/api/v1/drives", json=COLD)
         _stream(c, cold, t0)
         (straight,) = _events(c, "calibration")
     assert event["factor"] == straight["factor"] and event["reason"] == "new drive"
@@ -191,11 +224,11 @@ def test_a_drive_restarted_before_its_first_batch_starts_as_a_new_one(
              "ia": cold.ia[:BATCH].tolist()}  # fmt: skip
     with api_client(f"sqlite:///{tmp_path / 'straight.db'}") as c:
         authorized(c)
-        c.post("/api/v1/drives", json={"id": "m1"})
+        c.post("/api/v1/drives", json=COLD)
         straight = c.post("/api/v1/drives/m1/samples", json=first).json()["estimate"]
     with api_client(url) as c:
         authorized(c)
-        assert c.post("/api/v1/drives", json={"id": "m1"}).status_code == 201
+        assert c.post("/api/v1/drives", json=COLD).status_code == 201
         r = c.post("/api/v1/drives", json={"id": "m2", "cold_at_creation": False})
         assert r.status_code == 201
         assert c.post("/api/v1/drives/m2/cold").status_code == 202

@@ -22,11 +22,16 @@ def _run(rise_k: float) -> Simulation:
     return simulate(plant, FULL_LOAD, 330.0, initial_rise_k=rise_k)
 
 
-def _feed(cal: ColdCalibrator, sim: Simulation, t_offset: float = 0.0) -> list[Outcome]:
+def _feed(cal: ColdCalibrator, sim: Simulation, t_offset: float = 0.0,
+          armed: list[str] | None = None) -> list[Outcome]:  # fmt: skip
+    """Feed ``sim`` in 1 s batches; the outcomes, and in ``armed`` the reasons the
+    standstill count armed the calibrator for."""
     out = []
     for lo in range(0, sim.t.size, 1000):
         s = slice(lo, lo + 1000)
-        cal.note_standstill(sim.t[s] + t_offset, sim.ia[s], CONFIGURED, 0.1)
+        reason = cal.note_standstill(sim.t[s] + t_offset, sim.ia[s], CONFIGURED, 0.1)
+        if reason is not None and armed is not None:
+            armed.append(reason)
         o = cal.feed(sim.t[s] + t_offset, sim.va[s], sim.ia[s], CONFIGURED, SETTINGS, 20.0)
         if o is not None:
             out.append(o)
@@ -80,8 +85,11 @@ def test_a_standstill_of_five_time_constants_arms_it(cold: Simulation) -> None:
         cal = ColdCalibrator()
         _feed(cal, cold)  # a run: current flowed until 330 s
         end = _stand(cal, 330.0, factor * tau)
-        outcomes = _feed(cal, cold, t_offset=end)
+        reasons: list[str] = []
+        outcomes = _feed(cal, cold, t_offset=end, armed=reasons)
         assert bool(outcomes) is armed
+        # The batch that arms it says so once (the service records it as an event).
+        assert reasons == (["standstill of 5.8 h"] if armed else [])
         if armed:
             assert outcomes[0].applied and outcomes[0].reason == "standstill of 5.8 h"
 

@@ -145,7 +145,8 @@ def test_thermal_memory_survives_sigkill_and_an_outage(tmp_path: Path, outage_s:
     server = ServeProcess(tmp_path / "memory.db").start()
     try:
         for d in ("kept", "killed"):
-            server.http.post("/api/v1/drives", json={"id": d, "motor": motor.model_dump()})
+            server.http.post("/api/v1/drives", json={"id": d, "motor": motor.model_dump(),
+                                                     "cold_at_creation": True})  # fmt: skip
             seq = _feed(server.http, d, t0, heat.va, heat.ia, 1e-3, 0)
             _feed(server.http, d, t_stop, np.zeros(n_stop), np.zeros(n_stop), rest_dt, seq)
         before = server.http.get("/api/v1/drives/killed/estimate").json()
@@ -177,7 +178,7 @@ def test_thermal_memory_survives_sigkill_and_an_outage(tmp_path: Path, outage_s:
         assert abs(killed["temperature_rise_k"] - kept["temperature_rise_k"]) < 1.0
         assert killed["resumed"] is False and killed["observable"] is True
         events = server.http.get("/api/v1/drives/killed/events").json()
-        # The new drive's cold calibration had begun with its first run: the outage ends
+        # The drive created cold began its calibration with its first run: the outage ends
         # that window, refused (what the motor did meanwhile is unknown).
         assert [g["kind"] for g in events] == ["seq_gap", "time_gap", "calibration_refused"]
         assert events[1]["gap_s"] == pytest.approx(outage_s + rest_dt, abs=0.01)

@@ -750,21 +750,38 @@ def test_events_are_recorded_only_for_the_record_they_were_made_for(backend: Bac
         store.close()
 
 
-def test_retention_keeps_a_declared_cold_start_only_while_the_drive_has_no_batch(
-    backend: Backend,
-) -> None:
-    """The declaration is all a drive with no batch has of its arm: the retention purge
-    keeps it, and purges it like any event once a checkpoint holds the arm."""
+def test_retention_keeps_what_says_where_the_calibration_stands(backend: Backend) -> None:
+    """A declaration is all a drive with no batch has of its arm, and the calibration
+    events are what its calibration status is read from: the retention purge keeps them
+    (few a year) while the other events age with the history."""
     store = backend.open()
     try:
         store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
-        old = [DataEvent(100.0, "cold_declared", {}), DataEvent(101.0, "time_gap", {})]
+        old = [DataEvent(100.0, "cold_declared", {}), DataEvent(101.0, "time_gap", {}),
+               DataEvent(400.0, "calibration", {"factor": 1.06}),
+               DataEvent(500.0, "data_implausible", {})]  # fmt: skip
         assert store.record_events("a", 1.0, old)
-        store.purge(history_before=2000.0, rollup_before=0.0)
-        assert [e.kind for e in store.events("a", 0.0, math.inf)] == ["cold_declared"]
         store.commit_batch("a", 0, [_row(3000.0)], {"seq": 0})
         store.purge(history_before=2000.0, rollup_before=0.0)
-        assert store.events("a", 0.0, math.inf) == []
+        kept = [e.kind for e in store.events("a", 0.0, math.inf)]
+        assert kept == ["cold_declared", "calibration"]
+    finally:
+        store.close()
+
+
+def test_calibration_events_come_in_the_order_they_were_recorded(backend: Backend) -> None:
+    """An admin's declaration carries the server's clock, a calibration the samples': the
+    status reads them in the order they happened, not by their stamps."""
+    store = backend.open()
+    try:
+        store.create_drive(DriveRecord("a", {}, 1.0, 1.0))
+        assert store.record_events("a", 1.0, [DataEvent(1000.0, "cold_declared", {})])
+        late = [DataEvent(990.0, "calibration", {"factor": 1.0}),
+                DataEvent(991.0, "time_gap", {})]  # fmt: skip
+        assert store.record_events("a", 1.0, late)
+        kinds = ("cold_declared", "calibration")
+        assert [e.kind for e in store.events_of_kinds("a", kinds)] == list(kinds)
+        assert [e.kind for e in store.events("a", 0.0, math.inf)][0] == "calibration"
     finally:
         store.close()
 

@@ -50,23 +50,26 @@ FREE_Q_K2_PER_S = 0.01
 #: thyristor plants of the family). A calibration's own uncertainty adds the free
 #: filter's: ``ColdCalibration.ra0_relative_sd``.
 CALIBRATED_RA0_RELATIVE_SD = 0.005
-#: A cold resistance further off than this is not a calibration but a wrong
-#: motor or a motor that was not cold: refused. A configured Ra0 stated less
-#: sure than usual (``ra0_relative_sd``, e.g. a nameplate prior's 25 %) widens
-#: it to ``RA0_SIGMAS`` of its uncertainty, up to ``WIDEST_CORRECTION``.
-MAX_CORRECTION = 0.15
-RA0_SIGMAS = 2.5
-#: However unsure the configured Ra0, a correction beyond this is no calibration, 1.
-WIDEST_CORRECTION = 0.4
+#: A reading further than this many standard deviations from the configured Ra0 (the
+#: configured value's and the reading's combined, on the log of the ratio) is what no cold
+#: winding of this motor reads: a motor that was warm, or another motor. Refused.
+REFUSE_SIGMAS = 3.0
 
 
-def max_correction(settings: EstimatorSettings) -> float:
-    """The largest correction of Ra0 a cold start may make for ``settings``, 1.
+def reading_z(reading: float, reading_sd: float, prior_sd: float) -> float:
+    """How many standard deviations a cold reading ``reading`` (Ra0 found / configured, 1)
+    lies from the configured Ra0: ``|ln reading| / sqrt(prior_sd^2 + reading_sd^2)``.
 
-    >>> max_correction(EstimatorSettings()), max_correction(EstimatorSettings(ra0_relative_sd=0.25))
-    (0.15, 0.4)
+    A positive resistance known to a relative ``sd`` is taken as log-normal, so that a
+    nameplate prior of 25 % admits the factors 0.47-2.1 at 3 sd, a datasheet's 5 %
+    0.86-1.16 (a winding 40 K warm reads 1.16, just inside: the gate cannot tell a warm
+    winding from a Ra0 within the datasheet's spread; only the evidence that the motor was
+    cold can, see ``service.calibration_status``).
+
+    >>> round(reading_z(1.16, 0.005, 0.05), 2), round(reading_z(1.06, 0.005, 0.05), 2)
+    (2.95, 1.16)
     """
-    return min(max(MAX_CORRECTION, RA0_SIGMAS * settings.ra0_relative_sd), WIDEST_CORRECTION)
+    return abs(math.log(reading)) / math.hypot(prior_sd, reading_sd)
 
 
 #: A mean of |ia| over this long decides whether current flows (one noisy sample does not), s.
@@ -157,7 +160,8 @@ def _mean_reach_span(ia: NDArray[np.float64], width: int, threshold: float) -> t
 
 
 class CalibrationRefused(InvalidSamplesError):
-    """The cold start reads a factor beyond ``MAX_CORRECTION``: ``ratio`` (1) says which."""
+    """The cold start reads a factor no cold winding of the configured motor reads (beyond
+    ``REFUSE_SIGMAS``, :func:`reading_z`): ``ratio`` (1) says which."""
 
     def __init__(self, message: str, ratio: float) -> None:
         super().__init__(message)
@@ -285,19 +289,25 @@ class ColdStartWindow:
         except ValueError as e:
             raise InvalidSamplesError(f"window_s: {e}") from e
         reading = float(np.mean((1.0 + m.alpha * rise[use]) / (1.0 + m.alpha * model[use])))
-        limit = max_correction(self.settings)
-        if abs(reading - 1.0) > limit:
-            raise CalibrationRefused(
-                f"Ra0: the cold start reads {reading:.3f} x the configured {self.motor.Ra0} "
-                f"ohm; more than {limit:.0%} off means the motor was not cold or is not this "
-                "motor",
-                reading,
-            )
         # The free filter's sd of the rise at the window's end, as a relative resistance.
         free_sd_k = math.sqrt(max(float(self._est.covariance[2, 2]), 0.0))
         read_sd = math.hypot(m.alpha * free_sd_k / (1.0 + m.alpha * float(model[-1])),
                              CALIBRATED_RA0_RELATIVE_SD)  # fmt: skip
-        ratio, sd = weigh_with_prior(reading, read_sd, self.settings.ra0_relative_sd)
+        prior_sd = self.settings.ra0_relative_sd
+        z = reading_z(reading, read_sd, prior_sd) if reading > 0.0 else math.inf
+        if z > REFUSE_SIGMAS:
+            warm_k = (reading - 1.0) / m.alpha if m.alpha > 0.0 else math.nan
+            why = (f"Either the motor was not cold (about {warm_k:+.0f} K, if Ra0 is as "
+                   "configured) or it is not this motor" if reading > 1.0 else
+                   "A winding cannot be colder than its ambient: the configured Ra0 or "
+                   "ambient is wrong, or it is not this motor")  # fmt: skip
+            raise CalibrationRefused(
+                f"Ra0: the cold start reads {reading:.3f} x the configured {self.motor.Ra0} "
+                f"ohm (+-{read_sd:.1%}), {z:.1f} sd from it with the configured "
+                f"{prior_sd:.1%}: no cold winding of this motor reads that. {why}",
+                reading,
+            )
+        ratio, sd = weigh_with_prior(reading, read_sd, prior_sd)
         corrected = MotorParameters.model_validate({**self.motor.model_dump(),
                                                     "Ra0": self.motor.Ra0 * ratio})  # fmt: skip
         return ColdCalibration(ratio, corrected, self.last_t_s - self.t0_s, int(use.sum()),
@@ -355,7 +365,7 @@ def calibrate_cold_start(
     ------
     InvalidSamplesError
         If the window holds too little observed running; :class:`CalibrationRefused`
-        (a subclass) if the correction is larger than :func:`max_correction` (not a cold
+        (a subclass) if the reading lies beyond ``REFUSE_SIGMAS`` (:func:`reading_z`; not a cold
         motor, or the wrong motor).
     """
     ts = np.asarray(t, dtype=np.float64)

@@ -3,9 +3,11 @@
 A cold-resistance error maps one-to-one onto temperature (6 % of Ra0 is 15 K
 for ever), and a motor's Ra0 is rarely known to better than 5-10 %. The one
 moment its winding temperature is known is a cold start. A drive is taken to
-be cold:
+be cold only on evidence (``calibration_status`` says where a drive stands):
 
-- on its first run after it is created (``"new drive"``);
+- on its first run after it is created, if the admin created it saying so
+  (``cold_at_creation``; ``"new drive"``): nothing in the first minutes of
+  ``va`` and ``ia`` tells a warm winding from a higher Ra0;
 - after a standstill long enough to be at ambient by the model: five
   time constants at rest, ``5 H / k0`` (``"standstill"``; 5.8 h for the
   paper's motor), counted over samples actually received without current
@@ -21,7 +23,7 @@ samples. The window's state is small and goes into the checkpoint, so a restart 
 service or a scale-out takeover during it goes on where it was, given the batches
 follow on. A gap of more than a second in the samples, or a reconfigured motor, during
 the window ends it refused (what the motor did in between is unknown). A factor
-within ``MAX_CORRECTION`` is applied by the caller; one outside it is
+within ``REFUSE_SIGMAS`` of the configured Ra0 is applied by the caller; one beyond is
 refused and recorded, never applied (not a cold motor, or not this motor).
 Pure: no I/O; the fleet records the outcome as an event and reconfigures.
 """
@@ -115,10 +117,11 @@ class ColdCalibrator:
         self._window, self._saved = None, None
 
     def note_standstill(self, t: FloatArray, ia: FloatArray, motor: MotorParameters,
-                        observable_a: float) -> None:  # fmt: skip
-        """Count the batch's standstill; arm when current follows ``5 H/k0`` of it."""
+                        observable_a: float) -> str | None:  # fmt: skip
+        """Count the batch's standstill; arm when current follows ``5 H/k0`` of it, and
+        return the reason then (None: not armed by this batch)."""
         if t.size == 0:
-            return
+            return None
         dt = float(t[1] - t[0]) if t.size > 1 else 0.0
         follows = self._end_t is not None and float(t[0]) - self._end_t <= max(2.0 * dt, 1.0)
         if not follows:
@@ -128,11 +131,14 @@ class ColdCalibrator:
         self._end_t = float(t[-1])
         if on is None:
             self._standstill_s += float(t[-1]) - start
-            return
+            return None
         still = self._standstill_s + float(t[on[0]]) - start
+        armed = None
         if self.armed_reason is None and still >= STANDSTILL_TIME_CONSTANTS * motor.H / motor.k0:
-            self.arm(f"standstill of {still / 3600.0:.1f} h")
+            armed = f"standstill of {still / 3600.0:.1f} h"
+            self.arm(armed)
         self._standstill_s = float(t[-1]) - float(t[on[1]])
+        return armed
 
     def feed(
         self,

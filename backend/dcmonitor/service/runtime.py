@@ -261,7 +261,7 @@ class DriveRuntime:
         """
         t, va, ia = batch.times(), batch.va, batch.ia
         obs_a = self.config.estimator.observable_current_a
-        self.cold.note_standstill(t, ia, self.config.motor, obs_a)
+        armed = self.cold.note_standstill(t, ia, self.config.motor, obs_a)
         plausible_before = self.estimator.data_quality.plausible
         episodes_before = self.estimator.counters.episodes
         ended_before = self.estimator.last_implausible_episode
@@ -293,6 +293,8 @@ class DriveRuntime:
         if self.refiner is not None:
             self.refiner.update(rows, suspect=self.cooling is not None and self.cooling.suspect)
             self.apply_refinement()
+        if armed is not None:  # evidence of a cold motor: the status shows it armed
+            events.append(DataEvent(float(t[0]), "calibration_armed", {"reason": armed}))
         events += self._calibrate(t, va, ia)
         return history, checkpoint.compose(self), events
 

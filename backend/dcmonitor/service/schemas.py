@@ -47,11 +47,13 @@ class DriveConfig(BaseModel):
     ambient_c: float = Field(20.0, ge=-60, le=100, description="ambient temperature, degC")
     limits: ThermalLimitsConfig = Field(default_factory=ThermalLimitsConfig)
     cold_at_creation: bool = Field(
-        True,
-        description="the motor is at ambient when the drive is created: its first 300 s of "
-        "running calibrate Ra0. Set false for a motor that has been running: a winding 40 K "
-        "warm reads 16 % more resistance, which a calibration would take for Ra0 (beyond "
-        "15 % it is refused, below it is not)",
+        False,
+        description="an admin's word that the motor is at ambient when the drive is created: "
+        "its first 300 s of running then calibrate Ra0. Without it (the default) the first "
+        "run is not calibrated, for nothing in va and ia tells a warm winding from a higher "
+        "Ra0: a winding 15-35 K warm reads 6-14 % more resistance, which a calibration would "
+        "turn into a permanent under-reading as large. Declare the motor cold later "
+        "(POST /drives/{id}/cold) or let a standstill of 5 H/k0 show it",
     )
     refine_thermal: bool = Field(
         False,

@@ -1,7 +1,7 @@
 // A drive's cold-resistance calibrations (events from the API), and for an admin the
 // "the motor is cold now" action that arms the next one.
 
-import { declareCold, getEvents } from "../api.js";
+import { declareCold, getCalibration, getEvents } from "../api.js";
 import * as fmt from "../format.js";
 import { clear, el, setText } from "./dom.js";
 
@@ -14,15 +14,18 @@ export class CalibrationView {
     this.driveId = driveId;
     this.body = el("tbody");
     this.message = el("p", { class: "message", role: "status", id: "calibration-message" });
+    this.state = el("p", { class: "calibration-state", id: "calibration-state" });
     const intro = el("p", { class: "sub" },
-      "Ra0 is calibrated from the first 300 s of running after the motor was cold: a new " +
-      "drive, a standstill of 5 thermal time constants, or an admin's word. A factor beyond " +
-      "±15 % is refused and never applied.");
+      "Ra0 is calibrated from the first 300 s of running after the motor was at ambient, " +
+      "on evidence only: an admin's word (at creation, or the button below) or a standstill " +
+      "of 5 thermal time constants. A warm winding reads as more resistance, and nothing in " +
+      "the first minutes tells the two apart. A reading no cold winding of this motor gives " +
+      "(3 sd from the configured Ra0) is refused and never applied.");
     const cold = isAdmin
       ? el("button", { type: "button", id: "declare-cold", onclick: () => this._declare() },
            "the motor is cold now")
       : null;
-    container.append(intro, ...(cold ? [cold] : []), this.message,
+    container.append(this.state, intro, ...(cold ? [cold] : []), this.message,
       el("table", { class: "alarms", id: "calibration-list" },
         el("thead", {}, el("tr", {}, ...["when", "why cold", "factor", "Ra0", "outcome"]
           .map((c) => el("th", {}, c)))),
@@ -31,6 +34,14 @@ export class CalibrationView {
 
   async refresh() {
     const now = Date.now() / 1000;
+    try {
+      const st = await getCalibration(this.driveId);
+      this.state.dataset.state = st.state;
+      setText(this.state, st.reason);
+    } catch (e) {
+      delete this.state.dataset.state;
+      setText(this.state, `calibration state could not be loaded: ${e.message}`);
+    }
     let events;
     try {
       events = await getEvents(this.driveId, now - LOOKBACK_S, now + 60);
@@ -60,6 +71,7 @@ export class CalibrationView {
     try {
       await declareCold(this.driveId);
       setText(this.message, "armed: the next 300 s of running calibrate Ra0");
+      await this.refresh();
     } catch (e) {
       setText(this.message, `could not arm the calibration: ${e.message}`);
     }

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
+from dcmonitor.service import calibration_status
 from dcmonitor.service.deps import (
     AdminDep,
     ConfigurableDriveDep,
@@ -45,6 +48,23 @@ def get_drive(drive: ReadableDriveDep, store: StoreDep) -> Drive:
     return drive_out(rec)
 
 
+@router.get("/{drive_id}/calibration")
+def get_calibration(drive: ReadableDriveDep, store: StoreDep) -> dict[str, Any]:
+    """Where the drive's cold-resistance calibration stands: ``state`` (``calibrated``,
+    ``armed``: the next 300 s of running calibrate, or ``not_calibrated``), ``reason`` in
+    words (``not calibrated — motor may have been warm: …`` until there is evidence of a
+    cold motor), ``t`` (epoch s) of the event that decided it, and when calibrated the
+    ``factor`` applied (1) and the Ra0's ``ra0_relative_sd`` (1)."""
+    rec = store.get_drive(drive.drive_id)
+    if rec is None:
+        raise DriveNotFound(drive.drive_id)
+    config = DriveConfig.model_validate(rec.config)
+    events = store.events_of_kinds(drive.drive_id, calibration_status.KINDS)
+    st = calibration_status.status(config.cold_at_creation, config.motor, events)
+    return {"drive_id": drive.drive_id, "state": st.state, "reason": st.reason, "t": st.t,
+            "factor": st.factor, "ra0_relative_sd": st.ra0_relative_sd}  # fmt: skip
+
+
 @router.patch("/{drive_id}")
 async def patch_drive(drive: ConfigurableDriveDep, body: DrivePatch, fleet: FleetDep) -> Drive:
     """Replace the sections given; the result is validated whole (422 naming the field)."""
@@ -59,8 +79,9 @@ async def patch_drive(drive: ConfigurableDriveDep, body: DrivePatch, fleet: Flee
 async def declare_cold(drive: ConfigurableDriveDep, fleet: FleetDep) -> dict[str, str]:
     """The motor is at ambient now (an admin's word): its next 300 s of running calibrate
     the cold resistance Ra0. The declaration is a ``cold_declared`` event, and the outcome
-    another (``calibration`` with its factor, or ``calibration_refused`` beyond 15 %,
-    never applied) in ``/drives/{id}/events``."""
+    another (``calibration`` with its factor and uncertainty, or ``calibration_refused``
+    for a reading no cold winding of the motor gives, never applied) in
+    ``/drives/{id}/events``; ``/drives/{id}/calibration`` says where it stands."""
     await fleet.declare_cold(drive.drive_id)
     return {"drive_id": drive.drive_id, "calibration": "armed"}
 

@@ -147,8 +147,10 @@ async def get_events(
     ``data_plausible`` (they became plausible again: the same, and ``duration_s``),
     ``calibration`` (the cold resistance was calibrated and applied: ``reason`` why the
     motor was taken to be cold, ``factor`` Ra0 found / configured (1), ``ra0_before_ohm``
-    and ``ra0_ohm``), ``calibration_refused`` (a factor beyond 15 %, or too little
-    running: recorded, never applied; ``ra0_ohm`` null), ``commissioned`` (a proposal
+    ``ra0_ohm`` and ``ra0_relative_sd``), ``calibration_refused`` (a reading more than 3 sd
+    from the configured Ra0, which no cold winding of the motor gives, or too little
+    running: recorded, never applied; ``ra0_ohm`` null), ``calibration_armed`` (a
+    standstill of 5 H/k0 seen: the next run calibrates), ``commissioned`` (a proposal
     applied: ``changes`` as ``{field: [old, new]}``, ``uncertainty``, ``note``, ``by``),
     ``cold_declared`` (an admin said the motor is at ambient: ``POST /drives/{id}/cold``)
     and in scale-out ``batch_refused`` (a batch the stream acknowledged and the worker

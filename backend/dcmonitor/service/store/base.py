@@ -90,13 +90,20 @@ class AlarmUpdate:
     t: float
 
 
+#: The events that say where a drive's cold calibration stands (``calibration_status``):
+#: few, and kept by the retention.
+CALIBRATION_EVENT_KINDS = ("cold_declared", "calibration_armed", "calibration",
+                           "calibration_refused", "commissioned")  # fmt: skip
+
+
 @dataclass(frozen=True)
 class DataEvent:
     """Something about a drive's data stream, e.g. a gap: ``kind`` and JSON-able ``detail``."""
 
     t: float  # epoch s (the drive's samples' time; the server's for an admin's action)
     kind: str  # "seq_gap" | "time_gap" | "data_implausible" | "data_plausible" | "calibration"
-    # | "calibration_refused" | "commissioned" | "cold_declared" | "batch_refused"
+    # | "calibration_refused" | "calibration_armed" | "commissioned" | "cold_declared"
+    # | "batch_refused"
     detail: dict[str, Any]
 
 
@@ -207,6 +214,11 @@ class Store(Protocol):
         ...
 
     def events(self, drive_id: str, start: float, end: float) -> list[DataEvent]: ...
+    def events_of_kinds(self, drive_id: str, kinds: tuple[str, ...]) -> list[DataEvent]:
+        """The drive's events of ``kinds``, in the order they were recorded (their stamps
+        mix the samples' clock and the server's)."""
+        ...
+
     def record_events(self, drive_id: str, created_at: float, events: list[DataEvent]) -> bool:
         """Record ``events`` of the drive whose record has ``created_at`` (epoch s); False,
         recording nothing, if there is no such record (deleted, or created anew since)."""

@@ -24,6 +24,7 @@ import numpy as np
 
 from dcmonitor.service.store import codec, webhooks
 from dcmonitor.service.store.base import (
+    CALIBRATION_EVENT_KINDS,
     AlarmRecord,
     AlarmUpdate,
     DataEvent,
@@ -47,6 +48,7 @@ log = logging.getLogger("dcmonitor.store")
 _TABLES = ("history", "history_rollup", "checkpoints", "alarms", "events")  # rows keyed by drive_id
 #: Block of the history rollup, s: block b holds the rows with ``b*ROLLUP_S <= t < (b+1)*ROLLUP_S``.
 ROLLUP_S = 10.0
+KEPT_KINDS = ", ".join(f"'{k}'" for k in CALIBRATION_EVENT_KINDS)  # never aged out
 #: Buckets at least this wide (s) are served from the rollup, their edges rounded to its blocks.
 ROLLUP_MIN_BUCKET_S = 4 * ROLLUP_S
 # The temperature's standard deviation (K) is rolled up as the sum of its squares over the
@@ -519,8 +521,8 @@ class SqlStore(webhooks.WebhookStore):
     def purge(self, history_before: float, rollup_before: float) -> tuple[int, int]:
         """Per drive, by its (drive, time) key, one short transaction each: the writer is
         not held for a scan of the whole history. Data events age with the history, but
-        for a ``cold_declared`` of a drive with no batch yet (no checkpoint to hold the
-        arm: its restore reads the event)."""
+        for the few that say where the drive's calibration stands (``KEPT_KINDS``: a
+        ``cold_declared`` of a drive with no batch yet is also what its restore reads)."""
         last_block = math.floor(rollup_before / ROLLUP_S) - 1  # blocks ending by then
         rows = blocks = 0
         for (drive_id,) in self._reader().execute("SELECT id FROM drives").fetchall():
@@ -528,9 +530,8 @@ class SqlStore(webhooks.WebhookStore):
             def fn(c: Conn, d: str = drive_id) -> tuple[int, int]:
                 n = c.execute("DELETE FROM history WHERE drive_id = ? AND t < ?",
                               (d, history_before)).rowcount  # fmt: skip
-                c.execute("DELETE FROM events WHERE drive_id = ? AND t < ? AND NOT (kind ="
-                          " 'cold_declared' AND NOT EXISTS (SELECT 1 FROM checkpoints WHERE"
-                          " drive_id = ?))", (d, history_before, d))  # fmt: skip
+                c.execute("DELETE FROM events WHERE drive_id = ? AND t < ? AND kind NOT IN"
+                          f" ({KEPT_KINDS})", (d, history_before))  # fmt: skip
                 m = c.execute("DELETE FROM history_rollup WHERE drive_id = ? AND b <= ?",
                               (d, last_block)).rowcount  # fmt: skip
                 return int(n), int(m)
@@ -553,6 +554,13 @@ class SqlStore(webhooks.WebhookStore):
         rows = self._reader().execute(
             "SELECT t, kind, detail FROM events WHERE drive_id = ? AND t >= ? AND t <= ?"
             " ORDER BY t, id", (drive_id, start, end)).fetchall()  # fmt: skip
+        return [DataEvent(r[0], r[1], json.loads(r[2])) for r in rows]
+
+    def events_of_kinds(self, drive_id: str, kinds: tuple[str, ...]) -> list[DataEvent]:
+        marks = ", ".join("?" for _ in kinds)
+        rows = self._reader().execute(
+            f"SELECT t, kind, detail FROM events WHERE drive_id = ? AND kind IN ({marks})"
+            " ORDER BY id", (drive_id, *kinds)).fetchall()  # fmt: skip
         return [DataEvent(r[0], r[1], json.loads(r[2])) for r in rows]
 
     def checkpoint(self, drive_id: str) -> tuple[int, dict[str, Any]] | None:
