@@ -97,6 +97,10 @@ from dcmonitor.estimation.layout import (
     CNT_NONFINITE,
     CNT_RESETS,
     CRANK_NICOLSON,
+    DCR_N,
+    DCR_SI,
+    DCR_SV,
+    DCR_T0,
     DQ_FLAG,
     DQ_FROZEN,
     DQ_GRACE_T,
@@ -160,6 +164,9 @@ from dcmonitor.estimation.layout import (
     PL_ZERO_A,
     RA0,
     RANGE_RECALL_S,
+    ZC_I1,
+    ZC_I2,
+    ZC_RUN,
     ZOH,
 )
 from dcmonitor.estimation.plausibility import evaluate_window
@@ -596,6 +603,15 @@ def ekf_run(  # type: ignore[no-untyped-def]
     tau_e = p[LA] / p[RA0]  # electrical time constant at ambient, s
     i2_avg = carry[CARRY_I2_AVG]
     w_avg = carry[CARRY_W_AVG]
+    # The zero-current readings' per-sample state, in registers (zero_current.py keeps it
+    # in the carry; written back before it runs, and at the end).
+    zc_run = carry[ZC_RUN]
+    zc_i1 = carry[ZC_I1]
+    zc_i2 = carry[ZC_I2]
+    dc_sv = carry[DCR_SV]
+    dc_si = carry[DCR_SI]
+    dc_n = carry[DCR_N]
+    dc_open = carry[DCR_T0] > 0.0
     r = 0
     n_rec = rec_idx.shape[0]
     s_i2 = carry[CARRY_SUM_I2]
@@ -690,7 +706,12 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         counters[CNT_RESETS] += 1
                     carry[DQ_GRACE_T] = tk + pl[PL_GRACE_S]
                     carry[DQ_NSNAP] = 0.0  # a good state from before a gap is not kept
+                carry[ZC_I1] = zc_i1
+                carry[ZC_I2] = zc_i2
                 zero_current_reset(carry)  # no reading across a gap
+                zc_run, zc_i1, zc_i2 = carry[ZC_RUN], carry[ZC_I1], carry[ZC_I2]
+                dc_sv, dc_si, dc_n = carry[DCR_SV], carry[DCR_SI], carry[DCR_N]
+                dc_open = False
             else:
                 u = va_last if mode == ZOH else 0.5 * (va_last + vk)
                 if h > tau_e:
@@ -700,7 +721,12 @@ def ekf_run(  # type: ignore[no-untyped-def]
                 if held:
                     ci, nis = hold_step(x, pm, n, p, cf, qc, p0, carry, u, h, rd, ik, trusted,
                                         implicit, False)  # fmt: skip
+                    carry[ZC_I1] = zc_i1
+                    carry[ZC_I2] = zc_i2
                     zero_current_reset(carry)  # nor across held samples
+                    zc_run, zc_i1, zc_i2 = carry[ZC_RUN], carry[ZC_I1], carry[ZC_I2]
+                    dc_sv, dc_si, dc_n = carry[DCR_SV], carry[DCR_SI], carry[DCR_N]
+                    dc_open = False
                     if trusted:
                         sum_u += u
                         sum_i += ik
@@ -727,9 +753,30 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         # again, not a motor whose Ra0 is off its datasheet.
                         range_n += 1
                     if zero_a > 0.0:  # intervals without current (zero_current.py)
-                        zero_current_step(x, pm, n, p, carry, t_last, va_last, vk, ik,
-                                          trusted, zero_a, emf_var, dc_win, rise_lo,
-                                          rise_hi)  # fmt: skip
+                        if zc_run > 0.0 or (trusted and abs(ik) < zero_a):
+                            carry[ZC_RUN] = zc_run
+                            carry[ZC_I1] = zc_i1
+                            carry[ZC_I2] = zc_i2
+                            carry[DCR_SV] = dc_sv
+                            carry[DCR_SI] = dc_si
+                            carry[DCR_N] = dc_n
+                            zero_current_step(x, pm, n, p, carry, t_last, va_last, vk, ik,
+                                              trusted, zero_a, emf_var, dc_win, rise_lo,
+                                              rise_hi)  # fmt: skip
+                            zc_run = carry[ZC_RUN]
+                            zc_i1 = carry[ZC_I1]
+                            zc_i2 = carry[ZC_I2]
+                            dc_sv = carry[DCR_SV]
+                            dc_si = carry[DCR_SI]
+                            dc_n = carry[DCR_N]
+                            dc_open = carry[DCR_T0] > 0.0
+                        else:  # current flows: the run of none stays 0 (zero_current_step)
+                            zc_i2 = zc_i1
+                            zc_i1 = ik
+                            if dc_open:
+                                dc_sv += vk
+                                dc_si += ik if trusted else x[0]
+                                dc_n += 1.0
                     ci = innov
         t_last = tk
         va_last = vk
@@ -851,6 +898,12 @@ def ekf_run(  # type: ignore[no-untyped-def]
     carry[CARRY_N_UNTRUSTED] = n_untrusted
     carry[CARRY_I2_AVG] = i2_avg
     carry[CARRY_W_AVG] = w_avg
+    carry[ZC_RUN] = zc_run
+    carry[ZC_I1] = zc_i1
+    carry[ZC_I2] = zc_i2
+    carry[DCR_SV] = dc_sv
+    carry[DCR_SI] = dc_si
+    carry[DCR_N] = dc_n
     carry[CARRY_N_FLAGGED] = n_flagged
     carry[CARRY_N_HELD] = n_held
     carry[DQ_WIN_END] = win_end
