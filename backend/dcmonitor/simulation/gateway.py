@@ -128,9 +128,10 @@ class GatewayEmulator:
         status, _ = _request("GET", f"{self.base}/api/v1/drives/{self.drive.id}",
                              token=self.admin_token)  # fmt: skip
         if status == 404:
+            # The simulated motor starts at ambient: the admin's word is true here.
             body = {"id": self.drive.id, "name": self.drive.name,
                     "motor": self.drive.motor.model_dump(),
-                    "estimator": {"current_clip_a": 24.9}}  # fmt: skip
+                    "estimator": {"current_clip_a": 24.9}, "cold_at_creation": True}  # fmt: skip
             _request("POST", f"{self.base}/api/v1/drives", body, token=self.admin_token)
 
     def next_batch(self) -> dict[str, Any]:
