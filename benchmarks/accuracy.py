@@ -209,6 +209,32 @@ def _evaluate(args: tuple[int, str, float, bool]) -> family_study.MemberResult:
     return family_study.evaluate(family.member(seed, duty), fs_hz, commissioned=commissioned)
 
 
+def _evaluate_warm(args: tuple[int, float, float]) -> family_study.MemberResult:
+    seed, rise_k, fs_hz = args
+    return family_study.evaluate(family.warm_install(seed, rise_k), fs_hz)
+
+
+#: Plants of the split the warm-install duty runs on (each at every start rise).
+WARM_PLANTS = 4
+
+
+def warm_install_main(split: family.Split, fs_hz: float, workers: int) -> int:
+    """The warm-install duty: ``WARM_PLANTS`` plants of ``split``, each registered at every
+    rise of ``family.WARM_INSTALL_RISES_K``; the table per start rise."""
+    seeds = sorted({m.seed for m in family.members() if m.split == split})[:WARM_PLANTS]
+    jobs = [(s, r, fs_hz) for r in family.WARM_INSTALL_RISES_K for s in seeds]
+    t0 = time.perf_counter()
+    print(f"\n{len(jobs)} warm-install runs (plants {seeds}) on {workers} workers", flush=True)
+    with ProcessPoolExecutor(workers) as pool:
+        results = list(pool.map(_evaluate_warm, jobs))
+    text = family_study.warm_table(results)
+    resets = sum(r.resets for r in results)
+    text += f"\n\nNumeric resets: {resets}\n\n{len(jobs)} runs, {time.perf_counter() - t0:.0f} s"
+    print(text)
+    (OUT / f"warm-install-{split}.md").write_text(text + "\n")
+    return resets
+
+
 def family_main(split: family.Split, fs_hz: float, quick: bool, workers: int,
                 commissioned: bool = False) -> int:  # fmt: skip
     """The plant family's ``split`` at ``fs_hz``: every member in a pool of ``workers``."""
@@ -301,6 +327,7 @@ def main() -> None:
     resets = 0
     if args.external != "only":
         resets += family_main(args.split, args.fs, args.quick, args.workers, args.commissioned)
+        resets += warm_install_main(args.split, args.fs, args.workers)
     if args.external != "without":
         resets += external_main(args.workers)
     if args.scenarios:

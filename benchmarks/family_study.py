@@ -287,3 +287,29 @@ def table(results: list[MemberResult]) -> str:
         f"max {max(la):.1f} % (a discrete-time La, biased a few % by the 1 ms step).",
     ]
     return "\n".join(lines)
+
+
+def warm_table(results: list[MemberResult]) -> str:
+    """The warm-install duty per start rise: temperature RMS after 20 min (K) and the
+    truth within +-2 sd, for the default (not calibrated) and for a drive wrongly declared
+    cold at install (its first run calibrates, warm)."""
+    rises = sorted({r.duty for r in results}, key=lambda d: float(d.split("-")[-1][:-1]))
+    lines = [
+        "Warm install: temperature RMS after 20 min, K (median / worst plant), and the truth "
+        "within +-2 sd (median)",
+        "",
+        f"| start rise | plants | {PRODUCT} | within 2 sd | {DECLARED} | within 2 sd | "
+        "calibration error, % (median) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for d in rises:
+        rs = [r for r in results if r.duty == d]
+        cells = [f"| {d.split('-')[-1]} | {len(rs)} |"]
+        for m in (PRODUCT, DECLARED):
+            t = [r.temp_rms_k[m] for r in rs]
+            cov = [r.coverage[m] for r in rs]
+            cells.append(f" {np.median(t):.1f} / {max(t):.1f} | {np.median(cov):.0%} |")
+        cal = [r.calibration_error_pct for r in rs]
+        cells.append(f" {np.median(cal):+.1f} |")
+        lines.append("".join(cells))
+    return "\n".join(lines)

@@ -62,3 +62,13 @@ def test_table_has_a_row_per_duty_and_the_uncertainty(results: list[fs.MemberRes
     assert "| hot-start | 1 |" in text and "| heating | 1 |" in text
     assert "truth within +-2 sd" in text
     assert "Cold-start calibration of Ra0" in text
+
+
+def test_a_drive_registered_warm_is_not_misread_by_default() -> None:
+    """25 K warm at install: a first run declared cold reads the warmth as 10 % of Ra0 and
+    the winding about 25 K cold from then on; the default, not calibrated, does not."""
+    r = fs.evaluate(family.warm_install(3, 25.0), 1000.0, duration_s=1500.0)  # Ra0 nominal
+    assert r.duty == "warm-install-25K"
+    assert r.temp_rms_k[fs.DECLARED] > 15.0
+    assert r.temp_rms_k[fs.PRODUCT] < 0.5 * r.temp_rms_k[fs.DECLARED]
+    assert "| 25K | 1 |" in fs.warm_table([r])

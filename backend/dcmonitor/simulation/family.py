@@ -192,6 +192,19 @@ def member(seed: int, duty_name: str) -> Member:
     return Member(seed, duty_name, plant(seed), DUTIES[duty_name])
 
 
+#: Rises above ambient at which the warm-install duty's motors are when monitoring starts, K.
+WARM_INSTALL_RISES_K = (0.0, 15.0, 25.0, 35.0)
+
+
+def warm_install(seed: int, rise_k: float) -> Member:
+    """The plant of ``seed`` installed ``rise_k`` K warm (winding and core), standing, then
+    the paper's full load for 40 min: a drive registered on a running plant. Not one of
+    :data:`DUTIES` (so the family's rotation is as it was); name ``warm-install-<rise>K``."""
+    duty = Duty(f"full load from {rise_k:g} K above ambient, registered then", 40 * MIN,
+                lambda s: [_paper()], initial_rise_k=rise_k)  # fmt: skip
+    return Member(seed, f"warm-install-{rise_k:g}K", plant(seed), duty)
+
+
 def members(n_plants: int = 40, duties_per_plant: int = 3, first_seed: int = 0) -> list[Member]:
     """The family: ``n_plants`` plants, each running ``duties_per_plant`` of :data:`DUTIES`.
 
