@@ -1,6 +1,7 @@
 """`dcmonitor simulate` and `dcmonitor replay`, end to end through files."""
 
 import csv
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -83,7 +84,7 @@ def test_replay_estimates_speed_every_second(simulated: Path, tmp_path: Path) ->
     assert np.all(rows[:, header.index("observable")] == 1.0)
     sd = rows[:, header.index("temperature_sd_k")]
     assert np.all(sd > 0.0) and np.all(np.diff(sd) < 0.0)  # K: shrinks while current flows
-    assert sd[0] < 10.0  # the initial 100 K^2
+    assert sd[0] < 16.0  # K: the initial hypot(10 K, 12.5 K of the datasheet's 5 % on Ra0)
 
 
 def test_replay_help_lists_the_columns_with_their_units(
@@ -228,7 +229,8 @@ def test_replay_cold_start_calibrates_the_resistance(
         == 0
     )
     err = capsys.readouterr().err
-    assert "cold start: Ra0 calibrated x 1.06" in err  # the plant's Ra0 is 6 % up (ke 3 %)
+    # The plant's Ra0 is 6 % up (ke 3 %): read so, and weighed with the datasheet's 5 %.
+    assert re.search(r"cold start: Ra0 calibrated x 1\.0[56]\d\d .*the window read x 1\.06", err)
 
 
 def test_replay_cold_start_needs_running(

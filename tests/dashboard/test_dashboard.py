@@ -107,7 +107,9 @@ def test_temperature_is_drawn_in_its_two_sigma_band_with_its_spread_shown(
     # 2 x its temperature_sd_k, which shrinks (or holds) while the mill runs.
     after = fleet.server.http.get(api).json()
     sd_range = sorted((before["temperature_sd_k"], after["temperature_sd_k"]))
-    assert 0 < sd_range[0] and sd_range[1] < 10.0  # K, below the initial 10 K: current flows
+    # K: below the initial hypot(10 K of the filter, 12.5 K of the datasheet's 5 % on Ra0),
+    # for current flows and the filter's own part shrinks.
+    assert 0 < sd_range[0] and sd_range[1] < 16.0
     assert 0.99 * sd_range[0] <= widths[-1] <= 1.01 * sd_range[1]
     assert sd_range[0] - 0.06 <= float(card.split()[1]) <= sd_range[1] + 0.06
     # The history chart of the temperature: the mean ± 2σ, beside the min-max band.
