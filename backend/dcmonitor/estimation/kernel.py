@@ -541,6 +541,25 @@ def _step5(x, pm, c, qc, u, h, rd, ik, trusted, implicit, lo, hi):  # type: igno
     return innov, nis, status
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _zc_load(carry):  # type: ignore[no-untyped-def]
+    """The zero-current readings' per-sample state from the carry, for registers:
+    ``(run, i1, i2, span sum of va, of ia, count, span open)``."""
+    return (carry[ZC_RUN], carry[ZC_I1], carry[ZC_I2], carry[DCR_SV], carry[DCR_SI],
+            carry[DCR_N], carry[DCR_T0] > 0.0)  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _zc_store(carry, run, i1, i2, sv, si, cnt):  # type: ignore[no-untyped-def]
+    """Back into the carry: what :func:`_zc_load` took out."""
+    carry[ZC_RUN] = run
+    carry[ZC_I1] = i1
+    carry[ZC_I2] = i2
+    carry[DCR_SV] = sv
+    carry[DCR_SI] = si
+    carry[DCR_N] = cnt
+
+
 @njit(cache=True, error_model="numpy")
 def _reseed_covariance(pm, n, p0):  # type: ignore[no-untyped-def]
     """``P = diag(p0)`` over the ``n`` states in use (the others stay exactly zero)."""
@@ -605,13 +624,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
     w_avg = carry[CARRY_W_AVG]
     # The zero-current readings' per-sample state, in registers (zero_current.py keeps it
     # in the carry; written back before it runs, and at the end).
-    zc_run = carry[ZC_RUN]
-    zc_i1 = carry[ZC_I1]
-    zc_i2 = carry[ZC_I2]
-    dc_sv = carry[DCR_SV]
-    dc_si = carry[DCR_SI]
-    dc_n = carry[DCR_N]
-    dc_open = carry[DCR_T0] > 0.0
+    zc_run, zc_i1, zc_i2, dc_sv, dc_si, dc_n, dc_open = _zc_load(carry)
     r = 0
     n_rec = rec_idx.shape[0]
     s_i2 = carry[CARRY_SUM_I2]
@@ -706,12 +719,9 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         counters[CNT_RESETS] += 1
                     carry[DQ_GRACE_T] = tk + pl[PL_GRACE_S]
                     carry[DQ_NSNAP] = 0.0  # a good state from before a gap is not kept
-                carry[ZC_I1] = zc_i1
-                carry[ZC_I2] = zc_i2
+                _zc_store(carry, zc_run, zc_i1, zc_i2, dc_sv, dc_si, dc_n)
                 zero_current_reset(carry)  # no reading across a gap
-                zc_run, zc_i1, zc_i2 = carry[ZC_RUN], carry[ZC_I1], carry[ZC_I2]
-                dc_sv, dc_si, dc_n = carry[DCR_SV], carry[DCR_SI], carry[DCR_N]
-                dc_open = False
+                zc_run, zc_i1, zc_i2, dc_sv, dc_si, dc_n, dc_open = _zc_load(carry)
             else:
                 u = va_last if mode == ZOH else 0.5 * (va_last + vk)
                 if h > tau_e:
@@ -721,12 +731,9 @@ def ekf_run(  # type: ignore[no-untyped-def]
                 if held:
                     ci, nis = hold_step(x, pm, n, p, cf, qc, p0, carry, u, h, rd, ik, trusted,
                                         implicit, False)  # fmt: skip
-                    carry[ZC_I1] = zc_i1
-                    carry[ZC_I2] = zc_i2
+                    _zc_store(carry, zc_run, zc_i1, zc_i2, dc_sv, dc_si, dc_n)
                     zero_current_reset(carry)  # nor across held samples
-                    zc_run, zc_i1, zc_i2 = carry[ZC_RUN], carry[ZC_I1], carry[ZC_I2]
-                    dc_sv, dc_si, dc_n = carry[DCR_SV], carry[DCR_SI], carry[DCR_N]
-                    dc_open = False
+                    zc_run, zc_i1, zc_i2, dc_sv, dc_si, dc_n, dc_open = _zc_load(carry)
                     if trusted:
                         sum_u += u
                         sum_i += ik
@@ -754,22 +761,11 @@ def ekf_run(  # type: ignore[no-untyped-def]
                         range_n += 1
                     if zero_a > 0.0:  # intervals without current (zero_current.py)
                         if zc_run > 0.0 or (trusted and abs(ik) < zero_a):
-                            carry[ZC_RUN] = zc_run
-                            carry[ZC_I1] = zc_i1
-                            carry[ZC_I2] = zc_i2
-                            carry[DCR_SV] = dc_sv
-                            carry[DCR_SI] = dc_si
-                            carry[DCR_N] = dc_n
+                            _zc_store(carry, zc_run, zc_i1, zc_i2, dc_sv, dc_si, dc_n)
                             zero_current_step(x, pm, n, p, carry, t_last, va_last, vk, ik,
                                               trusted, zero_a, emf_var, dc_win, rise_lo,
                                               rise_hi)  # fmt: skip
-                            zc_run = carry[ZC_RUN]
-                            zc_i1 = carry[ZC_I1]
-                            zc_i2 = carry[ZC_I2]
-                            dc_sv = carry[DCR_SV]
-                            dc_si = carry[DCR_SI]
-                            dc_n = carry[DCR_N]
-                            dc_open = carry[DCR_T0] > 0.0
+                            zc_run, zc_i1, zc_i2, dc_sv, dc_si, dc_n, dc_open = _zc_load(carry)
                         else:  # current flows: the run of none stays 0 (zero_current_step)
                             zc_i2 = zc_i1
                             zc_i1 = ik
@@ -898,12 +894,7 @@ def ekf_run(  # type: ignore[no-untyped-def]
     carry[CARRY_N_UNTRUSTED] = n_untrusted
     carry[CARRY_I2_AVG] = i2_avg
     carry[CARRY_W_AVG] = w_avg
-    carry[ZC_RUN] = zc_run
-    carry[ZC_I1] = zc_i1
-    carry[ZC_I2] = zc_i2
-    carry[DCR_SV] = dc_sv
-    carry[DCR_SI] = dc_si
-    carry[DCR_N] = dc_n
+    _zc_store(carry, zc_run, zc_i1, zc_i2, dc_sv, dc_si, dc_n)
     carry[CARRY_N_FLAGGED] = n_flagged
     carry[CARRY_N_HELD] = n_held
     carry[DQ_WIN_END] = win_end
